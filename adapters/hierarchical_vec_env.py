@@ -6,7 +6,9 @@ together: per low-level tick every skill that runs somewhere gets ONE batched ``
 all of its running slots, then the batched env takes ONE ``step`` with a mask of the running
 copies. Copies whose skill already stopped wait (masked out) until the slowest one is done.
 
-The high-level reward is the sum of the primitive rewards. An episode ends when the env
+The high-level reward is the sum of the primitive rewards, plus ``decision_reward`` for every
+high-level step that does not end the episode by termination (a time penalty charged per
+decision; the suite's ``decision_reward`` attribute, 0 by default). An episode ends when the env
 terminates or after ``horizon`` high-level steps (then it is *truncated*, SB3's
 ``TimeLimit.truncated``); finished copies are reset automatically and report their last
 observation in ``infos[i]["terminal_observation"]`` (SB3 semantics).
@@ -59,6 +61,8 @@ class HierarchicalVecEnv(VecEnv):
         seed: seeds the batched env and every skill's generator (``None``: not seeded).
         record_states: store ``batched_env.get_state(i)`` at every skill start/end.
         gamma: discount per high-level step of the episodes' ``discounted_return``.
+        decision_reward: added to the reward of every high-level step whose copy did not
+            terminate during it (e.g. -0.05 per decision); 0 leaves the summed rewards alone.
     """
 
     def __init__(
@@ -70,6 +74,7 @@ class HierarchicalVecEnv(VecEnv):
         seed: int | None = None,
         record_states: bool = True,
         gamma: float = 0.99,
+        decision_reward: float = 0.0,
     ):
         if not skills:
             raise ValueError(
@@ -88,6 +93,7 @@ class HierarchicalVecEnv(VecEnv):
         self.skill_cap = int(skill_cap)
         self.record_states = bool(record_states)
         self.gamma = float(gamma)
+        self.decision_reward = float(decision_reward)
         self._seed = seed
         self._pending_seed: int | None = None
         n = int(batched_env.num_envs)
@@ -244,6 +250,8 @@ class HierarchicalVecEnv(VecEnv):
             active = still_active
 
         # --- high-level bookkeeping
+        if self.decision_reward:
+            rewards[~terminated] += self.decision_reward
         end_obs = self._as_obs(obs)
         end_states = self._current_states()
         self._ep_len += 1

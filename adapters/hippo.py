@@ -468,6 +468,7 @@ class HippoAdapter:
         self.steps_per_iteration = int(steps_per_iteration)
         self._resolve(suite)
         self.env = suite.make_batched(self.num_envs, self.seed)
+        self.decision_penalty = float(getattr(suite, "decision_reward", 0.0))
         self.action_dist = ActionDistribution(self.env.action_space)
         self.scaler = ObservationScaler(self.env.observation_space)
         self.obs_dim = int(np.prod(self.env.observation_space.shape))
@@ -693,12 +694,14 @@ class HippoAdapter:
             next_obs = np.asarray(next_obs, dtype=np.float32)
             rewards = np.asarray(rewards, dtype=np.float64).reshape(n)
             terminated = np.asarray(terminated, dtype=bool).reshape(n)
-            buf["rewards"][t] = rewards
             self.count += 1
+            decision_end = self._decision_end(next_obs) | terminated
+            if self.decision_penalty:  # the suite's per-decision reward, on the decision's last tick
+                rewards = rewards + np.where(decision_end & ~terminated, self.decision_penalty, 0.0)
+            buf["rewards"][t] = rewards
             self.decision_reward += rewards
             self.episode_return += rewards
             self.episode_low_steps += 1
-            decision_end = self._decision_end(next_obs) | terminated
             self.obs = next_obs
             if decision_end.any():
                 ended, truncated = self._finish_decisions(np.flatnonzero(decision_end), terminated)

@@ -341,6 +341,7 @@ class OptionCriticAdapter:
             seed=self.seed,
             record_states=p.record_states,
             gamma=p.gamma,
+            decision_reward=float(getattr(self.suite, "decision_reward", 0.0)),
         )
         return env
 

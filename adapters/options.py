@@ -163,6 +163,7 @@ class OptionsAdapter:
             seed=self.seed,
             record_states=p.record_states,
             gamma=p.gamma,
+            decision_reward=float(getattr(self.suite, "decision_reward", 0.0)),
         )
         return env
 

@@ -236,6 +236,9 @@ class EnvSuite(Protocol):
     """An environment together with its pre-trained skill set (what ``env:`` in a spec names)."""
 
     env_id: str  #: gymnasium id, e.g. ``asa/CoinGatherer-v0``
+    # Optional attribute ``decision_reward: float``: a reward the hierarchy adds to every
+    # high-level step that does not terminate the episode (a per-decision time penalty).
+    # Suites without it get 0.
 
     def make_env(self) -> Any:
         """A single gymnasium env (a :class:`StatefulEnv`)."""

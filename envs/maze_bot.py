@@ -13,7 +13,10 @@ which of the six mazes (chosen uniformly at every reset) it is in.
   agent step and turns 90 degrees in 3 agent steps. One tile is 1.3 robot widths.
 * Observation: ``lidar_rays`` ranges (evenly spaced, ray 0 straight ahead, counter-clockwise),
   each divided by the range (6 robot widths) and clipped to ``[0, 1]``; no hit reads 1.
-* Reward: 1 on reaching the goal tile (the episode terminates), -0.05 per step otherwise.
+* Reward: 1 on reaching the goal tile (the episode terminates), ``step_penalty`` (-0.05) per
+  step otherwise. In the hierarchy the suite moves the penalty to the *decision* by default
+  (``penalty_per: decision``, see :class:`~asa_plugin.envs.maze_bot_skills.MazeBotSuite`): the
+  env then pays 0 per agent step and every high-level step costs -0.05.
 * ``info["position"]`` (x, y), ``info["yaw"]``, ``info["tile"]`` and ``info["maze"]`` carry the
   true pose for plots and diagnostics only.
 
@@ -440,10 +443,12 @@ class MazeBotEnv(gym.Env):
         render_mode: str | None = None,
         mazes: list[int] | None = None,
         timestep: float | None = None,
+        step_penalty: float = STEP_PENALTY,
     ):
         _require_mujoco()
         _check_frame_skip(frame_skip)
         timestep = TIMESTEP if timestep is None else timestep
+        self.step_penalty = float(step_penalty)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', not {render_mode!r}")
         self.lidar_rays = int(lidar_rays)
@@ -469,7 +474,7 @@ class MazeBotEnv(gym.Env):
         ctrl = _action_to_ctrl(np.asarray(action).reshape(2), self.discrete_actions)
         self._sim.step(ctrl, self.frame_skip)
         terminated = self._sim.at_goal()
-        reward = GOAL_REWARD if terminated else STEP_PENALTY
+        reward = GOAL_REWARD if terminated else self.step_penalty
         truncated = (
             self.max_episode_steps is not None and self._sim.elapsed >= self.max_episode_steps
         )
@@ -536,10 +541,12 @@ class MazeBotBatch:
         num_threads: int | None = None,
         mazes: list[int] | None = None,
         timestep: float | None = None,
+        step_penalty: float = STEP_PENALTY,
     ):
         _require_mujoco()
         _check_frame_skip(frame_skip)
         timestep = TIMESTEP if timestep is None else timestep
+        self.step_penalty = float(step_penalty)
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, not {num_envs}")
         if strategy not in ("loop", "threads", "rollout"):
@@ -594,7 +601,7 @@ class MazeBotBatch:
             copy = self._copies[i]
             self._obs[i] = copy.observation()
             terminated[i] = copy.at_goal()
-            rewards[i] = GOAL_REWARD if terminated[i] else STEP_PENALTY
+            rewards[i] = GOAL_REWARD if terminated[i] else self.step_penalty
         return self._obs.copy(), rewards, terminated
 
     def _advance(self, active: np.ndarray, ctrl: np.ndarray) -> None:

@@ -15,12 +15,13 @@ commands for 5 steps). Every command is in ``{-1, 0, 1}`` so the skills work unc
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
 from asa_plugin.envs import MAZE_BOT_ID
+from asa_plugin.envs.maze_bot import STEP_PENALTY
 from asa_plugin.stop_functions import FixedDuration
 
 FORWARD_STEPS = 5
@@ -116,6 +117,11 @@ class MazeBotSuiteParams(BaseModel):
         None, ge=1, description="primitive-step time limit of the single env (None: no limit; "
         "the hierarchy's horizon ends episodes)"
     )
+    penalty_per: Literal["decision", "agent_step"] = Field(
+        "decision", description="what the -0.05 time penalty is charged per: 'decision' (one "
+        "high-level step, whatever its length; the env pays 0 per agent step) or 'agent_step' "
+        "(the flat env's reward, summed over a skill's steps)",
+    )
     batch_strategy: str = Field(
         "loop", pattern="^(loop|threads|rollout)$",
         description="how MazeBotBatch steps its copies: loop, threads or rollout "
@@ -129,6 +135,14 @@ class MazeBotSuite:
     Attributes:
         env_id: ``asa/MazeBot-v0``.
         skill_cap: primitive-step cap of a skill execution (applied by the hierarchy).
+        decision_reward: reward the hierarchy adds to every high-level step that does not reach
+            the goal: -0.05 with ``penalty_per="decision"`` (the default), else 0.
+
+    Why the penalty is charged per decision by default: summed per agent step, a turn (3 steps,
+    -0.15) is cheaper than a move (5 steps, -0.25), and a TRPO high level at the paper's set-up
+    settled on turning on the spot for the whole episode (return exactly 100 x -0.15) instead of
+    looking for the goal. The paper reports its gain as "fewer high-level steps", which is the
+    per-decision reading.
     """
 
     env_id = MAZE_BOT_ID
@@ -137,6 +151,7 @@ class MazeBotSuite:
         p = MazeBotSuiteParams(**params)
         self.params = p
         self.skill_cap = p.skill_cap
+        self.decision_reward = STEP_PENALTY if p.penalty_per == "decision" else 0.0
 
     def _env_kwargs(self) -> dict[str, Any]:
         p = self.params
@@ -145,6 +160,7 @@ class MazeBotSuite:
             "frame_skip": p.frame_skip,
             "discrete_actions": p.discrete_actions,
             "max_episode_steps": p.max_episode_steps,
+            "step_penalty": 0.0 if p.penalty_per == "decision" else STEP_PENALTY,
         }
 
     def make_env(self) -> Any:

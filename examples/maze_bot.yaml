@@ -8,6 +8,7 @@ output_dir: runs/{name}/seed{seed}
 env:
   kind: asa/MazeBot-v0
   skill_cap: 20               # low-level steps per skill execution at most (the paper's cap)
+  penalty_per: decision       # -0.05 per high-level step (see MazeBotSuite; agent_step: per agent step)
 adapter:
   kind: options
   algorithm: trpo

@@ -7,6 +7,7 @@ output_dir: runs/{name}/seed{seed}
 env:
   kind: asa/MazeBot-v0
   skill_cap: 20               # only used by skills ASA would add
+  penalty_per: decision       # -0.05 per high-level step (see MazeBotSuite; agent_step: per agent step)
 adapter:
   kind: hippo
   latent_dim: 4               # as many skills as the ASA agent ends with (3 + 1)

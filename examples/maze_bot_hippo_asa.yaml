@@ -8,6 +8,7 @@ output_dir: runs/{name}/seed{seed}
 env:
   kind: asa/MazeBot-v0
   skill_cap: 20               # low-level steps per execution of the added skill at most
+  penalty_per: decision       # -0.05 per high-level step (see MazeBotSuite; agent_step: per agent step)
 adapter:
   kind: hippo
   latent_dim: 3               # start with as many latents as the base skill set; ASA adds one

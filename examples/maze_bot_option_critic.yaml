@@ -10,6 +10,7 @@ output_dir: runs/{name}/seed{seed}
 env:
   kind: asa/MazeBot-v0
   skill_cap: 20               # low-level steps per skill execution at most
+  penalty_per: decision       # -0.05 per high-level step (see MazeBotSuite; agent_step: per agent step)
 adapter:
   kind: option_critic         # Q(s, w) critic + softmax policy over options, A2C over SMDP steps
   num_envs: 50

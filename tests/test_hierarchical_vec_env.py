@@ -433,3 +433,20 @@ def test_coin_gatherer_lockstep_matches_single_env_loop():
             assert rewards[i] == pytest.approx(total)
             assert not dones[i]
             np.testing.assert_array_equal(next_obs[i], obs)
+
+
+def test_decision_reward_is_charged_per_high_level_step_but_not_on_termination():
+    plain = HierarchicalVecEnv(ToyBatch(2), make_skills(), horizon=50, skill_cap=30, seed=0)
+    charged = HierarchicalVecEnv(
+        ToyBatch(2), make_skills(), horizon=50, skill_cap=30, seed=0, decision_reward=-0.05
+    )
+    plain.reset(), charged.reset()
+    _, r_plain, dones, _ = plain.step(np.array([4, 5]))  # copy 0 reaches the goal, 1 does not
+    _, r_charged, _, _ = charged.step(np.array([4, 5]))
+    assert dones[0] and not dones[1]
+    assert r_charged[0] == pytest.approx(r_plain[0])  # terminating step: no penalty
+    assert r_charged[1] == pytest.approx(r_plain[1] - 0.05)  # one decision: one penalty
+    (stats,) = charged.pop_episode_stats()
+    assert stats["return"] == pytest.approx(r_plain[0])
+    (step,) = charged.pop_trajectories()[0].steps
+    assert step.reward == pytest.approx(r_plain[0])

@@ -265,3 +265,27 @@ def test_render_rgb_array_or_skip_without_gl():
         if "Traceback" in done.stderr and "AssertionError" in done.stderr:
             pytest.fail(done.stderr[-2000:])
         pytest.skip(f"no working OpenGL for offscreen rendering: {done.stderr[-300:]}")
+
+
+def test_suite_charges_the_time_penalty_per_decision_by_default():
+    from asa_plugin.adapters.hierarchical_vec_env import HierarchicalVecEnv
+
+    suite = MazeBotSuite()
+    assert suite.decision_reward == STEP_PENALTY
+    env = HierarchicalVecEnv(
+        suite.make_batched(2, seed=0), suite.skills(), horizon=10, skill_cap=20, seed=0,
+        decision_reward=suite.decision_reward,
+    )
+    env.reset()
+    _, rewards, _, infos = env.step(np.array([0, 2]))  # forward (5 steps), turn left (3 steps)
+    assert [i["low_level_steps"] for i in infos] == [5, 3]
+    np.testing.assert_allclose(rewards, [STEP_PENALTY, STEP_PENALTY])  # same cost per decision
+
+    per_step = MazeBotSuite(penalty_per="agent_step")
+    assert per_step.decision_reward == 0.0
+    env = HierarchicalVecEnv(
+        per_step.make_batched(2, seed=0), per_step.skills(), horizon=10, skill_cap=20, seed=0
+    )
+    env.reset()
+    _, rewards, _, _ = env.step(np.array([0, 2]))
+    np.testing.assert_allclose(rewards, [5 * STEP_PENALTY, 3 * STEP_PENALTY], rtol=1e-6)
