@@ -1,6 +1,7 @@
-# The paper's Maze-bot experiments on the options agent: base run vs ASA, and the skill-quality
-# comparison (ASA's skill vs the ideal turn-right and a bad random skill, added at the
-# iteration ASA chose in the same seed).
+# The paper's Maze-bot experiments: on the options agent (TRPO) base run vs ASA and the
+# skill-quality comparison (ASA's skill vs the ideal turn-right and a bad random skill, added
+# at the iteration ASA chose in the same seed); on the fixed-duration option-critic agent, the
+# same agent with and without ASA (oc_base, oc_asa).
 #   asa experiment examples/maze_bot_experiment.yaml
 name: maze_bot
 output_dir: results/maze_bot
@@ -9,14 +10,19 @@ workers: 2
 metrics: [avg_discounted_return, avg_return]
 final_window: 5
 conditions:
+  - name: asa                 # listed first: ideal and bad wait for its decision iteration
+    spec: maze_bot.yaml
   - name: base
     spec: maze_bot_base.yaml
-  - name: asa
-    spec: maze_bot.yaml
   - name: ideal
     spec: maze_bot_base.yaml
     reference_skill: {name: ideal, at_iteration: asa}
   - name: bad
     spec: maze_bot_base.yaml
     reference_skill: {name: bad, at_iteration: asa}
+  - name: oc_asa
+    spec: maze_bot_option_critic.yaml
+  - name: oc_base
+    spec: maze_bot_option_critic.yaml
+    overrides: {decision_rule: {kind: never}}
 quality: {asa: asa, ideal: ideal, bad: bad}
