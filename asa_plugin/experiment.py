@@ -52,6 +52,11 @@ class QualityChoice(BaseModel):
     asa: str = "asa"
     ideal: str = "ideal"
     bad: str = "bad"
+    also: list[str] = Field(
+        default_factory=list,
+        description="further conditions scored against the same ideal and bad runs (e.g. an "
+        "ASA variant whose decision iteration is the same as asa's)",
+    )
 
 
 class ExperimentSpec(BaseModel):
@@ -283,12 +288,17 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
         summary["conditions"].setdefault(name, {})["wall_time_s_median"] = float(np.median(w))
     if exp.quality is not None:
         q = exp.quality
-        summary["skill_quality"] = {}
-        for m in exp.metrics:
-            f = finals[m]
-            if all(k in f for k in (q.asa, q.ideal, q.bad)):
-                a, i, b = (float(np.mean(f[k])) for k in (q.asa, q.ideal, q.bad))
-                summary["skill_quality"][m] = (a - b) / (i - b) if i != b else None
+        by_condition: dict[str, dict[str, float | None]] = {}
+        for name in [q.asa, *q.also]:
+            by_condition[name] = {}
+            for m in exp.metrics:
+                f = finals[m]
+                if all(k in f for k in (name, q.ideal, q.bad)):
+                    a, i, b = (float(np.mean(f[k])) for k in (name, q.ideal, q.bad))
+                    by_condition[name][m] = (a - b) / (i - b) if i != b else None
+        summary["skill_quality"] = by_condition[q.asa]
+        if q.also:
+            summary["skill_quality_by_condition"] = by_condition
     for m in exp.metrics:
         stacked = {}
         for name, runs in curves[m].items():
@@ -321,10 +331,13 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
         wall = scores.get("wall_time_s_median")
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {per_seed} | "
                      + (f"{wall:.0f}" if wall is not None else "") + " |")
-    quality = summary.get("skill_quality")
-    if quality:
-        lines += ["", "Skill quality (asa - bad) / (ideal - bad): " + ", ".join(
-            f"{m} {100 * q:.1f}%" for m, q in quality.items() if q is not None)]
+    by_condition = summary.get("skill_quality_by_condition") or (
+        {"asa": summary["skill_quality"]} if summary.get("skill_quality") else {}
+    )
+    for name, quality in by_condition.items():
+        if quality:
+            lines += ["", f"Skill quality ({name} - bad) / (ideal - bad): " + ", ".join(
+                f"{m} {100 * q:.1f}%" for m, q in quality.items() if q is not None)]
     return "\n".join(lines) + "\n"
 
 

@@ -13,6 +13,13 @@ Dimensions whose standard deviation is (numerically) zero are *constant*: dividi
 std is meaningless, so the hypercube test treats them as a hard constraint instead. A constant
 dimension contributes distance 0 when the two raw values are equal and ``+inf`` otherwise.
 
+*Ignored* dimensions (:meth:`RunningNormalizer.ignoring`) are left out of phi altogether:
+``phi(x)_d = 0`` there, so they add distance 0 to the hypercube test and a policy fed phi does
+not see them. The run uses this for ``skill_goal: {dims: changed}``: dimensions that a
+candidate sequence never changed (e.g. coin flags during a walk) then neither define the new
+skill's end region nor reach its policy, and the skill works in flag combinations the batch
+never showed.
+
 The per-dimension distance is computed as ``|x_d - t_d| / std_d``, which is
 ``|phi(x)_d - phi(t)_d|`` without the rounding of two separate mean subtractions; every helper
 below uses the same formula so the reward and the stop function agree bit for bit.
@@ -53,6 +60,7 @@ class RunningNormalizer:
         var: per-dimension population variance (``M2 / count``).
         std: ``sqrt(var)``.
         constant: bool ``(d,)``, dimensions with ``std <= 1e-8 * max(1, |mean|)``.
+        ignored: bool ``(d,)``, dimensions left out of phi (all False unless :meth:`ignoring`).
     """
 
     def __init__(self, dim: int | None = None):
@@ -63,6 +71,7 @@ class RunningNormalizer:
         d = 0 if dim is None else int(dim)
         self.mean = np.zeros(d, dtype=np.float64)
         self._m2 = np.zeros(d, dtype=np.float64)
+        self._ignored: np.ndarray | None = None
 
     # -- statistics ---------------------------------------------------------------------------
 
@@ -124,6 +133,36 @@ class RunningNormalizer:
     def constant(self) -> np.ndarray:
         return self.std <= CONSTANT_TOLERANCE * np.maximum(1.0, np.abs(self.mean))
 
+    @property
+    def ignored(self) -> np.ndarray:
+        if self._ignored is None:
+            return np.zeros(self.mean.shape, dtype=bool)
+        return self._ignored.copy()
+
+    @property
+    def exact(self) -> np.ndarray:
+        """Dimensions the hypercube test requires to match exactly: constant, not ignored."""
+        return self.constant & ~self.ignored
+
+    def ignoring(self, dims: np.ndarray) -> RunningNormalizer:
+        """A copy with the same statistics that leaves the bool mask ``dims`` out of phi."""
+        self._check_fitted("RunningNormalizer.ignoring")
+        mask = np.asarray(dims, dtype=bool).reshape(-1)
+        if mask.shape != (self.dim,):
+            raise ValueError(
+                f"RunningNormalizer.ignoring: the mask must have one entry per dimension "
+                f"({self.dim}), not shape {np.shape(dims)}"
+            )
+        if mask.all():
+            raise ValueError(
+                "RunningNormalizer.ignoring: every dimension would be ignored, which leaves phi "
+                "empty; keep at least one dimension"
+            )
+        out = RunningNormalizer(self.dim)
+        out.count, out.mean, out._m2 = self.count, self.mean.copy(), self._m2.copy()
+        out._ignored = mask.copy() if mask.any() else None
+        return out
+
     def _check_fitted(self, where: str) -> None:
         if self.count == 0:
             raise RuntimeError(
@@ -132,16 +171,20 @@ class RunningNormalizer:
             )
 
     def scale(self) -> np.ndarray:
-        """Divisor per dimension: ``std``, with 1 for constant dimensions."""
+        """Divisor per dimension: ``std``, 1 for constant and ``inf`` for ignored dimensions."""
         self._check_fitted("RunningNormalizer.scale")
-        return np.where(self.constant, 1.0, self.std)
+        scale = np.where(self.constant, 1.0, self.std)
+        if self._ignored is not None:
+            scale = np.where(self._ignored, np.inf, scale)
+        return scale
 
     # -- phi ----------------------------------------------------------------------------------
 
     def normalize(self, x: np.ndarray) -> np.ndarray:
         """``phi(x) = (x - mean) / std`` per dimension (float64, same shape as ``x``).
 
-        Constant dimensions are only centred (``x - mean``), never divided by ~0.
+        Constant dimensions are only centred (``x - mean``), never divided by ~0; ignored
+        dimensions are 0.
         """
         self._check_fitted("RunningNormalizer.normalize")
         arr = np.asarray(x, dtype=np.float64)
@@ -155,12 +198,13 @@ class RunningNormalizer:
     # -- persistence --------------------------------------------------------------------------
 
     def state_dict(self) -> dict:
-        """JSON-serialisable statistics (``dim``, ``count``, ``mean``, ``m2`` as lists)."""
+        """JSON-serialisable statistics (``dim``, ``count``, ``mean``, ``m2``, ``ignored``)."""
         return {
             "dim": self.dim,
             "count": float(self.count),
             "mean": [float(v) for v in self.mean],
             "m2": [float(v) for v in self._m2],
+            "ignored": None if self._ignored is None else [bool(v) for v in self._ignored],
         }
 
     def load_state_dict(self, d: dict) -> None:
@@ -181,9 +225,38 @@ class RunningNormalizer:
         self.dim = None if d["dim"] is None else int(d["dim"])
         self.count = float(d["count"])
         self.mean, self._m2 = mean, m2
+        ignored = d.get("ignored")  # absent in state dicts written before ignoring() existed
+        self._ignored = None if ignored is None else np.asarray(ignored, dtype=bool).reshape(-1)
 
     def __repr__(self) -> str:
-        return f"RunningNormalizer(dim={self.dim}, count={self.count:g})"
+        ignored = "" if self._ignored is None else f", ignored={np.flatnonzero(self._ignored).tolist()}"
+        return f"RunningNormalizer(dim={self.dim}, count={self.count:g}{ignored})"
+
+
+def goal_normalizer(observations: Any, candidate: Any, dims: str = "all") -> RunningNormalizer:
+    """phi for a new skill: fitted on the batch ``observations``, per ``skill_goal.dims``.
+
+    ``"all"`` keeps every dimension (the paper). ``"changed"`` ignores the dimensions whose
+    value is the same at the start and the end of *every* occurrence of ``candidate`` (its
+    ``start_observations`` / ``end_observations``); if the sequence changed no dimension at all,
+    every dimension is kept.
+    """
+    normalizer = RunningNormalizer.fit(observations)
+    if dims == "all":
+        return normalizer
+    if dims != "changed":
+        raise ValueError(f"goal_normalizer: dims must be 'all' or 'changed', not {dims!r}")
+    starts = _as_rows(candidate.start_observations, "candidate.start_observations")
+    ends = _as_rows(candidate.end_observations, "candidate.end_observations")
+    if starts.shape != ends.shape or starts.shape[1] != normalizer.dim:
+        raise ValueError(
+            f"goal_normalizer: the candidate's start and end observations must both be "
+            f"(count, {normalizer.dim}); got {starts.shape} and {ends.shape}"
+        )
+    unchanged = np.all(starts == ends, axis=0)
+    if not unchanged.any() or unchanged.all():
+        return normalizer
+    return normalizer.ignoring(unchanged)
 
 
 # -- hypercube test ---------------------------------------------------------------------------
@@ -215,14 +288,15 @@ def _prepare(normalizer: RunningNormalizer, x: Any, targets: Any) -> tuple[np.nd
                 f"hypercube test: {name} has {arr.shape[1]} dimensions but the normaliser was "
                 f"fitted on {normalizer.dim}"
             )
-    return xs, ts, normalizer.scale(), normalizer.constant
+    return xs, ts, normalizer.scale(), normalizer.exact
 
 
 def hypercube_distance(normalizer: RunningNormalizer, x: Any, targets: Any) -> np.ndarray:
     """``max_d |phi(x)_d - phi(t)_d|`` for paired rows, shape ``(k,)``.
 
     ``x`` and ``targets`` are ``(k, d)`` (or one of them a single ``(d,)`` row, broadcast). A
-    constant dimension adds 0 when the raw values are equal and ``+inf`` otherwise.
+    constant dimension adds 0 when the raw values are equal and ``+inf`` otherwise; an ignored
+    one always adds 0.
     """
     xs, ts, scale, constant = _prepare(normalizer, x, targets)
     if xs.shape[0] != ts.shape[0] and 1 not in (xs.shape[0], ts.shape[0]):

@@ -196,7 +196,7 @@ class ShapedHypercubeReward(SkillReward):
         obs = _as_rows(observations, "observations")
         tgt = _as_rows(targets, "targets")
         normalizer._check_fitted("ShapedHypercubeReward.potential")
-        terms = _distance_terms(obs - tgt, normalizer.scale(), normalizer.constant)
+        terms = _distance_terms(obs - tgt, normalizer.scale(), normalizer.exact)
         return -np.minimum(terms, self.clip).sum(axis=-1) / self.scale
 
     def __call__(self, prev_observations, observations, targets, normalizer):

@@ -169,11 +169,12 @@ class Run:
     # ------------------------------------------------------------------ ASA steps
     def _add_asa_skill(self, iteration: int, chosen: Any, batch: Any) -> None:
         """Train a skill for ``chosen`` and integrate it (steps 2 and 3 of ASA)."""
-        from asa_plugin.normalization import RunningNormalizer
+        from asa_plugin.normalization import goal_normalizer
         from asa_plugin.protocols import SkillTrainingContext
         from asa_plugin.stop_functions import StopFunctionContext
 
-        normalizer = RunningNormalizer.fit(batch.all_observations())
+        normalizer = goal_normalizer(batch.all_observations(), chosen, self.spec.skill_goal.dims)
+        ignored_dims = np.flatnonzero(normalizer.ignored).tolist()
         reward = self.registry.build("reward", self.spec.reward)
         stop_context = StopFunctionContext(
             end_observations=chosen.end_observations,
@@ -219,6 +220,7 @@ class Run:
             skill_index=skill_index,
             source="asa",
             training_seconds=time.perf_counter() - started,
+            ignored_dims=ignored_dims,
             curve=trained.curve or curve,
             **chosen.summary(),
         )

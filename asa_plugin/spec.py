@@ -100,6 +100,18 @@ class ReferenceSkill(_Strict):
     at_iteration: int = Field(ge=0, description="iteration after which the skill is added")
 
 
+class SkillGoal(_Strict):
+    """Which state dimensions define a new skill's end region and its policy input."""
+
+    dims: Literal["all", "changed"] = Field(
+        "all",
+        description="all: every dimension of the batch-normalised state (the paper); changed: "
+        "only dimensions the candidate sequence changed in at least one occurrence, the others "
+        "(e.g. coin flags during a walk) are left out of phi, so they neither have to match the "
+        "end state nor reach the skill's policy (a sequence that changed nothing keeps all)",
+    )
+
+
 class SpecBase(_Strict):
     """Base of the generated ``AsaSpec`` model."""
 
@@ -166,6 +178,10 @@ def build_spec_model(registry: Registry) -> type[BaseModel]:
         "checkpoint_every": (
             int,
             Field(10, ge=1, description="write the checkpoint every N iterations (and at the end)"),
+        ),
+        "skill_goal": (
+            SkillGoal,
+            Field(default_factory=SkillGoal, description="state dimensions of new skills' goals"),
         ),
     }
     nested_stop = None

@@ -18,4 +18,7 @@ conditions:
   - name: bad
     spec: coin_gatherer_h25_base.yaml
     reference_skill: {name: bad, at_iteration: asa}
-quality: {asa: asa, ideal: ideal, bad: bad}
+  - name: asa_changed         # ASA whose skill goal leaves out the dims its sequence never changed
+    spec: coin_gatherer_h25.yaml
+    overrides: {skill_goal: {dims: changed}}
+quality: {asa: asa, ideal: ideal, bad: bad, also: [asa_changed]}

@@ -41,7 +41,7 @@ def _experiment(tmp_path: Path, workers: int = 1) -> Path:
             {"name": "ideal", "spec": "coin_gatherer_base.yaml",
              "reference_skill": {"name": "ideal", "at_iteration": 1}},
         ],
-        "quality": {"asa": "asa", "ideal": "ideal", "bad": "bad"},
+        "quality": {"asa": "asa", "ideal": "ideal", "bad": "bad", "also": ["base"]},
     }
     path = tmp_path / "experiment.yaml"
     path.write_text(yaml.safe_dump(spec))
@@ -64,9 +64,15 @@ def test_grid_runs_dependencies_aggregates_and_skips_finished_runs(tmp_path):
     assert {r["condition"] for r in rows} == {"bad", "base", "asa", "ideal"} and len(rows) == 8
     result = json.loads((out / "summary.json").read_text())
     assert set(result["skill_quality"]) == {"avg_return", "avg_discounted_return"}
+    assert result["skill_quality_by_condition"]["asa"] == result["skill_quality"]
+    finals = {c: result["conditions"][c]["avg_discounted_return"]["mean"] for c in ("base", "ideal", "bad")}
+    if finals["ideal"] != finals["bad"]:
+        assert result["skill_quality_by_condition"]["base"]["avg_discounted_return"] == pytest.approx(
+            (finals["base"] - finals["bad"]) / (finals["ideal"] - finals["bad"]))
     assert (out / "avg_return.png").stat().st_size > 1000
     table = (out / "summary.md").read_text()
     assert "| asa |" in table and "Skill quality (asa - bad) / (ideal - bad)" in table
+    assert "Skill quality (base - bad) / (ideal - bad)" in table
     again = run_experiment(path)
     assert {st for _, _, st in again["statuses"]} == {"skipped (finished)"}
 

@@ -172,3 +172,51 @@ def test_clear_errors():
         matches_any(fitted, np.zeros((3, 4)), np.zeros((2, 2)), 0.1)
     with pytest.raises(KeyError, match="m2"):
         norm.load_state_dict({"dim": 3, "count": 1, "mean": [0, 0, 0]})
+
+
+def test_ignored_dimensions_leave_phi_and_the_end_region():
+    # dims: 0 position (varies), 1 a flag that varies in the batch, 2 a flag constant in it
+    batch = np.array([[0.0, 0.0, 0.0], [4.0, 1.0, 0.0], [2.0, 0.0, 0.0], [6.0, 1.0, 0.0]])
+    norm = RunningNormalizer.fit(batch)
+    masked = norm.ignoring(np.array([False, True, True]))
+    assert not norm.ignored.any() and masked.ignored.tolist() == [False, True, True]
+    np.testing.assert_array_equal(masked.mean, norm.mean)  # same statistics, a copy
+    phi = masked.normalize(np.array([[3.0, 1.0, 1.0]]))
+    assert phi[0, 0] == pytest.approx(norm.normalize(np.array([3.0, 0, 0]))[0])
+    assert phi[0, 1] == 0.0 and phi[0, 2] == 0.0  # a policy fed phi cannot see them
+    target = np.array([[3.0, 0.0, 0.0]])
+    other_flags = np.array([[3.0, 1.0, 1.0]])  # a flag combination never in the batch
+    assert not within_hypercube(norm, other_flags, target, 0.1)[0]  # the paper's test: no
+    assert within_hypercube(masked, other_flags, target, 0.1)[0]
+    assert matches_any(masked, other_flags, np.vstack([target, target + 5]), 0.1)[0]
+    assert not within_hypercube(masked, np.array([[5.0, 0, 0]]), target, 0.1)[0]  # position counts
+    assert masked.exact.tolist() == [False, False, False] and norm.exact.tolist() == [False, False, True]
+
+    restored = RunningNormalizer()
+    restored.load_state_dict(json.loads(json.dumps(masked.state_dict())))
+    assert restored.ignored.tolist() == [False, True, True]
+    old_format = {k: v for k, v in norm.state_dict().items() if k != "ignored"}
+    restored.load_state_dict(old_format)
+    assert not restored.ignored.any()
+    with pytest.raises(ValueError, match="one entry per dimension"):
+        norm.ignoring([True])
+    with pytest.raises(ValueError, match="every dimension would be ignored"):
+        norm.ignoring([True, True, True])
+
+
+def test_goal_normalizer_ignores_what_the_sequence_never_changed():
+    from types import SimpleNamespace
+
+    batch = np.random.default_rng(0).integers(0, 5, size=(50, 3)).astype(float)
+    # every occurrence moves dim 0, dim 1 moves in one occurrence, dim 2 never moves
+    starts = np.array([[0.0, 1.0, 1.0], [2.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
+    ends = np.array([[3.0, 1.0, 1.0], [4.0, 1.0, 0.0], [2.0, 1.0, 1.0]])
+    candidate = SimpleNamespace(start_observations=starts, end_observations=ends)
+    assert not normalization.goal_normalizer(batch, candidate, "all").ignored.any()
+    assert normalization.goal_normalizer(batch, candidate, "changed").ignored.tolist() == [
+        False, False, True
+    ]
+    nothing_moved = SimpleNamespace(start_observations=starts, end_observations=starts)
+    assert not normalization.goal_normalizer(batch, nothing_moved, "changed").ignored.any()
+    with pytest.raises(ValueError, match="'all' or 'changed'"):
+        normalization.goal_normalizer(batch, candidate, "some")

@@ -126,3 +126,20 @@ def test_reference_skill_is_added_at_the_given_iteration(tmp_path):
     added = [e for e in _events(out / "events.jsonl") if e["event"] == "skill_added"]
     assert [(e["iteration"], e["name"], e["source"]) for e in added] == [(1, "ideal", "reference")]
     assert [int(r["n_skills"]) for r in _rows(out / "metrics.csv")] == [17, 18, 18]
+
+
+def test_skill_goal_changed_leaves_unchanged_dimensions_out_of_the_new_skill(tmp_path):
+    out = tmp_path / "run"
+    run = prepare_run(
+        EXAMPLES / "coin_gatherer.yaml", out=str(out),
+        budget=[*TINY, "iterations=2", "skill_goal.dims=changed"], show_progress=False,
+    )
+    run.run()
+    (added,) = [e for e in _events(out / "events.jsonl") if e["event"] == "skill_added"]
+    ignored = added["ignored_dims"]
+    # some picked-coin flags (dims 3..8) stay unchanged over every occurrence; the position
+    # (dims 0, 1) changes along a walk of at least two skills
+    assert ignored and set(ignored) <= set(range(2, 9)) and not {0, 1} <= set(ignored)
+    skill = run.adapter.added_skills[-1]
+    assert np.flatnonzero(skill.normalizer.ignored).tolist() == ignored
+    assert np.flatnonzero(skill.stop_function.normalizer.ignored).tolist() == ignored
