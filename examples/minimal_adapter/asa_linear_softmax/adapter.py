@@ -59,7 +59,8 @@ class LinearSoftmaxAdapter:
         # gamma: discount per high-level step of the returns in pop_episode_stats()
         return HierarchicalVecEnv(self.suite.make_batched(self.p.num_envs, self.seed), skills,
                                   horizon=self.p.horizon, skill_cap=self.skill_cap,
-                                  seed=self.seed, gamma=self.p.gamma)
+                                  seed=self.seed, gamma=self.p.gamma,
+                                  decision_reward=getattr(self.suite, "decision_reward", 0.0))
 
     @property
     def n_skills(self) -> int:
