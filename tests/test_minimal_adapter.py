@@ -103,3 +103,8 @@ def test_asa_run_loop_adds_a_skill_checkpoints_and_resumes(installed, tmp_path):
     assert resumed.adapter.n_skills == 18 and resumed.adapter.iteration == 3
     with open(out / "metrics.csv") as f:
         assert [int(r["iteration"]) for r in csv.DictReader(f)] == [0, 1, 2]
+
+
+def test_the_model_adapter_stays_short_enough_to_read():
+    adapter = Path(__file__).resolve().parents[1] / "examples/minimal_adapter/asa_linear_softmax/adapter.py"
+    assert len(adapter.read_text().splitlines()) < 150  # the guide promises "under 150 lines"

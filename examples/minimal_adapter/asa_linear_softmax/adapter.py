@@ -1,9 +1,8 @@
 """A linear softmax high level over skills, trained by REINFORCE: ``pi(w | s) = softmax(W x + b)``.
 
-``x`` is the observation scaled to ``[0, 1]`` by the observation space's bounds. Each iteration
-samples ``steps_per_iteration`` high-level steps through asa-plugin's ``HierarchicalVecEnv``
-and takes one Adam step on ``-mean(A log pi(w | s))`` with ``A`` the discounted return-to-go
-(cut at episode ends, not bootstrapped) minus its batch mean, divided by its std.
+``x``: the observation scaled to ``[0, 1]`` by its space's bounds. An iteration samples through
+asa-plugin's ``HierarchicalVecEnv`` and takes one Adam step on ``-mean(A log pi(w | s))``, ``A``
+the standardised discounted return-to-go (cut at episode ends).
 """
 
 from __future__ import annotations
@@ -55,8 +54,7 @@ class LinearSoftmaxAdapter:
         self.optimizer = torch.optim.Adam(self.head.parameters(), lr=p.lr)
         self.iteration, self.added_skills, self._batch = 0, [], Batch([], self.n_skills)
 
-    def _make_vec_env(self, skills: list) -> HierarchicalVecEnv:
-        # gamma: discount per high-level step of the returns in pop_episode_stats()
+    def _make_vec_env(self, skills: list) -> HierarchicalVecEnv:  # gamma: for episode stats
         return HierarchicalVecEnv(self.suite.make_batched(self.p.num_envs, self.seed), skills,
                                   horizon=self.p.horizon, skill_cap=self.skill_cap,
                                   seed=self.seed, gamma=self.p.gamma,
@@ -95,22 +93,17 @@ class LinearSoftmaxAdapter:
         log_pi = torch.log_softmax(logits, dim=1)
         taken = torch.as_tensor(np.concatenate(options))
         loss = -(advantage.reshape(-1) * log_pi[torch.arange(len(taken)), taken]).mean()
-        self.optimizer.zero_grad()
-        loss.backward()
-        self.optimizer.step()
+        self.optimizer.zero_grad(), loss.backward(), self.optimizer.step()
 
         trajectories = self.vec_env.pop_trajectories()  # with env states, for the detector
         self._batch = Batch(trajectories, n_skills=n_skills, iteration=self.iteration)
         self.iteration += 1
         stats = self.vec_env.pop_episode_stats()
-
-        def mean(key: str) -> float:
-            return float(np.mean([s[key] for s in stats])) if stats else float("nan")
-
+        mean = lambda key: float(np.mean([s[key] for s in stats])) if stats else float("nan")
+        low_level_steps = sum(s.low_level_steps for t in trajectories for s in t.steps)
         return {"avg_discounted_return": mean("discounted_return"), "avg_return": mean("return"),
                 "avg_episode_length": mean("length"), "n_episodes": float(len(stats)),
-                "low_level_steps": float(sum(s.low_level_steps for tr in trajectories
-                                             for s in tr.steps)),
+                "low_level_steps": float(low_level_steps),
                 "n_skills": float(n_skills), "loss": float(loss.detach())}
 
     def collect_batch(self) -> Batch:
