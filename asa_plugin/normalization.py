@@ -233,15 +233,20 @@ class RunningNormalizer:
         return f"RunningNormalizer(dim={self.dim}, count={self.count:g}{ignored})"
 
 
-def goal_normalizer(observations: Any, candidate: Any, dims: str = "all") -> RunningNormalizer:
-    """phi for a new skill: fitted on the batch ``observations``, per ``skill_goal.dims``.
+def goal_normalizer(
+    batch: Any, candidate: Any, dims: str = "all", max_change_rate: float = 0.25
+) -> RunningNormalizer:
+    """phi for a new skill: fitted on the ``batch``'s observations, per ``skill_goal``.
 
-    ``"all"`` keeps every dimension (the paper). ``"changed"`` ignores the dimensions whose
-    value is the same at the start and the end of *every* occurrence of ``candidate`` (its
-    ``start_observations`` / ``end_observations``); if the sequence changed no dimension at all,
-    every dimension is kept.
+    ``dims="all"`` keeps every dimension (the paper). ``dims="changed"`` ignores the *context*
+    dimensions: those whose value is the same at the start and the end of every occurrence of
+    ``candidate`` (its ``start_observations`` / ``end_observations``) *and* that change in at
+    most ``max_change_rate`` of the batch's high-level steps. The second condition keeps a
+    dimension most skills move (a position coordinate that this particular sequence happens not
+    to move) and leaves out event flags (a coin picked). If nothing qualifies, or everything
+    would, every dimension is kept.
     """
-    normalizer = RunningNormalizer.fit(observations)
+    normalizer = RunningNormalizer.fit(batch.all_observations())
     if dims == "all":
         return normalizer
     if dims != "changed":
@@ -253,10 +258,13 @@ def goal_normalizer(observations: Any, candidate: Any, dims: str = "all") -> Run
             f"goal_normalizer: the candidate's start and end observations must both be "
             f"(count, {normalizer.dim}); got {starts.shape} and {ends.shape}"
         )
-    unchanged = np.all(starts == ends, axis=0)
-    if not unchanged.any() or unchanged.all():
+    moved = [np.asarray(s.end_obs) != np.asarray(s.start_obs)
+             for t in batch.trajectories for s in t.steps]
+    change_rate = np.mean(moved, axis=0) if moved else np.zeros(normalizer.dim)
+    context = np.all(starts == ends, axis=0) & (change_rate <= max_change_rate)
+    if not context.any() or context.all():
         return normalizer
-    return normalizer.ignoring(unchanged)
+    return normalizer.ignoring(context)
 
 
 # -- hypercube test ---------------------------------------------------------------------------

@@ -173,7 +173,8 @@ class Run:
         from asa_plugin.protocols import SkillTrainingContext
         from asa_plugin.stop_functions import StopFunctionContext
 
-        normalizer = goal_normalizer(batch.all_observations(), chosen, self.spec.skill_goal.dims)
+        goal = self.spec.skill_goal
+        normalizer = goal_normalizer(batch, chosen, goal.dims, goal.max_change_rate)
         ignored_dims = np.flatnonzero(normalizer.ignored).tolist()
         reward = self.registry.build("reward", self.spec.reward)
         stop_context = StopFunctionContext(

@@ -110,6 +110,13 @@ class SkillGoal(_Strict):
         "(e.g. coin flags during a walk) are left out of phi, so they neither have to match the "
         "end state nor reach the skill's policy (a sequence that changed nothing keeps all)",
     )
+    max_change_rate: float = Field(
+        0.25,
+        ge=0.0,
+        le=1.0,
+        description="dims=changed leaves a dimension out only if it changes in at most this "
+        "fraction of the batch's high-level steps: event flags yes, positions no",
+    )
 
 
 class SpecBase(_Strict):

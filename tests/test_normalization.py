@@ -204,19 +204,30 @@ def test_ignored_dimensions_leave_phi_and_the_end_region():
         norm.ignoring([True, True, True])
 
 
-def test_goal_normalizer_ignores_what_the_sequence_never_changed():
+def test_goal_normalizer_ignores_context_the_sequence_never_changed():
     from types import SimpleNamespace
 
-    batch = np.random.default_rng(0).integers(0, 5, size=(50, 3)).astype(float)
-    # every occurrence moves dim 0, dim 1 moves in one occurrence, dim 2 never moves
-    starts = np.array([[0.0, 1.0, 1.0], [2.0, 0.0, 0.0], [1.0, 1.0, 1.0]])
-    ends = np.array([[3.0, 1.0, 1.0], [4.0, 1.0, 0.0], [2.0, 1.0, 1.0]])
+    from asa_plugin.records import Batch, HighLevelStep, Trajectory
+
+    def step(a, b):
+        return HighLevelStep(skill=0, start_obs=np.array(a, float), end_obs=np.array(b, float))
+
+    # batch: dims 0 and 1 move in most steps, dims 2 and 3 are flags that flip once in 8 steps
+    walk = [step([r, c, f, 0], [r + 1, c + (r % 2), f, 0]) for r, c, f in
+            [(0, 0, 0), (1, 0, 0), (2, 1, 0), (3, 1, 0), (4, 2, 0), (5, 2, 0), (6, 3, 0)]]
+    flip = step([7, 3, 0, 0], [7, 3, 1, 1])
+    batch = Batch([Trajectory(walk + [flip])], n_skills=1)
+    # the sequence moves dim 0 always; dim 1 (a position) and dims 2, 3 (flags) never
+    starts = np.array([[0.0, 0, 0, 0], [2.0, 1, 1, 0], [4.0, 2, 0, 1]])
+    ends = starts + np.array([3.0, 0, 0, 0])
     candidate = SimpleNamespace(start_observations=starts, end_observations=ends)
     assert not normalization.goal_normalizer(batch, candidate, "all").ignored.any()
-    assert normalization.goal_normalizer(batch, candidate, "changed").ignored.tolist() == [
-        False, False, True
+    changed = normalization.goal_normalizer(batch, candidate, "changed")
+    assert changed.ignored.tolist() == [False, False, True, True]  # dim 1 moves in 3/8 steps
+    assert normalization.goal_normalizer(batch, candidate, "changed", 1.0).ignored.tolist() == [
+        False, True, True, True
     ]
     nothing_moved = SimpleNamespace(start_observations=starts, end_observations=starts)
-    assert not normalization.goal_normalizer(batch, nothing_moved, "changed").ignored.any()
+    assert not normalization.goal_normalizer(batch, nothing_moved, "changed", 1.0).ignored.any()
     with pytest.raises(ValueError, match="'all' or 'changed'"):
         normalization.goal_normalizer(batch, candidate, "some")

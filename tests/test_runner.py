@@ -137,9 +137,9 @@ def test_skill_goal_changed_leaves_unchanged_dimensions_out_of_the_new_skill(tmp
     run.run()
     (added,) = [e for e in _events(out / "events.jsonl") if e["event"] == "skill_added"]
     ignored = added["ignored_dims"]
-    # some picked-coin flags (dims 3..8) stay unchanged over every occurrence; the position
-    # (dims 0, 1) changes along a walk of at least two skills
-    assert ignored and set(ignored) <= set(range(2, 9)) and not {0, 1} <= set(ignored)
+    # picked-coin flags (dims 3..8) that no occurrence changed are context; positions (dims 0,
+    # 1) move in most high-level steps of the batch, so they are never left out
+    assert ignored and set(ignored) <= set(range(2, 9))
     skill = run.adapter.added_skills[-1]
     assert np.flatnonzero(skill.normalizer.ignored).tolist() == ignored
     assert np.flatnonzero(skill.stop_function.normalizer.ignored).tolist() == ignored
