@@ -18,4 +18,6 @@ conditions:
   - name: bad
     spec: coin_gatherer_base.yaml
     reference_skill: {name: bad, at_iteration: asa}
+  - name: hippo               # HiPPO from scratch (the paper's state-of-the-art comparison)
+    spec: coin_gatherer_hippo.yaml
 quality: {asa: asa, ideal: ideal, bad: bad}

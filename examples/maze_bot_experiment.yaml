@@ -1,7 +1,8 @@
 # The paper's Maze-bot experiments: on the options agent (TRPO) base run vs ASA and the
 # skill-quality comparison (ASA's skill vs the ideal turn-right and a bad random skill, added
 # at the iteration ASA chose in the same seed); on the fixed-duration option-critic agent, the
-# same agent with and without ASA (oc_base, oc_asa).
+# same agent with and without ASA (oc_base, oc_asa); HiPPO alone and with ASA (hippo,
+# hippo_asa).
 #   asa experiment examples/maze_bot_experiment.yaml
 name: maze_bot
 output_dir: results/maze_bot
@@ -25,4 +26,8 @@ conditions:
   - name: oc_base
     spec: maze_bot_option_critic.yaml
     overrides: {decision_rule: {kind: never}}
+  - name: hippo               # HiPPO from scratch (the paper's state-of-the-art comparison)
+    spec: maze_bot_hippo.yaml
+  - name: hippo_asa           # ASA on top of HiPPO
+    spec: maze_bot_hippo_asa.yaml
 quality: {asa: asa, ideal: ideal, bad: bad}

@@ -37,10 +37,15 @@ decision_rule:
 reward:
   kind: hypercube
   eps: 0.1
-skill_training:
+skill_training:               # as maze_bot.yaml
   kind: sb3
   algorithm: trpo
   net_arch: [64, 64]
+  iterations: 500
+  steps_per_iteration: 2500
+  horizon: 50
+  num_envs: 16
+  early_stop_success_rate: 0.95
 stop_function:
   kind: end_region
   eps: 0.1
