@@ -63,6 +63,9 @@ class RunningNormalizer:
         ignored: bool ``(d,)``, dimensions left out of phi (all False unless :meth:`ignoring`).
     """
 
+    #: class default, so normalisers pickled before ``ignoring`` existed still load
+    _ignored: np.ndarray | None = None
+
     def __init__(self, dim: int | None = None):
         if dim is not None and int(dim) < 0:
             raise ValueError(f"RunningNormalizer(dim={dim}): dim must be >= 0 or None")

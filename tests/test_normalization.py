@@ -231,3 +231,11 @@ def test_goal_normalizer_ignores_context_the_sequence_never_changed():
     assert not normalization.goal_normalizer(batch, nothing_moved, "changed", 1.0).ignored.any()
     with pytest.raises(ValueError, match="'all' or 'changed'"):
         normalization.goal_normalizer(batch, candidate, "some")
+
+
+def test_normalizer_pickled_without_the_ignored_mask_still_loads():
+    norm = unit_normalizer(3)
+    del norm.__dict__["_ignored"]  # the instance layout of checkpoints written before ignoring()
+    restored = pickle.loads(pickle.dumps(norm))
+    assert not restored.ignored.any()
+    np.testing.assert_allclose(restored.normalize(np.ones(3)), 0.0)
