@@ -15,6 +15,9 @@ conditions:
     spec: maze_bot.yaml
   - name: base
     spec: maze_bot_base.yaml
+  - name: asa_eps05           # ASA with a 5x larger end region (reward and stop eps 0.5), see
+    spec: maze_bot.yaml       #   results/maze_bot/README.md: eps 0.1 is too tight for LIDAR
+    overrides: {reward: {eps: 0.5}, stop_function: {eps: 0.5}}
   - name: ideal
     spec: maze_bot_base.yaml
     reference_skill: {name: ideal, at_iteration: asa}
@@ -30,4 +33,4 @@ conditions:
     spec: maze_bot_hippo.yaml
   - name: hippo_asa           # ASA on top of HiPPO
     spec: maze_bot_hippo_asa.yaml
-quality: {asa: asa, ideal: ideal, bad: bad}
+quality: {asa: asa, ideal: ideal, bad: bad, also: [asa_eps05]}
