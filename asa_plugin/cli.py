@@ -187,6 +187,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("experiment", help="run conditions x seeds of an experiment")
     p.add_argument("experiment", metavar="EXPERIMENT.yaml")
     p.add_argument("--workers", type=_positive_int, help="parallel runs (default: the file's)")
+    p.add_argument("--aggregate-only", action="store_true",
+                   help="start no run; aggregate the finished runs (plots, summary) only")
     p.set_defaults(func=cmd_experiment)
     return parser
 

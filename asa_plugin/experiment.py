@@ -144,8 +144,13 @@ def _job(args: tuple) -> tuple[str, int, str]:
         return condition, seed, f"failed: {type(exc).__name__}: {exc}"
 
 
-def run_experiment(path: Path, workers: int | None = None) -> dict[str, Any]:
-    """Run every missing (condition, seed), then aggregate. Returns the summary dict."""
+def run_experiment(
+    path: Path, workers: int | None = None, aggregate_only: bool = False
+) -> dict[str, Any]:
+    """Run every missing (condition, seed), then aggregate. Returns the summary dict.
+
+    ``aggregate_only``: start no run, only aggregate the runs that are already finished.
+    """
     path = Path(path)
     exp = load_experiment(path)
     base_dir = path.parent
@@ -162,7 +167,11 @@ def run_experiment(path: Path, workers: int | None = None) -> dict[str, Any]:
                 f"is neither an iteration nor a condition name ({', '.join(names)})"
             )
 
-    statuses = _schedule(exp, base_dir, workers or exp.workers)
+    if aggregate_only:
+        statuses = [(c.name, seed, "finished" if _is_finished(_run_dir(exp, c.name, seed))
+                     else "not run") for c in exp.conditions for seed in exp.seeds]
+    else:
+        statuses = _schedule(exp, base_dir, workers or exp.workers)
     summary = aggregate(exp)
     summary["statuses"] = [list(s) for s in statuses]
     return summary
@@ -342,7 +351,8 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
 
 
 def run_from_cli(args: Any) -> int:
-    summary = run_experiment(Path(args.experiment), workers=getattr(args, "workers", None))
+    summary = run_experiment(Path(args.experiment), workers=getattr(args, "workers", None),
+                             aggregate_only=bool(getattr(args, "aggregate_only", False)))
     print(json.dumps({k: v for k, v in summary.items() if k != "statuses"}, indent=2))
     failed = [s for s in summary.get("statuses", []) if str(s[2]).startswith("failed")]
     for s in failed:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -75,6 +76,13 @@ def test_grid_runs_dependencies_aggregates_and_skips_finished_runs(tmp_path):
     assert "Skill quality (base - bad) / (ideal - bad)" in table
     again = run_experiment(path)
     assert {st for _, _, st in again["statuses"]} == {"skipped (finished)"}
+    (out / "summary.md").unlink()
+    shutil.rmtree(out / "runs/bad/seed0")
+    only = run_experiment(path, aggregate_only=True)
+    assert {(c, st) for c, _, st in only["statuses"]} == {
+        ("bad", "not run"), ("base", "finished"), ("asa", "finished"), ("ideal", "finished")}
+    assert not (out / "runs/bad/seed0").exists()  # nothing was started
+    assert "| bad |" not in (out / "summary.md").read_text()
 
 
 def test_parallel_workers_give_the_same_results(tmp_path):
