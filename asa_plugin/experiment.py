@@ -19,6 +19,7 @@ import csv
 import json
 import multiprocessing as mp
 import os
+import signal
 import time
 from pathlib import Path
 from typing import Any
@@ -226,6 +227,7 @@ def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple
 
     running: dict[tuple[str, int], Any] = {}
     pool = mp.get_context("spawn").Pool(n_workers) if n_workers > 1 else None
+    previous = _exit_on_sigterm()
     try:
         while pending or running:
             for c, seed in list(pending):
@@ -247,11 +249,31 @@ def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple
                     report(result.get())
             if running:
                 time.sleep(0.5)
+    except BaseException:  # Ctrl-C or SIGTERM: stop the workers too (runs resume from checkpoints)
+        if pool is not None:
+            pool.terminate()
+        raise
     finally:
         if pool is not None:
             pool.close()
             pool.join()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
     return statuses
+
+
+def _exit_on_sigterm() -> Any:
+    """Turn SIGTERM into SystemExit (so the pool's workers are terminated, not orphaned).
+
+    Returns the previous handler, or None where no handler can be set (not the main thread).
+    """
+    def handler(signum: int, frame: Any) -> None:
+        raise SystemExit(128 + signum)
+
+    try:
+        return signal.signal(signal.SIGTERM, handler)
+    except ValueError:
+        return None
 
 
 def aggregate(exp: ExperimentSpec) -> dict[str, Any]:

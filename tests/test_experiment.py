@@ -107,3 +107,52 @@ def test_bad_experiment_files_name_the_field(tmp_path):
     path.write_text("name: x\noutput_dir: o\nconditions:\n  - {name: a, spec: nope.yaml}\n")
     with pytest.raises(ExperimentError, match=r"conditions.a.spec: file .*nope.yaml not found"):
         run_experiment(path)
+
+
+def _children(pid: int) -> set[int]:
+    """Process ids whose parent is ``pid`` (Linux /proc)."""
+    found = set()
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid:
+            found.add(int(stat.parent.name))
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
+def test_sigterm_stops_the_worker_processes_too(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    path = _experiment(tmp_path, workers=2)
+    spec = yaml.safe_load(path.read_text())
+    spec["overrides"]["budget"]["iterations"] = 200  # long enough to be interrupted
+    path.write_text(yaml.safe_dump(spec))
+    proc = subprocess.Popen([sys.executable, "-m", "asa_plugin.cli", "experiment", str(path)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.time() + 120
+        while not list((tmp_path / "out" / "runs").glob("*/seed0/metrics.csv")):
+            assert time.time() < deadline and proc.poll() is None, "no run started"
+            time.sleep(0.5)
+        workers = {pid for child in _children(proc.pid) for pid in {child} | _children(child)}
+        assert workers
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(timeout=60) != 0
+        alive = workers
+        for _ in range(40):  # terminated workers (and the resource tracker) exit within seconds
+            alive = {pid for pid in alive if Path(f"/proc/{pid}/cmdline").exists()
+                     and Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"}
+            if not alive:
+                break
+            time.sleep(0.5)
+        names = [Path(f"/proc/{pid}/cmdline").read_bytes()[:200] for pid in alive]
+        assert not alive, f"worker processes {names} outlived the experiment"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
