@@ -284,6 +284,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
     curves: dict[str, dict[str, list[np.ndarray]]] = {m: {} for m in exp.metrics}
     finals: dict[str, dict[str, list[float]]] = {m: {} for m in exp.metrics}
     wall: dict[str, list[float]] = {}
+    seeds_of: dict[str, list[int]] = {}  # the seeds of each condition's finished runs, in order
     for c in exp.conditions:
         for seed in exp.seeds:
             run_dir = _run_dir(exp, c.name, seed)
@@ -294,6 +295,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             for i in range(n):
                 rows.append({"condition": c.name, "seed": seed, **{k: metrics[k][i] for k in metrics}})
             wall.setdefault(c.name, []).append(float(metrics["wall_time"][-1]))
+            seeds_of.setdefault(c.name, []).append(seed)
             for m in exp.metrics:
                 curves[m].setdefault(c.name, []).append(metrics[m])
                 finals[m].setdefault(c.name, []).append(float(np.nanmean(metrics[m][-exp.final_window:])))
@@ -314,6 +316,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                                  f"{np.median(wall[name]):.1f}"])
                 summary["conditions"].setdefault(name, {})[m] = {
                     "mean": float(v.mean()), "per_seed": [float(x) for x in v],
+                    "seeds": list(seeds_of[name]),
                 }
     for name, w in wall.items():
         summary["conditions"].setdefault(name, {})["wall_time_s_median"] = float(np.median(w))
@@ -322,11 +325,16 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
         by_condition: dict[str, dict[str, float | None]] = {}
         for name in [q.asa, *q.also]:
             by_condition[name] = {}
+            # only seeds all three have (an ideal/bad run is missing where ASA added no skill)
+            trio = (name, q.ideal, q.bad)
+            common = [s for s in exp.seeds if all(s in seeds_of.get(k, []) for k in trio)]
+            if not common:
+                continue
+            by_condition[name]["seeds"] = common
             for m in exp.metrics:
-                f = finals[m]
-                if all(k in f for k in (name, q.ideal, q.bad)):
-                    a, i, b = (float(np.mean(f[k])) for k in (name, q.ideal, q.bad))
-                    by_condition[name][m] = (a - b) / (i - b) if i != b else None
+                a, i, b = (float(np.mean([finals[m][k][seeds_of[k].index(s)] for s in common]))
+                           for k in trio)
+                by_condition[name][m] = (a - b) / (i - b) if i != b else None
         summary["skill_quality"] = by_condition[q.asa]
         if q.also:
             summary["skill_quality_by_condition"] = by_condition
@@ -367,8 +375,10 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
     )
     for name, quality in by_condition.items():
         if quality:
-            lines += ["", f"Skill quality ({name} - bad) / (ideal - bad): " + ", ".join(
-                f"{m} {100 * q:.1f}%" for m, q in quality.items() if q is not None)]
+            scores = {m: q for m, q in quality.items() if m != "seeds" and q is not None}
+            seeds = ", ".join(str(s) for s in quality.get("seeds", []))
+            lines += ["", f"Skill quality ({name} - bad) / (ideal - bad), seeds {seeds}: "
+                      + ", ".join(f"{m} {100 * q:.1f}%" for m, q in scores.items())]
     return "\n".join(lines) + "\n"
 
 

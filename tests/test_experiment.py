@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from asa_plugin.experiment import ExperimentError, load_experiment, run_experiment
+from asa_plugin.experiment import ExperimentError, aggregate, load_experiment, run_experiment
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -64,7 +64,8 @@ def test_grid_runs_dependencies_aggregates_and_skips_finished_runs(tmp_path):
         rows = list(csv.DictReader(f))
     assert {r["condition"] for r in rows} == {"bad", "base", "asa", "ideal"} and len(rows) == 8
     result = json.loads((out / "summary.json").read_text())
-    assert set(result["skill_quality"]) == {"avg_return", "avg_discounted_return"}
+    assert set(result["skill_quality"]) == {"avg_return", "avg_discounted_return", "seeds"}
+    assert result["skill_quality"]["seeds"] == [0]
     assert result["skill_quality_by_condition"]["asa"] == result["skill_quality"]
     finals = {c: result["conditions"][c]["avg_discounted_return"]["mean"] for c in ("base", "ideal", "bad")}
     if finals["ideal"] != finals["bad"]:
@@ -156,3 +157,18 @@ def test_sigterm_stops_the_worker_processes_too(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
+
+
+def test_skill_quality_uses_only_seeds_with_all_three_runs(tmp_path):
+    exp = load_experiment(_experiment(tmp_path))
+    exp.seeds, exp.metrics = [0, 1], ["avg_return"]
+    finals = {("asa", 0): 3.0, ("asa", 1): 9.0, ("ideal", 0): 5.0, ("bad", 0): 1.0}
+    for (condition, seed), value in finals.items():  # ASA added no skill in seed 1: no ideal/bad
+        run = tmp_path / "out" / "runs" / condition / f"seed{seed}"
+        run.mkdir(parents=True)
+        (run / "metrics.csv").write_text(f"iteration,avg_return,wall_time\n0,{value},1.0\n")
+        (run / "DONE").write_text("finished\n")
+    summary = aggregate(exp)
+    assert summary["conditions"]["asa"]["avg_return"]["seeds"] == [0, 1]
+    assert summary["skill_quality"] == {"seeds": [0], "avg_return": pytest.approx(0.5)}
+    assert "seeds 0: avg_return 50.0%" in (tmp_path / "out" / "summary.md").read_text()
