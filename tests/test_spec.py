@@ -54,6 +54,7 @@ def test_minimal_spec_gets_the_papers_defaults(tmp_path):
     assert spec.integrator.kind == "start_obs_avg"
     assert spec.skill_training.kind == "sb3"
     assert spec.reference_skill is None
+    assert (spec.skill_goal.dims, spec.skill_goal.max_change_rate) == ("all", 0.25)
 
 
 def test_defaults_are_not_shared_between_specs(tmp_path):
@@ -222,3 +223,14 @@ def test_third_party_strategy_validates_like_a_builtin(tmp_path):
     assert line == (f"{bad}:5 detector.min_cnt: unknown field 'min_cnt'; did you mean "
                     f"'min_count'? (allowed: kind, min_count)")
     assert get_spec_model(registry) is get_spec_model(registry)
+
+
+def test_skill_goal_is_validated_with_line_and_suggestion(tmp_path):
+    path = write(tmp_path, MINIMAL + "skill_goal: {dims: chnaged, max_chang_rate: 0.2}\n")
+    assert problems(path) == [
+        f"{path}:5 skill_goal.dims: Input should be 'all' or 'changed' (got 'chnaged')",
+        f"{path}:5 skill_goal.max_chang_rate: unknown field 'max_chang_rate'; did you mean "
+        "'max_change_rate'? (allowed: dims, max_change_rate)",
+    ]
+    spec, _ = load_spec(write(tmp_path, MINIMAL + "skill_goal: {dims: changed}\n"))
+    assert spec.skill_goal.dims == "changed"
