@@ -59,7 +59,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
-from asa_plugin.protocols import IntegrationContext, Integrator, TrainedSkill
+from asa_plugin.protocols import IntegrationContext, Integrator, TrainedSkill, decision_reward
 from asa_plugin.records import Batch, Candidate, HighLevelStep, Trajectory
 
 CHECKPOINT_FILE = "hippo_adapter.pt"
@@ -468,7 +468,7 @@ class HippoAdapter:
         self.steps_per_iteration = int(steps_per_iteration)
         self._resolve(suite)
         self.env = suite.make_batched(self.num_envs, self.seed)
-        self.decision_penalty = float(getattr(suite, "decision_reward", 0.0))
+        self.decision_penalty = decision_reward(suite)
         self.action_dist = ActionDistribution(self.env.action_space)
         self.scaler = ObservationScaler(self.env.observation_space)
         self.obs_dim = int(np.prod(self.env.observation_space.shape))

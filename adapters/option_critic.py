@@ -75,7 +75,14 @@ from torch import nn
 from asa_plugin.adapters.hierarchical_vec_env import HierarchicalVecEnv
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.normalization import RunningNormalizer
-from asa_plugin.protocols import EnvSuite, IntegrationContext, Integrator, Skill, TrainedSkill
+from asa_plugin.protocols import (
+    EnvSuite,
+    IntegrationContext,
+    Integrator,
+    Skill,
+    TrainedSkill,
+    decision_reward,
+)
 from asa_plugin.records import Batch, Candidate, Trajectory
 from asa_plugin.stop_functions import FixedDuration
 
@@ -341,7 +348,7 @@ class OptionCriticAdapter:
             seed=self.seed,
             record_states=p.record_states,
             gamma=p.gamma,
-            decision_reward=float(getattr(self.suite, "decision_reward", 0.0)),
+            decision_reward=decision_reward(self.suite),
         )
         return env
 

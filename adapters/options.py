@@ -39,7 +39,13 @@ from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from asa_plugin.adapters.hierarchical_vec_env import HierarchicalVecEnv
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
-from asa_plugin.protocols import EnvSuite, IntegrationContext, Integrator, TrainedSkill
+from asa_plugin.protocols import (
+    EnvSuite,
+    IntegrationContext,
+    Integrator,
+    TrainedSkill,
+    decision_reward,
+)
 from asa_plugin.records import Batch, Candidate, Trajectory
 
 MODEL_FILE = "model.zip"
@@ -163,7 +169,7 @@ class OptionsAdapter:
             seed=self.seed,
             record_states=p.record_states,
             gamma=p.gamma,
-            decision_reward=float(getattr(self.suite, "decision_reward", 0.0)),
+            decision_reward=decision_reward(self.suite),
         )
         return env
 

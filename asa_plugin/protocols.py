@@ -238,7 +238,7 @@ class EnvSuite(Protocol):
     env_id: str  #: gymnasium id, e.g. ``asa/CoinGatherer-v0``
     # Optional attribute ``decision_reward: float``: a reward the hierarchy adds to every
     # high-level step that does not terminate the episode (a per-decision time penalty).
-    # Suites without it get 0.
+    # Read it with :func:`decision_reward`; suites without it get 0.
 
     def make_env(self) -> Any:
         """A single gymnasium env (a :class:`StatefulEnv`)."""
@@ -255,6 +255,11 @@ class EnvSuite(Protocol):
     def reference_skills(self) -> dict[str, Skill]:
         """Hand-made skills for the skill-quality experiment: at least ``ideal`` and ``bad``."""
         ...
+
+
+def decision_reward(suite: Any) -> float:
+    """The suite's optional per-decision reward (``suite.decision_reward``), 0 if it has none."""
+    return float(getattr(suite, "decision_reward", 0.0))
 
 
 @runtime_checkable

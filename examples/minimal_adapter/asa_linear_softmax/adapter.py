@@ -17,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from asa_plugin.adapters.hierarchical_vec_env import HierarchicalVecEnv
 from asa_plugin.integrators import grow_linear_head
-from asa_plugin.protocols import IntegrationContext
+from asa_plugin.protocols import IntegrationContext, decision_reward
 from asa_plugin.records import Batch
 
 
@@ -58,7 +58,7 @@ class LinearSoftmaxAdapter:
         return HierarchicalVecEnv(self.suite.make_batched(self.p.num_envs, self.seed), skills,
                                   horizon=self.p.horizon, skill_cap=self.skill_cap,
                                   seed=self.seed, gamma=self.p.gamma,
-                                  decision_reward=getattr(self.suite, "decision_reward", 0.0))
+                                  decision_reward=decision_reward(self.suite))
 
     @property
     def n_skills(self) -> int:
