@@ -203,7 +203,10 @@ def _job_args(exp: ExperimentSpec, base_dir: Path, c: Condition, seed: int) -> t
 
 def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple[str, int, str]]:
     """Run every unfinished (condition, seed); a run that depends on another condition's
-    same-seed run starts as soon as that run has finished (not after a whole phase)."""
+    same-seed run starts as soon as that run has finished (not after a whole phase).
+
+    Runs are handed to the pool only when a worker is free, in the file's order, so a run whose
+    dependency just finished is not queued behind every independent run listed after it."""
     statuses: list[tuple[str, int, str]] = []
     pending: list[tuple[Condition, int]] = []
     for c in exp.conditions:
@@ -231,6 +234,8 @@ def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple
     try:
         while pending or running:
             for c, seed in list(pending):
+                if pool is not None and len(running) >= n_workers:
+                    break
                 state = ready(c, seed)
                 if state is False:
                     continue

@@ -172,3 +172,49 @@ def test_skill_quality_uses_only_seeds_with_all_three_runs(tmp_path):
     assert summary["conditions"]["asa"]["avg_return"]["seeds"] == [0, 1]
     assert summary["skill_quality"] == {"seeds": [0], "avg_return": pytest.approx(0.5)}
     assert "seeds 0: avg_return 50.0%" in (tmp_path / "out" / "summary.md").read_text()
+
+
+def test_pool_gets_a_run_only_when_a_worker_is_free(tmp_path, monkeypatch):
+    from asa_plugin import experiment
+
+    submitted: list[str] = []
+    outstanding: list[object] = []
+
+    class Result:
+        def __init__(self, args):
+            self.args, self.polls = args, 0
+
+        def ready(self):
+            self.polls += 1
+            return self.polls > 1
+
+        def get(self):
+            _, _, run_dir, condition, seed = self.args
+            Path(run_dir).mkdir(parents=True, exist_ok=True)
+            (Path(run_dir) / "DONE").write_text("finished\n")
+            (Path(run_dir) / "events.jsonl").write_text(
+                json.dumps({"event": "skill_added", "iteration": 1}) + "\n")
+            outstanding.remove(self)
+            return condition, seed, "done"
+
+    class Pool:
+        def __init__(self, n):
+            self.n = n
+
+        def apply_async(self, fn, args):
+            outstanding.append(Result(args[0]))
+            assert len(outstanding) <= self.n, "more runs handed out than workers"
+            submitted.append(args[0][3])
+            return outstanding[-1]
+
+        def close(self): ...
+        def join(self): ...
+        def terminate(self): ...
+
+    monkeypatch.setattr(experiment.mp, "get_context", lambda _: type("C", (), {"Pool": Pool}))
+    monkeypatch.setattr(experiment.time, "sleep", lambda _: None)
+    exp = load_experiment(_experiment(tmp_path, workers=2))
+    statuses = experiment._schedule(exp, tmp_path, 2)
+    assert sorted(c for c, _, _ in statuses) == ["asa", "bad", "base", "ideal"]
+    # bad (listed first) waits for asa; once asa is done it goes before the later-listed runs
+    assert submitted.index("bad") < submitted.index("ideal")

@@ -229,8 +229,8 @@ def test_skill_goal_is_validated_with_line_and_suggestion(tmp_path):
     path = write(tmp_path, MINIMAL + "skill_goal: {dims: chnaged, max_chang_rate: 0.2}\n")
     assert problems(path) == [
         f"{path}:5 skill_goal.dims: Input should be 'all' or 'changed' (got 'chnaged')",
-        f"{path}:5 skill_goal.max_chang_rate: unknown field 'max_chang_rate'; did you mean "
-        "'max_change_rate'? (allowed: dims, max_change_rate)",
+        (f"{path}:5 skill_goal.max_chang_rate: unknown field 'max_chang_rate'; did you mean "
+         "'max_change_rate'? (allowed: dims, max_change_rate)"),
     ]
     spec, _ = load_spec(write(tmp_path, MINIMAL + "skill_goal: {dims: changed}\n"))
     assert spec.skill_goal.dims == "changed"
