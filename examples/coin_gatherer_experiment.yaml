@@ -1,5 +1,7 @@
 # The paper's Coin-gatherer experiments: base run vs ASA, and the skill-quality comparison
 # (ASA's skill vs an ideal and a bad skill added at the iteration ASA chose, same seed).
+# HiPPO is compared in the 25-step variant (coin_gatherer_h25_experiment.yaml), where the base
+# run does not already deliver all 6 coins.
 #   asa experiment examples/coin_gatherer_experiment.yaml
 name: coin_gatherer
 output_dir: results/coin_gatherer
@@ -18,6 +20,4 @@ conditions:
   - name: bad
     spec: coin_gatherer_base.yaml
     reference_skill: {name: bad, at_iteration: asa}
-  - name: hippo               # HiPPO from scratch (the paper's state-of-the-art comparison)
-    spec: coin_gatherer_hippo.yaml
 quality: {asa: asa, ideal: ideal, bad: bad}

@@ -1,5 +1,6 @@
 # The Coin-gatherer experiments with a 25-step high-level horizon (examples/coin_gatherer_h25*.yaml): base run vs ASA, and the skill-quality comparison
-# (ASA's skill vs an ideal and a bad skill added at the iteration ASA chose, same seed).
+# (ASA's skill vs an ideal and a bad skill added at the iteration ASA chose, same seed), and
+# HiPPO learning skills and manager from scratch with the same horizon.
 #   asa experiment examples/coin_gatherer_h25_experiment.yaml
 name: coin_gatherer_h25
 output_dir: results/coin_gatherer_h25
@@ -21,4 +22,7 @@ conditions:
   - name: asa_changed         # ASA whose skill goal leaves out the dims its sequence never changed
     spec: coin_gatherer_h25.yaml
     overrides: {skill_goal: {dims: changed}}
+  - name: hippo               # HiPPO from scratch (the paper's state-of-the-art comparison),
+    spec: coin_gatherer_hippo.yaml  # with the same 25 high-level steps (manager decisions)
+    overrides: {adapter: {horizon: 25}}
 quality: {asa: asa, ideal: ideal, bad: bad, also: [asa_changed]}
