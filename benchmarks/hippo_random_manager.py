@@ -84,7 +84,7 @@ def main() -> None:
             table[mode].append(disc)
             cells.append(f"{disc:8.3f} ({ret:6.3f}, n={n:4d})")
             print(f"  {run_dir} {mode}: {time.perf_counter() - t0:.0f} s", flush=True)
-        print(f"{str(run_dir):50s} " + " ".join(f"{c:>22s}" for c in cells), flush=True)
+        print(f"{run_dir!s:50s} " + " ".join(f"{c:>22s}" for c in cells), flush=True)
     print("\nmean discounted return over runs (undiscounted in brackets above):")
     for mode in modes:
         print(f"  {mode:15s} {np.mean(table[mode]):8.3f}  (median {np.median(table[mode]):.3f})")
