@@ -24,5 +24,5 @@ conditions:
     overrides: {skill_goal: {dims: changed}}
   - name: hippo               # HiPPO from scratch (the paper's state-of-the-art comparison),
     spec: coin_gatherer_hippo.yaml  # with the same 25 high-level steps (manager decisions)
-    overrides: {adapter: {horizon: 25}}
+    overrides: {adapter: {horizon: 25}}  # gets no reward here: results/coin_gatherer_h25/hippo_pilots/
 quality: {asa: asa, ideal: ideal, bad: bad, also: [asa_changed]}
