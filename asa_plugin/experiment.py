@@ -16,6 +16,7 @@ same seed, reading the iteration from that run's ``events.jsonl``.
 from __future__ import annotations
 
 import csv
+import difflib
 import json
 import multiprocessing as mp
 import os
@@ -60,6 +61,12 @@ class QualityChoice(BaseModel):
     )
 
 
+class Figure(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    name: str = Field(description="file stem: the figure is written as <name>_<metric>.png")
+    conditions: list[str] = Field(min_length=1, description="conditions drawn, in this order")
+
+
 class ExperimentSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
     name: str
@@ -71,21 +78,49 @@ class ExperimentSpec(BaseModel):
     overrides: dict[str, Any] = Field(default_factory=dict, description="applied to every condition")
     conditions: list[Condition]
     quality: QualityChoice | None = None
+    figures: list[Figure] = Field(
+        default_factory=list,
+        description="extra plots of a subset of the conditions (the all-conditions plot "
+        "<metric>.png is always written)",
+    )
 
 
 def load_experiment(path: Path) -> ExperimentSpec:
+    """Read and validate an experiment file; problems raise ``file:LINE field: message``."""
     from pydantic import ValidationError
 
+    from asa_plugin.spec import node_at
+
     try:
-        raw = yaml.safe_load(Path(path).read_text())
-        return ExperimentSpec.model_validate(raw)
+        text = Path(path).read_text()
+        root = yaml.compose(text)
+        exp = ExperimentSpec.model_validate(yaml.safe_load(text))
     except yaml.YAMLError as exc:
         raise ExperimentError(f"{path}: invalid YAML: {exc}") from None
     except ValidationError as exc:
-        lines = [
-            f"{path}: {'.'.join(str(p) for p in e['loc'])}: {e['msg']}" for e in exc.errors()
-        ]
+        lines = []
+        for e in exc.errors():
+            line, _ = node_at(root, list(e["loc"]))
+            lines.append(f"{path}:{line} {'.'.join(str(p) for p in e['loc'])}: {e['msg']}")
         raise ExperimentError("\n".join(lines)) from None
+    names = [c.name for c in exp.conditions]
+    used = [(["figures", i, "conditions", j], n)
+            for i, f in enumerate(exp.figures) for j, n in enumerate(f.conditions)]
+    if exp.quality is not None:
+        q = exp.quality
+        used += [(["quality", k], getattr(q, k)) for k in ("asa", "ideal", "bad")]
+        used += [(["quality", "also", j], n) for j, n in enumerate(q.also)]
+    problems = []
+    for where, name in used:
+        if name not in names:
+            close = difflib.get_close_matches(name, names, n=1)
+            hint = f"did you mean {close[0]!r}?" if close else f"the conditions are {names}"
+            line, _ = node_at(root, where)
+            problems.append(f"{path}:{line} {'.'.join(map(str, where))}: {name!r} is not a "
+                            f"condition; {hint}")
+    if problems:
+        raise ExperimentError("\n".join(problems))
+    return exp
 
 
 class ExperimentError(RuntimeError):
@@ -350,6 +385,11 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             stacked[name] = np.stack([r[:length] for r in runs])
         if stacked:
             plot_conditions(stacked, out / f"{m}.png", ylabel=m.replace("_", " "), title=exp.name)
+        for fig in exp.figures:
+            subset = {name: stacked[name] for name in fig.conditions if name in stacked}
+            if subset:
+                plot_conditions(subset, out / f"{fig.name}_{m}.png", ylabel=m.replace("_", " "),
+                                title=f"{exp.name}: {', '.join(subset)}")
     tmp = out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2))
     os.replace(tmp, out / "summary.json")

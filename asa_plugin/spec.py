@@ -231,7 +231,7 @@ def get_spec_model(registry: Registry | None = None) -> type[BaseModel]:
 # ---- YAML with line numbers ----------------------------------------------------------------
 
 
-def _node_at(root: yaml.Node | None, path: list[Any]) -> tuple[int, bool]:
+def node_at(root: yaml.Node | None, path: list[Any]) -> tuple[int, bool]:
     """1-based line of ``path`` in the node tree, and whether the whole path was found.
 
     For a missing path the line of the deepest existing key is returned.
@@ -435,7 +435,7 @@ def _problems(exc: ValidationError, raw: dict, root: yaml.Node | None, file: str
         if any(tuple(path[: len(o)]) == o for o in overridden):
             out.append((0, f"{file} (override) {_dotted(path)}: {message}"))
             continue
-        line, _ = _node_at(root, path)
+        line, _ = node_at(root, path)
         out.append((line, f"{file}:{line} {_dotted(path)}: {message}"))
     return out
 

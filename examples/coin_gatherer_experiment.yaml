@@ -21,3 +21,5 @@ conditions:
     spec: coin_gatherer_base.yaml
     reference_skill: {name: bad, at_iteration: asa}
 quality: {asa: asa, ideal: ideal, bad: bad}
+figures:                      # extra plots <name>_<metric>.png next to the all-conditions one
+  - {name: skill_quality, conditions: [ideal, asa, bad]}

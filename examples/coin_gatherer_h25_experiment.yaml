@@ -26,3 +26,6 @@ conditions:
     spec: coin_gatherer_hippo.yaml  # with the same 25 high-level steps (manager decisions)
     overrides: {adapter: {horizon: 25}}  # gets no reward here: results/coin_gatherer_h25/hippo_pilots/
 quality: {asa: asa, ideal: ideal, bad: bad, also: [asa_changed]}
+figures:                      # extra plots <name>_<metric>.png next to the all-conditions one
+  - {name: overall, conditions: [base, asa, asa_changed, hippo]}  # the paper's Fig. 2a set
+  - {name: skill_quality, conditions: [ideal, asa_changed, asa, bad]}

@@ -34,3 +34,8 @@ conditions:
   - name: hippo_asa           # ASA on top of HiPPO
     spec: maze_bot_hippo_asa.yaml
 quality: {asa: asa, ideal: ideal, bad: bad, also: [asa_eps05]}
+figures:                      # extra plots <name>_<metric>.png next to the all-conditions one
+  - {name: overall, conditions: [base, asa, hippo]}          # the paper's Fig. 3a set
+  - {name: skill_quality, conditions: [ideal, asa, asa_eps05, bad]}
+  - {name: option_critic, conditions: [oc_base, oc_asa]}
+  - {name: hippo_asa, conditions: [hippo, hippo_asa]}

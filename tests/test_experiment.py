@@ -218,3 +218,37 @@ def test_pool_gets_a_run_only_when_a_worker_is_free(tmp_path, monkeypatch):
     assert sorted(c for c, _, _ in statuses) == ["asa", "bad", "base", "ideal"]
     # bad (listed first) waits for asa; once asa is done it goes before the later-listed runs
     assert submitted.index("bad") < submitted.index("ideal")
+
+
+def test_condition_names_in_quality_and_figures_are_checked_with_file_and_line(tmp_path):
+    path = _experiment(tmp_path)
+    spec = yaml.safe_load(path.read_text())
+    spec["figures"] = [{"name": "main", "conditions": ["base", "assa"]}]
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    line = next(i for i, text in enumerate(path.read_text().splitlines(), 1) if "assa" in text)
+    with pytest.raises(ExperimentError) as info:
+        load_experiment(path)
+    assert f"{path}:{line} figures.0.conditions.1: 'assa' is not a condition; did you mean 'asa'?" in str(info.value)
+    spec["figures"] = []
+    spec["quality"]["ideal"] = "idea1"
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    with pytest.raises(ExperimentError, match=r"quality.ideal: 'idea1' is not a condition; did you mean 'ideal'"):
+        load_experiment(path)
+
+
+def test_figures_plot_only_their_conditions(tmp_path, monkeypatch):
+    from asa_plugin import experiment
+
+    exp = load_experiment(_experiment(tmp_path))
+    exp.metrics = ["avg_return"]
+    exp.figures = [experiment.Figure(name="main", conditions=["asa", "base"])]
+    for condition in ("asa", "base", "bad"):
+        run = tmp_path / "out" / "runs" / condition / "seed0"
+        run.mkdir(parents=True)
+        (run / "metrics.csv").write_text("iteration,avg_return,wall_time\n0,1.0,1.0\n1,2.0,2.0\n")
+        (run / "DONE").write_text("finished\n")
+    drawn: dict[str, list[str]] = {}
+    monkeypatch.setattr(experiment, "plot_conditions",
+                        lambda curves, out, **kw: drawn.setdefault(Path(out).name, list(curves)))
+    aggregate(exp)
+    assert drawn == {"avg_return.png": ["bad", "base", "asa"], "main_avg_return.png": ["asa", "base"]}
