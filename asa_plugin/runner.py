@@ -124,9 +124,13 @@ class Run:
                 writer.writeheader()
             writer.writerow(row)
         if self._tb is not None:
-            for key in METRIC_FIELDS[1:]:
-                if key in row and row[key] is not None:
-                    self._tb.add_scalar(f"asa/{key}", float(row[key]), row["iteration"])
+            for key, value in row.items():
+                if key == "iteration" or not isinstance(value, (int, float)):
+                    continue
+                # the fixed metrics.csv columns under asa/, the adapter's own diagnostics
+                # (losses, entropies, ...) under adapter/
+                group = "asa" if key in METRIC_FIELDS else "adapter"
+                self._tb.add_scalar(f"{group}/{key}", float(value), row["iteration"])
 
     def _open_tensorboard(self) -> None:
         try:

@@ -143,3 +143,19 @@ def test_skill_goal_changed_leaves_unchanged_dimensions_out_of_the_new_skill(tmp
     skill = run.adapter.added_skills[-1]
     assert np.flatnonzero(skill.normalizer.ignored).tolist() == ignored
     assert np.flatnonzero(skill.stop_function.normalizer.ignored).tolist() == ignored
+
+
+def test_tensorboard_gets_the_adapters_diagnostics_too(tmp_path):
+    event_accumulator = pytest.importorskip("tensorboard.backend.event_processing.event_accumulator")
+    out = tmp_path / "run"
+    budget = ["iterations=2", "steps_per_iteration=50"]
+    prepare_run(EXAMPLES / "coin_gatherer_hippo.yaml", out=str(out), budget=budget,
+                show_progress=False).run()
+    acc = event_accumulator.EventAccumulator(str(out / "tensorboard"))
+    acc.Reload()
+    tags = set(acc.Tags()["scalars"])
+    assert {"asa/avg_return", "asa/low_level_steps"} <= tags
+    # HiPPO's PPO diagnostics are not metrics.csv columns but are logged, one value per iteration
+    assert {"adapter/manager_entropy", "adapter/clip_fraction", "adapter/value_loss"} <= tags
+    assert [e.step for e in acc.Scalars("adapter/manager_entropy")] == [0, 1]
+    assert "manager_entropy" not in _rows(out / "metrics.csv")[0]
