@@ -104,20 +104,30 @@ def load_experiment(path: Path) -> ExperimentSpec:
             lines.append(f"{path}:{line} {'.'.join(str(p) for p in e['loc'])}: {e['msg']}")
         raise ExperimentError("\n".join(lines)) from None
     names = [c.name for c in exp.conditions]
-    used = [(["figures", i, "conditions", j], n)
-            for i, f in enumerate(exp.figures) for j, n in enumerate(f.conditions)]
+    problems = []
+    for i, name in enumerate(names):
+        if name in names[:i]:
+            line, _ = node_at(root, ["conditions", i, "name"])
+            problems.append(f"{path}:{line} conditions.{i}.name: {name!r} is used twice; "
+                            "condition names must be unique (they name the run folders)")
+    # every place that refers to a condition by name
+    used = [(["conditions", i, "reference_skill", "at_iteration"], c.reference_skill.at_iteration)
+            for i, c in enumerate(exp.conditions)
+            if c.reference_skill is not None and isinstance(c.reference_skill.at_iteration, str)]
+    used += [(["figures", i, "conditions", j], n)
+             for i, f in enumerate(exp.figures) for j, n in enumerate(f.conditions)]
     if exp.quality is not None:
         q = exp.quality
         used += [(["quality", k], getattr(q, k)) for k in ("asa", "ideal", "bad")]
         used += [(["quality", "also", j], n) for j, n in enumerate(q.also)]
-    problems = []
     for where, name in used:
         if name not in names:
             close = difflib.get_close_matches(name, names, n=1)
             hint = f"did you mean {close[0]!r}?" if close else f"the conditions are {names}"
+            what = "an iteration nor a condition" if where[-1] == "at_iteration" else "a condition"
             line, _ = node_at(root, where)
-            problems.append(f"{path}:{line} {'.'.join(map(str, where))}: {name!r} is not a "
-                            f"condition; {hint}")
+            problems.append(f"{path}:{line} {'.'.join(map(str, where))}: {name!r} is not "
+                            f"{what}; {hint}")
     if problems:
         raise ExperimentError("\n".join(problems))
     return exp
@@ -190,18 +200,9 @@ def run_experiment(
     path = Path(path)
     exp = load_experiment(path)
     base_dir = path.parent
-    names = [c.name for c in exp.conditions]
-    if len(set(names)) != len(names):
-        raise ExperimentError(f"{path}: conditions: names must be unique, got {names}")
     for c in exp.conditions:
         if not (base_dir / c.spec).exists():
             raise ExperimentError(f"{path}: conditions.{c.name}.spec: file {base_dir / c.spec} not found")
-        ref = c.reference_skill
-        if ref is not None and isinstance(ref.at_iteration, str) and ref.at_iteration not in names:
-            raise ExperimentError(
-                f"{path}: conditions.{c.name}.reference_skill.at_iteration: {ref.at_iteration!r} "
-                f"is neither an iteration nor a condition name ({', '.join(names)})"
-            )
 
     if aggregate_only:
         statuses = [(c.name, seed, "finished" if _is_finished(_run_dir(exp, c.name, seed))

@@ -234,6 +234,14 @@ def test_condition_names_in_quality_and_figures_are_checked_with_file_and_line(t
     path.write_text(yaml.safe_dump(spec, sort_keys=False))
     with pytest.raises(ExperimentError, match=r"quality.ideal: 'idea1' is not a condition; did you mean 'ideal'"):
         load_experiment(path)
+    spec["quality"]["ideal"] = "ideal"
+    spec["conditions"][0]["reference_skill"]["at_iteration"] = "asa_"
+    spec["conditions"][1]["name"] = "ideal"
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    with pytest.raises(ExperimentError) as info:
+        load_experiment(path)
+    assert "conditions.0.reference_skill.at_iteration: 'asa_' is not an iteration nor a condition; did you mean 'asa'?" in str(info.value)
+    assert "conditions.3.name: 'ideal' is used twice" in str(info.value)
 
 
 def test_figures_plot_only_their_conditions(tmp_path, monkeypatch):
