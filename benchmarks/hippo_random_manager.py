@@ -31,16 +31,12 @@ from asa_plugin.spec import load_spec
 class _UniformLogits(torch.nn.Module):
     """Stands in for the manager's forward: equal logits over all skills."""
 
-    def __init__(self, manager: torch.nn.Module, n_skills: int):
+    def __init__(self, n_skills: int):
         super().__init__()
-        self.manager = manager
         self.n_skills = n_skills
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return torch.zeros(obs.shape[0], self.n_skills)
-
-    def features(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.manager.features(obs)
 
 
 def score(run_dir: Path, mode: str, iterations: int) -> tuple[float, float, int]:
@@ -53,7 +49,7 @@ def score(run_dir: Path, mode: str, iterations: int) -> tuple[float, float, int]
     if mode != "untrained":
         adapter.load(run_dir / "checkpoint" / "adapter")
     if mode == "random_manager":
-        adapter.manager = _UniformLogits(adapter.manager, adapter.n_skills)
+        adapter.manager = _UniformLogits(adapter.n_skills)
     adapter._init_carry()  # fresh episodes, identical for every mode
     discounted, returns = [], []
     for i in range(iterations):

@@ -17,8 +17,8 @@ def contains(seq: list[int], pattern: list[int]) -> bool:
 
 totals = {"candidates": 0, "three_lefts": 0, "left_then_back": 0, "top1": 0, "top1_left_back": 0}
 for events in sorted(Path(__file__).parent.glob("runs/base/seed*/events.jsonl")):
-    tops = [json.loads(line)["top"] for line in events.read_text().splitlines()
-            if '"candidates"' in line and json.loads(line)["iteration"] >= 40]
+    records = [json.loads(line) for line in events.read_text().splitlines() if line.strip()]
+    tops = [r["top"] for r in records if r["event"] == "candidates" and r["iteration"] >= 40]
     cands = [c["skills"] for top in tops for c in top]
     firsts = [top[0]["skills"] for top in tops if top]
     row = {
