@@ -359,6 +359,12 @@ class OptionCriticAdapter:
         return self.vec_env.n_skills
 
     @property
+    def skills(self) -> list[Any]:
+        """The executable skills in high-level action order (added ones last), as the sampler
+        runs them; ASA's ``replay`` warm start replays candidates with them."""
+        return list(self.vec_env.skills)
+
+    @property
     def epsilon(self) -> float:
         """Current epsilon of the epsilon-greedy policy (linear schedule over iterations)."""
         p = self.params

@@ -245,6 +245,12 @@ class OptionsAdapter:
         return self.vec_env.n_skills
 
     @property
+    def skills(self) -> list[Any]:
+        """The executable skills in high-level action order (added ones last), as the sampler
+        runs them; ASA's ``replay`` warm start replays candidates with them."""
+        return list(self.vec_env.skills)
+
+    @property
     def policy(self):
         return self.model.policy
 

@@ -335,6 +335,7 @@ def detect(
     min_f_score: float = 2.0,
     null_model: NullModel = "empirical",
     top_k: int | None = None,
+    max_duration: int | None = None,
 ) -> list[Candidate]:
     """Find the skill sequences that occur more often than a random policy would produce.
 
@@ -348,6 +349,10 @@ def detect(
         batch: a :class:`Batch` (``n_skills`` taken from it) or a list of trajectories
             (``n_skills`` = max skill index + 1).
         top_k: return only the best ``top_k`` candidates (all when ``None``).
+        max_duration: drop candidates whose occurrences took more primitive steps than this
+            (median over occurrences of the summed ``HighLevelStep.low_level_steps``): a new
+            skill stopped after ``t_max`` steps cannot do what a longer sequence did. ``None``
+            keeps every candidate.
 
     Returns:
         Candidates best first. Each carries, for every occurrence (trajectory order, then start
@@ -395,17 +400,31 @@ def detect(
     f_all = np.concatenate([r[4] for r in rows])
     # nodes of one length are in lexicographic order, so the node index breaks the last ties
     order = np.lexsort((node_all, -lengths_all, -count_all, -f_all))
-    if top_k is not None:
+    if top_k is not None and max_duration is None:
         order = order[:top_k]
 
     obs_table, obs_offset = _observation_table(trajectories)
     states = [t.states for t in trajectories]
+    if max_duration is not None:
+        # steps_before[row]: primitive steps of a trajectory before its high-level step `row`
+        durations = [np.fromiter((st.low_level_steps for st in t.steps), dtype=np.int64,
+                                 count=len(t)) for t in trajectories]
+        # (rows laid out like _observation_table's: len(tau) + 1 per non-empty trajectory)
+        steps_before = np.concatenate(
+            [np.concatenate([[0], np.cumsum(d)]) for d in durations if d.size] or [np.zeros(0)]
+        ).astype(np.int64)
     candidates = []
     for i in order:
+        if top_k is not None and len(candidates) >= top_k:
+            break
         skills = tuple(int(k) for k in trie.nodes(int(lengths_all[i]))[0][node_all[i]])
         m = len(skills)
         occ = trie.occurrences(skills)
         rows_start = obs_offset[occ[:, 0]] + occ[:, 1]
+        if max_duration is not None:
+            taken = steps_before[rows_start + m] - steps_before[rows_start]
+            if float(np.median(taken)) > max_duration:
+                continue
         candidates.append(
             Candidate(
                 skills=skills,
@@ -443,6 +462,13 @@ class TrieDetectorParams(BaseModel):
         "empirical",
         description="Skill probabilities of the null policy: 'empirical' (batch frequencies, "
         "as in the paper) or 'uniform' (1 / n_skills).",
+    )
+    max_duration: int | None = Field(
+        None,
+        ge=1,
+        description="Drop candidates whose occurrences took more primitive steps than this "
+        "(median over occurrences); set it to the stop function's t_max so every candidate can "
+        "be done within the new skill's step limit. None keeps every candidate.",
     )
 
     @model_validator(mode="after")

@@ -167,6 +167,11 @@ class SkillTrainingContext:
         seed: seed for every RNG used by the training.
         name: name for the new skill (e.g. ``asa_1``).
         progress: optional callback ``progress(iteration, metrics_dict)``.
+        skills: the agent's current skills in high-level action order (what the candidate's
+            indices refer to), when the adapter exposes them as a ``skills`` attribute; lets a
+            factory replay the candidate. ``None`` when the adapter has no executable skill
+            objects (HiPPO's latents).
+        skill_cap: primitive steps of one skill execution at most in the hierarchy, if known.
 
     The training budget (iterations, steps, horizon) is a parameter of the skill factory.
     """
@@ -178,6 +183,8 @@ class SkillTrainingContext:
     seed: int = 0
     name: str = "asa_skill"
     progress: Callable[[int, dict[str, float]], None] | None = None
+    skills: list[Any] | None = None
+    skill_cap: int | None = None
 
 
 @dataclass

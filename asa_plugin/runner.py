@@ -207,6 +207,8 @@ class Run:
             seed=self.spec.seed * 1000 + 17 + self.state.n_added,
             name=name,
             progress=progress,
+            skills=_adapter_skills(self.adapter),
+            skill_cap=getattr(self.adapter, "skill_cap", None),
         )
         started = time.perf_counter()
         trained = self.skill_factory(chosen, context)
@@ -327,6 +329,12 @@ def _progress_bar(iterable, total: int, initial: int, enabled: bool):
     except ImportError:
         return iterable
     return tqdm(iterable, total=total, initial=initial, desc="asa run", unit="it", dynamic_ncols=True)
+
+
+def _adapter_skills(adapter: Any) -> list[Any] | None:
+    """The adapter's executable skills in high-level action order (its ``skills``), or None."""
+    skills = getattr(adapter, "skills", None)
+    return None if skills is None else list(skills)
 
 
 def _truncate_logs(out_dir: Path, next_iteration: int) -> None:

@@ -14,6 +14,10 @@ Two implementations of the same MDP:
 
 Both hand the policy ``phi(obs)`` clipped to ``[-OBS_CLIP, OBS_CLIP]`` as float32 (see
 :func:`normalize_observations`), the same transformation :class:`LearnedSkill` applies later.
+With ``time_feature=True`` the policy also sees ``t / horizon``, the share of the episode's
+steps taken so far, as one extra last input (see :func:`append_time_feature`): a partially
+observable env (Maze-bot's LIDAR) gives the policy no other way to know how far into its
+motion it is, while a skill made of recorded skills is largely open loop.
 """
 
 from __future__ import annotations
@@ -54,6 +58,27 @@ def normalized_space(space: gym.spaces.Space) -> gym.spaces.Box:
     return gym.spaces.Box(-OBS_CLIP, OBS_CLIP, shape=space.shape, dtype=np.float32)
 
 
+def append_time_feature(policy_obs: np.ndarray, steps: np.ndarray | int,
+                        horizon: int) -> np.ndarray:
+    """``policy_obs`` (k, d) with ``min(steps / horizon, 1)`` appended as column ``d`` (float32).
+
+    ``steps`` counts the primitive actions taken since the skill (or episode) began, so the
+    first action of an execution sees 0.
+    """
+    obs = np.asarray(policy_obs, dtype=np.float32)
+    k = obs.shape[0]
+    t = np.broadcast_to(np.asarray(steps, dtype=np.float32), (k,))
+    frac = np.minimum(t / np.float32(horizon), np.float32(1.0)).reshape(k, 1)
+    return np.concatenate([obs, frac.astype(np.float32)], axis=1)
+
+
+def time_feature_space(space: gym.spaces.Box) -> gym.spaces.Box:
+    """``space`` with one more dimension in ``[0, 1]`` (the time feature), float32."""
+    low = np.append(np.asarray(space.low, dtype=np.float32), np.float32(0.0))
+    high = np.append(np.asarray(space.high, dtype=np.float32), np.float32(1.0))
+    return gym.spaces.Box(low, high, dtype=np.float32)
+
+
 def check_pairs(start_states: Sequence[Any], end_observations: np.ndarray) -> np.ndarray:
     """Validate paired start states / end observations; return the end observations (n, d)."""
     targets = np.asarray(end_observations, dtype=np.float64)
@@ -91,7 +116,7 @@ def _find_stateful(env: gym.Env) -> StatefulEnv:
 
 
 def _set_task(obj: Any, start_states, end_observations, reward, normalizer, horizon: int,
-              normalize_observations: bool) -> None:
+              normalize_observations: bool, time_feature: bool) -> None:
     """Validate and store the skill-learning MDP shared by both env forms."""
     obj.start_states = list(start_states)
     obj.end_observations = check_pairs(obj.start_states, end_observations)
@@ -101,6 +126,7 @@ def _set_task(obj: Any, start_states, end_observations, reward, normalizer, hori
     obj.normalizer = normalizer
     obj.horizon = int(horizon)
     obj.normalize_observations = bool(normalize_observations)
+    obj.time_feature = bool(time_feature)
 
 
 class SkillLearningEnv(gym.Wrapper):
@@ -114,6 +140,7 @@ class SkillLearningEnv(gym.Wrapper):
         normalizer: phi (``RunningNormalizer``) fitted on the detection batch.
         horizon: episodes are truncated after this many steps.
         normalize_observations: hand the policy ``phi(obs)`` (clipped, float32) instead of obs.
+        time_feature: append ``t / horizon`` to the policy observation.
 
     ``reset(seed=...)`` resets the wrapped env (seeding it), then restores a start state drawn
     uniformly with a generator seeded from the same seed. ``info["is_success"]`` is set on
@@ -129,13 +156,16 @@ class SkillLearningEnv(gym.Wrapper):
         normalizer: Any,
         horizon: int,
         normalize_observations: bool = True,
+        time_feature: bool = False,
     ):
         super().__init__(env)
         self._stateful = _find_stateful(env)
         _set_task(self, start_states, end_observations, reward, normalizer, horizon,
-                  normalize_observations)
+                  normalize_observations, time_feature)
         if self.normalize_observations:
             self.observation_space = normalized_space(env.observation_space)
+        if self.time_feature:
+            self.observation_space = time_feature_space(self.observation_space)
         self._start_rng: np.random.Generator | None = None
         self._target: np.ndarray = self.end_observations[0]
         self._prev_obs: np.ndarray = self.end_observations[0]
@@ -143,8 +173,12 @@ class SkillLearningEnv(gym.Wrapper):
 
     def _policy_obs(self, obs: np.ndarray) -> np.ndarray:
         if self.normalize_observations:
-            return normalize_observations(self.normalizer, obs)
-        return np.array(obs, copy=True)
+            out = normalize_observations(self.normalizer, obs)
+        else:
+            out = np.array(obs, copy=True)
+        if self.time_feature:
+            out = append_time_feature(out[None], self._t, self.horizon)[0]
+        return out
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -202,6 +236,7 @@ class SkillLearningVecEnv(VecEnv):
         horizon: int,
         normalize_observations: bool = True,
         seed: int | None = None,
+        time_feature: bool = False,
     ):
         for method in ("step", "get_state", "set_state", "observations"):
             if not callable(getattr(batched_env, method, None)):
@@ -211,10 +246,12 @@ class SkillLearningVecEnv(VecEnv):
                 )
         self.batched_env = batched_env
         _set_task(self, start_states, end_observations, reward, normalizer, horizon,
-                  normalize_observations)
+                  normalize_observations, time_feature)
         num_envs = int(batched_env.num_envs)
         space = batched_env.observation_space
         obs_space = normalized_space(space) if self.normalize_observations else space
+        if self.time_feature:
+            obs_space = time_feature_space(obs_space)
         super().__init__(num_envs, obs_space, batched_env.action_space)
 
         self._pending_seed = seed
@@ -230,10 +267,16 @@ class SkillLearningVecEnv(VecEnv):
 
     # -- MDP ------------------------------------------------------------------------------------
 
-    def _policy_obs(self, obs: np.ndarray) -> np.ndarray:
+    def _policy_obs(self, obs: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
+        """Policy observations of raw ``obs`` of copies ``indices`` (default: all copies)."""
         if self.normalize_observations:
-            return normalize_observations(self.normalizer, obs)
-        return np.array(obs, copy=True)
+            out = normalize_observations(self.normalizer, obs)
+        else:
+            out = np.array(obs, copy=True)
+        if self.time_feature:
+            t = self._t if indices is None else self._t[indices]
+            out = append_time_feature(out, t, self.horizon)
+        return out
 
     def _restart(self, indices: np.ndarray) -> np.ndarray:
         """Restore a fresh random start state in copies ``indices``; return their raw obs."""
@@ -293,7 +336,7 @@ class SkillLearningVecEnv(VecEnv):
                     "return": float(self._returns[i]),
                     "start_index": float(self._start_index[i]),
                 })
-            policy_obs[finished] = self._policy_obs(self._restart(finished))
+            policy_obs[finished] = self._policy_obs(self._restart(finished), finished)
         return policy_obs, rewards, dones, infos
 
     # -- statistics for the training curve ------------------------------------------------------

@@ -6,10 +6,12 @@
 1. build the skill-learning MDP over ``num_envs`` batched copies of the task
    (:class:`~asa_plugin.skill_env.SkillLearningVecEnv`): episodes start in the candidate's
    recorded ``start_states``, the reward says whether the paired end region was reached;
-2. train an MLP policy on it with TRPO (sb3-contrib, the paper's choice) or PPO, one policy
+2. optionally (``warm_start: replay``) fit the policy to replays of the candidate's own skill
+   sequence from those start states (:mod:`asa_plugin.demonstrations`);
+3. train an MLP policy on it with TRPO (sb3-contrib, the paper's choice) or PPO, one policy
    update per iteration of ``steps_per_iteration`` low-level steps, reporting each iteration's
    success rate and mean episode length;
-3. wrap the policy as a :class:`LearnedSkill` with the hierarchy's stop function.
+4. wrap the policy as a :class:`LearnedSkill` with the hierarchy's stop function.
 """
 
 from __future__ import annotations
@@ -25,9 +27,14 @@ from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 
+from asa_plugin.demonstrations import Demonstrations, fit_policy, replay_candidate
 from asa_plugin.protocols import SkillTrainingContext, StopFunction, TrainedSkill
 from asa_plugin.records import Candidate
-from asa_plugin.skill_env import SkillLearningVecEnv, normalize_observations
+from asa_plugin.skill_env import (
+    SkillLearningVecEnv,
+    append_time_feature,
+    normalize_observations,
+)
 
 
 class SB3SkillFactoryParams(BaseModel):
@@ -67,6 +74,24 @@ class SB3SkillFactoryParams(BaseModel):
     )
     early_stop_patience: int = Field(
         10, ge=1, description="iterations the success rate must stay above the early-stop level"
+    )
+    time_feature: bool = Field(
+        False,
+        description="give the policy the share of its training horizon taken so far "
+        "(steps / horizon) as an extra input, during training and when the skill runs; lets "
+        "a policy on partial observations (LIDAR) time an open-loop motion",
+    )
+    warm_start: Literal["none", "replay"] = Field(
+        "none",
+        description="'replay': before RL, fit the policy by maximum likelihood to the candidate's "
+        "own skill sequence replayed from its start states (needs an adapter that exposes its "
+        "skills); 'none': RL from a random policy, as in the paper",
+    )
+    warm_start_epochs: int = Field(
+        1000, ge=1, description="passes over the replayed demonstrations (warm_start: replay)"
+    )
+    warm_start_learning_rate: float = Field(
+        3e-3, gt=0, description="Adam step size of the demonstration fit (warm_start: replay)"
     )
     torch_threads: int = Field(
         1,
@@ -146,6 +171,8 @@ class LearnedSkill:
         deterministic: act with the distribution's mode; otherwise sample with a generator
             seeded by :meth:`reset`.
         normalize_observations: whether the policy was trained on normalised observations.
+        time_horizon: the training horizon when the policy was trained with the time feature
+            (``steps / time_horizon`` is appended to its input); ``None`` without it.
     """
 
     def __init__(
@@ -156,6 +183,7 @@ class LearnedSkill:
         name: str = "asa_skill",
         deterministic: bool = True,
         normalize_observations: bool = True,
+        time_horizon: int | None = None,
     ):
         if normalize_observations and normalizer is None:
             raise ValueError(
@@ -169,6 +197,9 @@ class LearnedSkill:
         self.name = name
         self.deterministic = bool(deterministic)
         self.normalize_observations = bool(normalize_observations)
+        if time_horizon is not None and int(time_horizon) < 1:
+            raise ValueError(f"LearnedSkill: time_horizon must be >= 1 or None, not {time_horizon}")
+        self.time_horizon = None if time_horizon is None else int(time_horizon)
         self._generator = torch.Generator().manual_seed(0)
         self._actor = numpy_actor(self.policy)
 
@@ -184,19 +215,36 @@ class LearnedSkill:
 
     def act(self, observations: np.ndarray, steps: np.ndarray, slots: np.ndarray) -> np.ndarray:
         """Actions for ``observations`` (k, d) of the given slots, one forward pass."""
-        return self.predict(observations)
+        return self.predict(observations, steps=steps)
 
-    def predict(self, observations: np.ndarray, deterministic: bool | None = None) -> np.ndarray:
-        """Primitive actions for raw observations ``(k, d)``: ``(k,)`` ints or ``(k, a)``."""
+    def predict(self, observations: np.ndarray, deterministic: bool | None = None,
+                steps: np.ndarray | int | None = None) -> np.ndarray:
+        """Primitive actions for raw observations ``(k, d)``: ``(k,)`` ints or ``(k, a)``.
+
+        ``steps``: primitive actions taken since each execution began; required when the skill
+        was trained with the time feature (``time_horizon`` set), ignored otherwise.
+        """
         obs = np.asarray(observations)
         if self.normalize_observations:
             obs = normalize_observations(self.normalizer, obs)
+        if self.time_horizon is not None:
+            if steps is None:
+                raise ValueError(
+                    f"skill {self.name!r} was trained with time_feature=True, so you must pass "
+                    "steps= (primitive actions taken since the skill began) to predict()"
+                )
+            obs = append_time_feature(np.asarray(obs).reshape(len(obs), -1), steps,
+                                      self.time_horizon)
         deterministic = self.deterministic if deterministic is None else deterministic
         action_space = self.policy.action_space
         if deterministic and self._actor is not None:  # fast path: the same maths in numpy
             out = _numpy_forward(self._actor, np.asarray(obs, dtype=np.float32).reshape(len(obs), -1))
             if isinstance(action_space, spaces.Discrete):
                 return out.argmax(axis=1).astype(np.int64)
+            if isinstance(action_space, spaces.MultiDiscrete):
+                bounds = np.cumsum(np.asarray(action_space.nvec).reshape(-1))[:-1]
+                return np.stack([part.argmax(axis=1) for part in np.split(out, bounds, axis=1)],
+                                axis=1).astype(np.int64)
             if isinstance(action_space, spaces.Box):
                 return np.clip(out, action_space.low, action_space.high).astype(np.float32)
         with torch.no_grad():
@@ -232,6 +280,7 @@ class LearnedSkill:
             "name": self.name,
             "deterministic": self.deterministic,
             "normalize_observations": self.normalize_observations,
+            "time_horizon": self.time_horizon,
             "policy_class": type(self.policy),
             "policy_kwargs": kwargs,
             "policy_state": {k: v.detach().cpu().numpy().copy()
@@ -254,7 +303,8 @@ class LearnedSkill:
             normalizer.load_state_dict(state["normalizer"])
         return cls(policy, normalizer, stop_function, name=state["name"],
                    deterministic=state["deterministic"],
-                   normalize_observations=state["normalize_observations"])
+                   normalize_observations=state["normalize_observations"],
+                   time_horizon=state.get("time_horizon"))
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.state_dict()
@@ -267,7 +317,8 @@ class LearnedSkill:
         policy.load_state_dict({k: torch.as_tensor(v) for k, v in state["policy_state"].items()})
         self.__init__(policy, state["normalizer"], state["stop_function"], name=state["name"],
                       deterministic=state["deterministic"],
-                      normalize_observations=state["normalize_observations"])
+                      normalize_observations=state["normalize_observations"],
+                      time_horizon=state.get("time_horizon"))
 
     def __repr__(self) -> str:
         return f"LearnedSkill(name={self.name!r}, deterministic={self.deterministic})"
@@ -332,6 +383,7 @@ class SB3SkillFactory:
             normalizer=context.normalizer,
             horizon=p.horizon,
             seed=context.seed,
+            time_feature=p.time_feature,
         )
 
     def build_model(self, venv: SkillLearningVecEnv, seed: int) -> Any:
@@ -354,6 +406,46 @@ class SB3SkillFactory:
             return TRPO("MlpPolicy", venv, **common)
         return PPO("MlpPolicy", venv, **common)
 
+    def warm_start(self, model: Any, venv: SkillLearningVecEnv, candidate: Candidate,
+                   context: SkillTrainingContext) -> Demonstrations:
+        """Fit ``model.policy`` to replays of ``candidate.skills`` (``warm_start: replay``)."""
+        p = self.params
+        if context.skills is None:
+            raise ValueError(
+                "skill_training.warm_start is 'replay', but this adapter does not expose its "
+                "skills (SkillTrainingContext.skills is None), so the candidate cannot be "
+                "replayed. You must use warm_start: none with this adapter, or give the adapter "
+                "a `skills` attribute listing its executable skills in high-level action order"
+            )
+        skill_cap = context.skill_cap if context.skill_cap is not None else p.horizon
+        eps = float(getattr(context.reward, "eps", 0.1))
+
+        def policy_obs(raw: np.ndarray, steps: np.ndarray) -> np.ndarray:
+            """What the policy sees in the skill-learning env (steps since the start)."""
+            if venv.normalize_observations:
+                out = normalize_observations(context.normalizer, raw)
+            else:
+                out = np.asarray(raw, dtype=np.float32)
+            if p.time_feature:
+                out = append_time_feature(out, steps, p.horizon)
+            return out
+
+        demonstrations = replay_candidate(
+            candidate, context.skills, context.make_batched_env, policy_obs,
+            context.normalizer, eps, skill_cap, p.horizon, num_envs=p.num_envs,
+            seed=context.seed,
+        )
+        threads = torch.get_num_threads()
+        if p.torch_threads:
+            torch.set_num_threads(p.torch_threads)
+        try:
+            fit_policy(model.policy, demonstrations, epochs=p.warm_start_epochs,
+                       learning_rate=p.warm_start_learning_rate, seed=context.seed)
+        finally:
+            torch.set_num_threads(threads)
+        self.last_demonstrations = demonstrations
+        return demonstrations
+
     def __call__(self, candidate: Candidate, context: SkillTrainingContext) -> TrainedSkill:
         """Train a skill from ``candidate.start_states`` to the paired end observations."""
         p = self.params
@@ -364,6 +456,8 @@ class SB3SkillFactory:
             )
         venv = self.build_env(candidate, context)
         model = self.build_model(venv, context.seed)
+        if p.warm_start == "replay":
+            self.warm_start(model, venv, candidate, context)
         rollout_size = model.n_steps * venv.num_envs
         curve = _CurveCallback(venv, context.progress, p.early_stop_success_rate,
                                p.early_stop_patience)
@@ -377,5 +471,6 @@ class SB3SkillFactory:
             torch.set_num_threads(threads)
             venv.close()
         skill = LearnedSkill(model.policy, context.normalizer, context.stop_function,
-                             name=context.name, deterministic=p.deterministic)
+                             name=context.name, deterministic=p.deterministic,
+                             time_horizon=p.horizon if p.time_feature else None)
         return TrainedSkill(skill=skill, candidate=candidate, curve=curve.curve)

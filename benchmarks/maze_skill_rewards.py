@@ -11,7 +11,13 @@ share of start states from which the trained skill, run deterministically under 
 ``end_region`` stop function (``--eps``, t_max 20), ends inside the end region of its own
 target. The hand-made turn-right (``ideal``) is scored the same way for reference.
 
+With ``--warm-start replay`` the factory first fits its policy to replays of the candidate's
+own skills from its start states (``asa_plugin.demonstrations``). With ``--time-feature off,on`` the factory is run without and with the time feature (the
+policy also sees the share of its horizon taken so far), side by side; ``--sequence`` picks
+another candidate (skill names of the suite, e.g. ``turn_left,backward``).
+
     python benchmarks/maze_skill_rewards.py [--iterations 60] [--count 80] [--rewards hypercube,shaped]
+        [--time-feature off,on] [--warm-start none,replay] [--sequence ...] [--discrete]
 """
 
 from __future__ import annotations
@@ -30,7 +36,7 @@ from asa_plugin.rewards import HypercubeReward, ShapedHypercubeReward
 from asa_plugin.skill_training import SB3SkillFactory
 from asa_plugin.stop_functions import EndRegion
 
-TURN_LEFT = 2
+SKILL_INDEX = {"forward": 0, "backward": 1, "turn_left": 2}
 
 
 def run_skill(batch, skill, slots: np.ndarray, cap: int) -> tuple[np.ndarray, np.ndarray]:
@@ -55,8 +61,8 @@ def run_skill(batch, skill, slots: np.ndarray, cap: int) -> tuple[np.ndarray, np
     return obs, steps
 
 
-def build_candidate(suite: MazeBotSuite, count: int, seed: int):
-    """(candidate, normalizer): start states after random walks, ends after 3 turn-lefts."""
+def build_candidate(suite: MazeBotSuite, count: int, seed: int, sequence: tuple[int, ...]):
+    """(candidate, normalizer): start states after random walks, ends after ``sequence``."""
     rng = np.random.default_rng(seed)
     skills = suite.skills()
     batch = suite.make_batched(count, seed=seed)
@@ -71,13 +77,13 @@ def build_candidate(suite: MazeBotSuite, count: int, seed: int):
         seen.append(obs.copy())
     start_states = [batch.get_state(i) for i in range(count)]
     start_obs = np.asarray(batch.observations(), dtype=np.float64)
-    for _ in range(3):
-        obs, _ = run_skill(batch, skills[TURN_LEFT], all_slots, 20)
+    for k in sequence:
+        obs, _ = run_skill(batch, skills[k], all_slots, 20)
         seen.append(obs.copy())
     end_obs = obs.copy()
     normalizer = RunningNormalizer.fit(np.concatenate(seen))
     candidate = Candidate(
-        skills=(TURN_LEFT,) * 3, count=count, null_count=1.0, f_score=float(count),
+        skills=tuple(sequence), count=count, null_count=1.0, f_score=float(count),
         start_observations=start_obs, end_observations=end_obs, start_states=start_states,
     )
     return candidate, normalizer
@@ -104,14 +110,24 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--rewards", default="hypercube,shaped")
     parser.add_argument("--eps", type=float, default=0.1, help="reward and end-region eps")
+    parser.add_argument("--time-feature", default="off", help="off, on, or off,on")
+    parser.add_argument("--sequence", default="turn_left,turn_left,turn_left")
+    parser.add_argument("--warm-start", default="none", help="none, replay, or none,replay")
+    parser.add_argument("--discrete", action="store_true",
+                        help="MultiDiscrete {-1, 0, 1} wheel commands (suite discrete_actions)")
     args = parser.parse_args()
     torch.set_num_threads(1)
-    suite = MazeBotSuite()
-    candidate, normalizer = build_candidate(suite, args.count, args.seed)
+    suite = MazeBotSuite(discrete_actions=args.discrete)
+    names = args.sequence.split(",")
+    unknown = [n for n in names if n not in SKILL_INDEX]
+    if unknown:
+        parser.error(f"--sequence: unknown skill {unknown[0]!r}; use {', '.join(SKILL_INDEX)}")
+    sequence = tuple(SKILL_INDEX[n] for n in names)
+    candidate, normalizer = build_candidate(suite, args.count, args.seed, sequence)
     stop = EndRegion(candidate.end_observations, normalizer, eps=args.eps, t_max=20)
-    print(f"candidate: 3 x turn_left from {candidate.count} start states; skill factory TRPO "
+    print(f"candidate: {args.sequence} from {candidate.count} start states; skill factory TRPO "
           f"(64, 64), {args.iterations} iterations x {args.steps} steps, horizon 50, eps {args.eps}")
-    print(f"{'reward':>10} {'train success (last 10 it)':>28} {'execution success':>18} "
+    print(f"{'reward':>22} {'train success (last 10 it)':>28} {'execution success':>18} "
           f"{'median steps':>12} {'seconds':>8}")
     # references: the hand-made turn-right (3 steps) and the sequence itself, replayed
     for label, make in (("ideal", lambda: suite.reference_skills()["ideal"]),):
@@ -122,15 +138,19 @@ def main() -> None:
         skill.reset(candidate.count, np.random.default_rng(args.seed))
         obs, steps = run_skill(batch, skill, np.arange(candidate.count), 20)
         hit = within_hypercube(normalizer, obs, candidate.end_observations, args.eps).mean()
-        print(f"{label:>10} {'-':>28} {hit:>18.3f} {np.median(steps):>12.0f} {'-':>8}")
-    for name in args.rewards.split(","):
+        print(f"{label:>22} {'-':>28} {hit:>18.3f} {np.median(steps):>12.0f} {'-':>8}")
+    runs = [(name, tf, ws) for ws in args.warm_start.split(",")
+            for tf in args.time_feature.split(",") for name in args.rewards.split(",")]
+    for name, tf, ws in runs:
         reward = {"hypercube": HypercubeReward(args.eps),
                   "shaped": ShapedHypercubeReward(args.eps)}[name]
         factory = SB3SkillFactory(algorithm="trpo", net_arch=[64, 64], iterations=args.iterations,
-                                  steps_per_iteration=args.steps, horizon=50, num_envs=16)
+                                  steps_per_iteration=args.steps, horizon=50, num_envs=16,
+                                  time_feature=tf == "on", warm_start=ws)
         context = SkillTrainingContext(
             make_batched_env=suite.make_batched, reward=reward, normalizer=normalizer,
             stop_function=stop, seed=args.seed, name=f"turn_right_{name}",
+            skills=suite.skills(), skill_cap=20,
         )
         started = time.perf_counter()
         trained = factory(candidate, context)
@@ -138,7 +158,8 @@ def main() -> None:
         train = np.mean([c["success_rate"] for c in trained.curve[-10:]])
         success, median_steps = execution_success(suite, trained, candidate, normalizer, args.eps,
                                                   20, args.seed)
-        print(f"{name:>10} {train:>28.3f} {success:>18.3f} {median_steps:>12.0f} {seconds:>8.0f}")
+        label = f"{name}{'+time' if tf == 'on' else ''}{'+replay' if ws == 'replay' else ''}"
+        print(f"{label:>22} {train:>28.3f} {success:>18.3f} {median_steps:>12.0f} {seconds:>8.0f}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,9 @@
 # Maze-bot with the full ASA stack on the state-terminated options agent (TRPO high level),
 # the paper's set-up. The skill set has forward / backward / turn-left but no turn-right.
-# ASA settings (detector, reward eps, decision rule, integrator) are the Coin-gatherer example's.
+# ASA settings (detector, reward eps, decision rule, integrator) are the Coin-gatherer example's,
+# plus three Maze-bot findings (results/maze_bot/README.md): discrete wheel commands, a
+# detector limit on sequence duration (max_duration = t_max) and a replay warm start with a
+# time feature for the new skill.
 # For a quick look: asa run examples/maze_bot.yaml --budget iterations=10
 name: maze_bot_asa
 seed: 0
@@ -9,6 +12,7 @@ env:
   kind: asa/MazeBot-v0
   skill_cap: 20               # low-level steps per skill execution at most (the paper's cap)
   penalty_per: decision       # -0.05 per high-level step (see MazeBotSuite; agent_step: per agent step)
+  discrete_actions: true      # wheel commands in {-1, 0, 1} as in the original; skills are unchanged
 adapter:
   kind: options
   algorithm: trpo
@@ -24,6 +28,7 @@ detector:
   max_length: 5
   min_count: 20
   min_f_score: 2.0
+  max_duration: 20            # = stop_function.t_max: only sequences a new skill can finish in time
 decision_rule:
   kind: f_score_jump
   factor: 1.5
@@ -40,6 +45,8 @@ skill_training:
   horizon: 50
   num_envs: 16
   early_stop_success_rate: 0.95
+  time_feature: true          # the policy also sees steps / horizon (LIDAR alone cannot time a motion)
+  warm_start: replay          # fit the policy to the candidate's own skills replayed from its starts
 stop_function:
   kind: end_region
   eps: 0.1

@@ -9,6 +9,7 @@ env:
   kind: asa/MazeBot-v0
   skill_cap: 20               # low-level steps per skill execution at most (the paper's cap)
   penalty_per: decision       # -0.05 per high-level step (see MazeBotSuite; agent_step: per agent step)
+  discrete_actions: true      # wheel commands in {-1, 0, 1} as in the original; skills are unchanged
 adapter:
   kind: options
   algorithm: trpo

@@ -15,9 +15,6 @@ conditions:
     spec: maze_bot.yaml
   - name: base
     spec: maze_bot_base.yaml
-  - name: asa_eps05           # ASA with a 5x larger end region (reward and stop eps 0.5), see
-    spec: maze_bot.yaml       #   results/maze_bot/README.md: eps 0.1 is too tight for LIDAR
-    overrides: {reward: {eps: 0.5}, stop_function: {eps: 0.5}}
   - name: ideal
     spec: maze_bot_base.yaml
     reference_skill: {name: ideal, at_iteration: asa}
@@ -29,13 +26,42 @@ conditions:
   - name: oc_base
     spec: maze_bot_option_critic.yaml
     overrides: {decision_rule: {kind: never}}
+  # ASA as first run here: continuous wheel commands, no duration limit in the detector, the
+  # new skill learned by RL alone from LIDAR (see results/maze_bot/README.md)
+  - name: asa_rl
+    spec: maze_bot.yaml
+    overrides: &rl_only
+      env: {discrete_actions: false}
+      detector: {max_duration: null}
+      skill_training: {time_feature: false, warm_start: none}
+  - name: asa_rl_eps05        # the same with a 5x larger end region (reward and stop eps 0.5)
+    spec: maze_bot.yaml
+    overrides:
+      env: {discrete_actions: false}
+      detector: {max_duration: null}
+      skill_training: {time_feature: false, warm_start: none}
+      reward: {eps: 0.5}
+      stop_function: {eps: 0.5}
+  - name: ideal_rl
+    spec: maze_bot_base.yaml
+    overrides: {env: {discrete_actions: false}}
+    reference_skill: {name: ideal, at_iteration: asa_rl}
+  - name: bad_rl
+    spec: maze_bot_base.yaml
+    overrides: {env: {discrete_actions: false}}
+    reference_skill: {name: bad, at_iteration: asa_rl}
+  - name: oc_asa_rl
+    spec: maze_bot_option_critic.yaml
+    overrides: *rl_only
   - name: hippo               # HiPPO from scratch (the paper's state-of-the-art comparison)
     spec: maze_bot_hippo.yaml
   - name: hippo_asa           # ASA on top of HiPPO
     spec: maze_bot_hippo_asa.yaml
-quality: {asa: asa, ideal: ideal, bad: bad, also: [asa_eps05]}
+quality: {asa: asa, ideal: ideal, bad: bad}
 figures:                      # extra plots <name>_<metric>.png next to the all-conditions one
   - {name: overall, conditions: [base, asa, hippo]}          # the paper's Fig. 3a set
-  - {name: skill_quality, conditions: [ideal, asa, asa_eps05, bad]}
-  - {name: option_critic, conditions: [oc_base, oc_asa]}
+  - {name: skill_quality, conditions: [ideal, asa, bad]}
+  - {name: skill_quality_rl, conditions: [ideal_rl, asa_rl, asa_rl_eps05, bad_rl]}
+  - {name: option_critic, conditions: [oc_base, oc_asa, oc_asa_rl]}
+  - {name: asa_vs_rl_only, conditions: [base, asa, asa_rl]}
   - {name: hippo_asa, conditions: [hippo, hippo_asa]}

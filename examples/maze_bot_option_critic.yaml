@@ -11,6 +11,7 @@ env:
   kind: asa/MazeBot-v0
   skill_cap: 20               # low-level steps per skill execution at most
   penalty_per: decision       # -0.05 per high-level step (see MazeBotSuite; agent_step: per agent step)
+  discrete_actions: true      # wheel commands in {-1, 0, 1} as in the original; skills are unchanged
 adapter:
   kind: option_critic         # Q(s, w) critic + softmax policy over options, A2C over SMDP steps
   num_envs: 50
@@ -35,6 +36,7 @@ detector:
   max_length: 5
   min_count: 20
   min_f_score: 2.0
+  max_duration: 20            # = stop_function.t_max: only sequences a new skill can finish in time
 decision_rule:
   kind: f_score_jump
   factor: 1.5
@@ -51,6 +53,8 @@ skill_training:
   horizon: 50
   num_envs: 16
   early_stop_success_rate: 0.95
+  time_feature: true          # the policy also sees steps / horizon (LIDAR alone cannot time a motion)
+  warm_start: replay          # fit the policy to the candidate's own skills replayed from its starts
 stop_function:
   kind: end_region
   eps: 0.1

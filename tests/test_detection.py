@@ -283,6 +283,7 @@ def test_trie_detector_params_validate_with_actionable_messages():
         "min_count": 10,
         "min_f_score": 2.0,
         "null_model": "empirical",
+        "max_duration": None,
     }
     with pytest.raises(ValidationError, match="You must use min_length >= 2"):
         TrieDetectorParams(min_length=1)
