@@ -399,3 +399,30 @@ def test_detect_file_returns_json_serialisable_summaries_best_first():
     f_scores = [s["f_score"] for s in summaries]
     assert f_scores == sorted(f_scores, reverse=True)
     assert all(s["count"] >= 20 and 2 <= len(s["skills"]) <= 3 for s in summaries)
+
+
+def test_max_duration_drops_sequences_that_took_longer_than_a_new_skill_may_run():
+    # [0, 1] recurs with 4 + 4 primitive steps; [2, 3] recurs as often with 1 + 1
+    def tau(durations):
+        obs = np.zeros((9, 1), dtype=np.float32)
+        t = Trajectory.from_arrays([0, 1, 2, 3, 0, 1, 2, 3], obs)
+        for step, d in zip(t.steps, durations):
+            step.low_level_steps = d
+        return t
+
+    batch = Batch([tau([4, 4, 1, 1, 4, 4, 1, 1]) for _ in range(10)], n_skills=5)
+    everything = detect(batch, min_count=5, min_f_score=0.0)
+    assert (0, 1) in [c.skills for c in everything] and (2, 3) in [c.skills for c in everything]
+    kept = detect(batch, min_count=5, min_f_score=0.0, max_duration=7)
+    # every kept candidate took at most 7 steps, e.g. [2, 3] (2 steps) and [1, 2, 3] (6)
+    assert (2, 3) in [c.skills for c in kept] and (1, 2, 3) in [c.skills for c in kept]
+    assert all(c.skills not in [(0, 1), (3, 0, 1), (0, 1, 2)] for c in kept)
+    assert [c.skills for c in kept] == [c.skills for c in everything
+                                        if c.skills in {k.skills for k in kept}]
+    # top_k counts only kept candidates; the order is unchanged
+    assert [c.skills for c in detect(batch, min_count=5, min_f_score=0.0, max_duration=7,
+                                     top_k=2)] == [c.skills for c in kept[:2]]
+    # an empty trajectory in the batch does not shift the step counts
+    batch.trajectories.insert(3, Trajectory())
+    assert [c.skills for c in detect(batch, min_count=5, min_f_score=0.0,
+                                     max_duration=7)] == [c.skills for c in kept]

@@ -105,6 +105,8 @@ def test_add_skill_keeps_old_ratios_optimizer_and_training(integrator):
                       candidate_for(adapter))
 
     assert adapter.n_skills == 7
+    assert [s.name for s in adapter.skills][-1] == "east1"  # what ASA's replay warm start uses
+    assert len(adapter.skills) == 7
     assert adapter.model.action_space.n == 7 and adapter.vec_env.action_space.n == 7
     assert adapter.policy is policy and policy.optimizer is optimizer
     assert policy.action_net.out_features == 7

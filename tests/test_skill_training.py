@@ -315,12 +315,15 @@ def test_early_stop_ends_training_once_the_success_rate_holds():
     assert [c["success_rate"] for c in stopped.curve] == rates[:expected]
 
 
-@pytest.mark.parametrize("continuous", [False, True])
-def test_numpy_fast_path_equals_the_torch_policy(continuous):
+@pytest.mark.parametrize("kind", ["discrete", "continuous", "multidiscrete"])
+def test_numpy_fast_path_equals_the_torch_policy(kind):
     from stable_baselines3.common.policies import ActorCriticPolicy
 
+    continuous = kind == "continuous"
     obs_space = gym.spaces.Box(-10, 10, (5,), np.float32)
-    act_space = gym.spaces.Box(-1, 1, (2,), np.float32) if continuous else gym.spaces.Discrete(4)
+    act_space = {"continuous": gym.spaces.Box(-1, 1, (2,), np.float32),
+                 "discrete": gym.spaces.Discrete(4),
+                 "multidiscrete": gym.spaces.MultiDiscrete([3, 3])}[kind]
     torch.manual_seed(0)
     policy = ActorCriticPolicy(obs_space, act_space, lambda _: 3e-4, net_arch=[16, 16])
     skill = LearnedSkill(policy, None, CountingStop(), normalize_observations=False)
