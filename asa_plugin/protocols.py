@@ -148,11 +148,14 @@ class TrainedSkill:
         skill: the executable skill (its ``stop_function`` is the one to use in the hierarchy).
         candidate: the candidate it was trained for (``None`` for hand-made reference skills).
         curve: per training iteration, e.g. ``{"iteration": i, "success_rate": x, ...}``.
+        info: anything else the factory reports about the training (logged with the skill,
+            e.g. the replay warm start's success rate), JSON-serialisable.
     """
 
     skill: Skill
     candidate: Candidate | None = None
     curve: list[dict[str, float]] = field(default_factory=list)
+    info: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass

@@ -229,6 +229,7 @@ class Run:
             training_seconds=time.perf_counter() - started,
             ignored_dims=ignored_dims,
             curve=trained.curve or curve,
+            training_info=dict(getattr(trained, "info", {}) or {}),
             **chosen.summary(),
         )
 

@@ -75,6 +75,12 @@ class SB3SkillFactoryParams(BaseModel):
     early_stop_patience: int = Field(
         10, ge=1, description="iterations the success rate must stay above the early-stop level"
     )
+    keep_best: bool = Field(
+        False,
+        description="if the last iteration's success rate is below the best one seen, end with "
+        "the policy that sampled that best iteration (latest of ties) instead of the last one; "
+        "guards a warm-started policy against drifting away under RL",
+    )
     time_feature: bool = Field(
         False,
         description="give the policy the share of its training horizon taken so far "
@@ -332,7 +338,8 @@ class _CurveCallback(BaseCallback):
 
     def __init__(self, venv: SkillLearningVecEnv,
                  progress: Callable[[int, dict[str, float]], None] | None,
-                 stop_success_rate: float | None = None, patience: int = 10):
+                 stop_success_rate: float | None = None, patience: int = 10,
+                 keep_best: bool = False):
         super().__init__(verbose=0)
         self.venv = venv
         self.progress = progress
@@ -340,6 +347,10 @@ class _CurveCallback(BaseCallback):
         self.stop_success_rate = stop_success_rate
         self.patience = patience
         self.good_iterations = 0
+        self.keep_best = keep_best
+        self.best_success = -1.0
+        self.best_iteration = -1
+        self.best_state: dict[str, torch.Tensor] | None = None
 
     def _on_step(self) -> bool:
         # False ends model.learn(); it is checked from the first step of the next rollout, so
@@ -351,6 +362,11 @@ class _CurveCallback(BaseCallback):
         metrics = SkillLearningVecEnv.summarize(self.venv.pop_episode_stats())
         metrics["low_level_steps"] = float(self.num_timesteps)
         self.curve.append({"iteration": float(iteration), **metrics})
+        if self.keep_best and metrics["episodes"] > 0 and metrics["success_rate"] >= self.best_success:
+            # called before this rollout's update: the weights are those that sampled it
+            self.best_success, self.best_iteration = metrics["success_rate"], iteration
+            self.best_state = {k: v.detach().clone()
+                               for k, v in self.model.policy.state_dict().items()}
         if self.stop_success_rate is not None:
             good = metrics.get("success_rate", 0.0) >= self.stop_success_rate
             self.good_iterations = self.good_iterations + 1 if good else 0
@@ -456,11 +472,14 @@ class SB3SkillFactory:
             )
         venv = self.build_env(candidate, context)
         model = self.build_model(venv, context.seed)
+        info: dict[str, Any] = {}
         if p.warm_start == "replay":
-            self.warm_start(model, venv, candidate, context)
+            demonstrations = self.warm_start(model, venv, candidate, context)
+            info["replay_success_rate"] = demonstrations.success_rate
+            info["replay_median_steps"] = float(np.median(demonstrations.lengths))
         rollout_size = model.n_steps * venv.num_envs
         curve = _CurveCallback(venv, context.progress, p.early_stop_success_rate,
-                               p.early_stop_patience)
+                               p.early_stop_patience, p.keep_best)
         threads = torch.get_num_threads()
         if p.torch_threads:
             torch.set_num_threads(p.torch_threads)
@@ -470,7 +489,13 @@ class SB3SkillFactory:
         finally:
             torch.set_num_threads(threads)
             venv.close()
+        if p.keep_best and curve.best_state is not None and curve.curve and (
+            curve.curve[-1]["success_rate"] < curve.best_success
+        ):
+            model.policy.load_state_dict(curve.best_state)
+            info["restored_iteration"] = curve.best_iteration
+            info["restored_success_rate"] = curve.best_success
         skill = LearnedSkill(model.policy, context.normalizer, context.stop_function,
                              name=context.name, deterministic=p.deterministic,
                              time_horizon=p.horizon if p.time_feature else None)
-        return TrainedSkill(skill=skill, candidate=candidate, curve=curve.curve)
+        return TrainedSkill(skill=skill, candidate=candidate, curve=curve.curve, info=info)

@@ -47,6 +47,7 @@ skill_training:
   early_stop_success_rate: 0.95
   time_feature: true          # the policy also sees steps / horizon (LIDAR alone cannot time a motion)
   warm_start: replay          # fit the policy to the candidate's own skills replayed from its starts
+  keep_best: true             # RL may drift a warm-started policy: end with its best iteration
 stop_function:
   kind: end_region
   eps: 0.1

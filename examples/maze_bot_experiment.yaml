@@ -33,13 +33,13 @@ conditions:
     overrides: &rl_only
       env: {discrete_actions: false}
       detector: {max_duration: null}
-      skill_training: {time_feature: false, warm_start: none}
+      skill_training: {time_feature: false, warm_start: none, keep_best: false}
   - name: asa_rl_eps05        # the same with a 5x larger end region (reward and stop eps 0.5)
     spec: maze_bot.yaml
     overrides:
       env: {discrete_actions: false}
       detector: {max_duration: null}
-      skill_training: {time_feature: false, warm_start: none}
+      skill_training: {time_feature: false, warm_start: none, keep_best: false}
       reward: {eps: 0.5}
       stop_function: {eps: 0.5}
   - name: ideal_rl

@@ -336,3 +336,41 @@ def test_numpy_fast_path_equals_the_torch_policy(kind):
         np.testing.assert_allclose(fast, np.clip(reference, -1, 1), atol=1e-5)
     else:
         np.testing.assert_array_equal(fast, reference)
+
+
+class FailsLater(HypercubeReward):
+    """The hypercube reward until ``calls`` vector steps have been judged, then never a success."""
+
+    def __init__(self, eps: float, calls: int):
+        super().__init__(eps)
+        self.calls, self.seen = calls, 0
+
+    def __call__(self, prev_obs, obs, targets, normalizer):
+        rewards, success = super().__call__(prev_obs, obs, targets, normalizer)
+        self.seen += 1
+        if self.seen > self.calls:
+            return np.zeros_like(rewards), np.zeros_like(success)
+        return rewards, success
+
+
+def test_keep_best_ends_with_the_policy_of_the_best_iteration_when_training_got_worse():
+    def run(keep_best: bool, iterations: int = 8):
+        context = make_context()
+        context.reward = FailsLater(0.1, calls=6 * 32)  # 32 vector steps per iteration
+        return SB3SkillFactory(iterations=iterations, keep_best=keep_best, **TINY)(
+            make_candidate(), context)
+
+    kept, plain = run(True), run(False)
+    rates = [c["success_rate"] for c in kept.curve]
+    assert rates == [c["success_rate"] for c in plain.curve]
+    assert rates[-1] == 0.0 and max(rates[:6]) > 0.0
+    best = max(i for i in range(6) if rates[i] == max(rates))  # latest of ties
+    assert kept.info == {"restored_iteration": best, "restored_success_rate": rates[best]}
+    assert plain.info == {}
+    # the restored weights are those after `best` updates: a run that stops there has them
+    reference = run(False, iterations=best) if best else None
+    for name, value in kept.skill.policy.state_dict().items():
+        if reference is not None:
+            torch.testing.assert_close(value, reference.skill.policy.state_dict()[name])
+    assert any(not torch.equal(v, plain.skill.policy.state_dict()[k])
+               for k, v in kept.skill.policy.state_dict().items())
