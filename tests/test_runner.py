@@ -159,3 +159,26 @@ def test_tensorboard_gets_the_adapters_diagnostics_too(tmp_path):
     assert {"adapter/manager_entropy", "adapter/clip_fraction", "adapter/value_loss"} <= tags
     assert [e.step for e in acc.Scalars("adapter/manager_entropy")] == [0, 1]
     assert "manager_entropy" not in _rows(out / "metrics.csv")[0]
+
+
+def test_maze_bot_example_replays_its_candidate_to_warm_start_the_new_skill(tmp_path):
+    """examples/maze_bot.yaml as committed (discrete commands, max_duration, replay warm start,
+    time feature, keep_best), tiny budget: detect -> replay + fit -> train -> integrate."""
+    out = tmp_path / "maze"
+    budget = ["iterations=3", "steps_per_iteration=300", "adapter.num_envs=10",
+              "adapter.horizon=25", "detector.min_count=3", "decision_rule.kind=manual",
+              "decision_rule.iterations=[1]", "skill_training.iterations=2",
+              "skill_training.steps_per_iteration=256", "skill_training.num_envs=4",
+              "skill_training.horizon=30", "skill_training.warm_start_epochs=20"]
+    run = prepare_run(EXAMPLES / "maze_bot.yaml", out=str(out), budget=budget, show_progress=False)
+    run.run()
+    added = [e for e in _events(out / "events.jsonl") if e["event"] == "skill_added"]
+    assert len(added) == 1 and added[0]["iteration"] == 1
+    info = added[0]["training_info"]
+    # the replayed sequence lands in its own end region (the env is deterministic given a state)
+    assert info["replay_success_rate"] == 1.0
+    assert 1 <= info["replay_median_steps"] <= 20  # max_duration = t_max = 20
+    skill = run.adapter.skills[-1]
+    assert skill.time_horizon == 30 and run.adapter.n_skills == 4
+    rows = _rows(out / "metrics.csv")
+    assert [int(r["n_skills"]) for r in rows] == [3, 4, 4]
