@@ -97,56 +97,34 @@ def replay_candidate(
     rng = np.random.default_rng(seed)
     obs_rows: list[np.ndarray] = []
     act_rows: list[np.ndarray] = []
+
+    def record(obs: np.ndarray, steps: np.ndarray, actions: np.ndarray) -> None:
+        obs_rows.append(policy_obs(obs, steps))
+        act_rows.append(actions.copy())
+
     lengths: list[int] = []
     reached: list[bool] = []
     count = len(candidate.start_states)
+    targets = np.asarray(candidate.end_observations, dtype=np.float64)
     batched = make_batched_env(min(num_envs, count), seed)
-    n = int(batched.num_envs)
-    for first in range(0, count, n):
-        chunk = np.arange(first, min(first + n, count))
-        k = chunk.size
-        slots = np.arange(k)
-        obs = np.asarray([batched.set_state(int(i), candidate.start_states[int(j)])
-                          for i, j in zip(slots, chunk)], dtype=np.float64)
-        if k < n:  # idle copies keep whatever they hold; they are masked out below
-            obs = np.concatenate([obs, np.asarray(batched.observations(), dtype=np.float64)[k:]])
-        alive = np.zeros(n, dtype=bool)
-        alive[:k] = True
-        total = np.zeros(n, dtype=np.int64)
-        for skill in skills:
-            skill.reset(n, rng)
-            live = np.flatnonzero(alive & (total < horizon))
-            if not live.size:
-                break
-            skill.begin(live, obs[live].astype(np.float32))
-            running = np.zeros(n, dtype=bool)
-            running[live] = True
-            steps = np.zeros(n, dtype=np.int64)
-            actions = None
-            while running.any():
-                live = np.flatnonzero(running)
-                act = np.asarray(skill.act(obs[live].astype(np.float32), steps[live], live))
-                if actions is None:
-                    actions = np.zeros((n, *act.shape[1:]), dtype=act.dtype)
-                obs_rows.append(policy_obs(obs[live], total[live]))
-                act_rows.append(act.copy())
-                actions[live] = act
-                obs, _, terminated = batched.step(actions, running)
-                obs = np.asarray(obs, dtype=np.float64)
-                steps[live] += 1
-                total[live] += 1
-                terminated = np.asarray(terminated, dtype=bool) & running
-                alive &= ~terminated
-                fired = np.asarray(skill.stop_function.batch(obs[live], steps[live], live),
-                                   dtype=bool)
-                done = fired | terminated[live] | (steps[live] >= skill_cap) | (total[live] >= horizon)
-                running[live[done]] = False
-        lengths.extend(total[:k].tolist())
-        targets = np.asarray(candidate.end_observations, dtype=np.float64)[chunk]
-        reached.extend(within_hypercube(normalizer, obs[:k], targets, eps).tolist())
-    close = getattr(batched, "close", None)
-    if callable(close):
-        close()
+    try:
+        n = int(batched.num_envs)
+        for first in range(0, count, n):
+            chunk = np.arange(first, min(first + n, count))
+            k = chunk.size
+            for i, j in enumerate(chunk):
+                batched.set_state(i, candidate.start_states[int(j)])
+            obs = np.asarray(batched.observations(), dtype=np.float64)
+            alive = np.arange(n) < k  # copies beyond the chunk stay idle
+            total = np.zeros(n, dtype=np.int64)
+            for skill in skills:
+                obs = _execute(skill, batched, obs, alive, total, skill_cap, horizon, rng, record)
+            lengths.extend(total[:k].tolist())
+            reached.extend(within_hypercube(normalizer, obs[:k], targets[chunk], eps).tolist())
+    finally:
+        close = getattr(batched, "close", None)
+        if callable(close):
+            close()
     if not obs_rows:
         raise ValueError(f"replaying candidate {list(candidate.skills)} produced no steps")
     return Demonstrations(
@@ -155,6 +133,42 @@ def replay_candidate(
         lengths=np.asarray(lengths, dtype=np.int64),
         reached=np.asarray(reached, dtype=bool),
     )
+
+
+def _execute(skill: Any, batched: Any, obs: np.ndarray, alive: np.ndarray, total: np.ndarray,
+             skill_cap: int, horizon: int, rng: np.random.Generator,
+             record: Callable[[np.ndarray, np.ndarray, np.ndarray], None]) -> np.ndarray:
+    """Run ``skill`` once in every ``alive`` copy with fewer than ``horizon`` steps so far.
+
+    Each tick calls ``record(obs, total_steps, actions)`` for the running copies. ``alive``
+    (copies whose episode goes on) and ``total`` (steps since the replay began) are updated in
+    place; returns the observations of all copies afterwards.
+    """
+    n = obs.shape[0]
+    skill.reset(n, rng)
+    running = alive & (total < horizon)
+    if not running.any():
+        return obs
+    skill.begin(np.flatnonzero(running), obs[running].astype(np.float32))
+    steps = np.zeros(n, dtype=np.int64)
+    actions = None
+    while running.any():
+        live = np.flatnonzero(running)
+        act = np.asarray(skill.act(obs[live].astype(np.float32), steps[live], live))
+        if actions is None:
+            actions = np.zeros((n, *act.shape[1:]), dtype=act.dtype)
+        record(obs[live], total[live], act)
+        actions[live] = act
+        obs, _, terminated = batched.step(actions, running)
+        obs = np.asarray(obs, dtype=np.float64)
+        steps[live] += 1
+        total[live] += 1
+        terminated = np.asarray(terminated, dtype=bool) & running
+        alive &= ~terminated
+        fired = np.asarray(skill.stop_function.batch(obs[live], steps[live], live), dtype=bool)
+        done = fired | terminated[live] | (steps[live] >= skill_cap) | (total[live] >= horizon)
+        running[live[done]] = False
+    return obs
 
 
 def fit_policy(

@@ -72,6 +72,22 @@ def append_time_feature(policy_obs: np.ndarray, steps: np.ndarray | int,
     return np.concatenate([obs, frac.astype(np.float32)], axis=1)
 
 
+def policy_observations(normalizer: Any, raw: np.ndarray, normalize: bool = True,
+                        steps: np.ndarray | int | None = None,
+                        time_horizon: int | None = None) -> np.ndarray:
+    """What a skill policy sees for raw observations ``(k, d)``.
+
+    ``clip(phi(raw), -OBS_CLIP, OBS_CLIP)`` as float32 (a copy of ``raw`` when ``normalize`` is
+    False), with ``steps / time_horizon`` appended (:func:`append_time_feature`) when
+    ``time_horizon`` is given. The skill-learning envs, the replay warm start and
+    :class:`~asa_plugin.skill_training.LearnedSkill` all use this one transformation.
+    """
+    out = normalize_observations(normalizer, raw) if normalize else np.array(raw, copy=True)
+    if time_horizon is not None:
+        out = append_time_feature(out, steps, time_horizon)
+    return out
+
+
 def time_feature_space(space: gym.spaces.Box) -> gym.spaces.Box:
     """``space`` with one more dimension in ``[0, 1]`` (the time feature), float32."""
     low = np.append(np.asarray(space.low, dtype=np.float32), np.float32(0.0))
@@ -172,13 +188,9 @@ class SkillLearningEnv(gym.Wrapper):
         self._t = 0
 
     def _policy_obs(self, obs: np.ndarray) -> np.ndarray:
-        if self.normalize_observations:
-            out = normalize_observations(self.normalizer, obs)
-        else:
-            out = np.array(obs, copy=True)
-        if self.time_feature:
-            out = append_time_feature(out[None], self._t, self.horizon)[0]
-        return out
+        return policy_observations(self.normalizer, np.asarray(obs)[None],
+                                   self.normalize_observations, self._t,
+                                   self.horizon if self.time_feature else None)[0]
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
@@ -269,14 +281,9 @@ class SkillLearningVecEnv(VecEnv):
 
     def _policy_obs(self, obs: np.ndarray, indices: np.ndarray | None = None) -> np.ndarray:
         """Policy observations of raw ``obs`` of copies ``indices`` (default: all copies)."""
-        if self.normalize_observations:
-            out = normalize_observations(self.normalizer, obs)
-        else:
-            out = np.array(obs, copy=True)
-        if self.time_feature:
-            t = self._t if indices is None else self._t[indices]
-            out = append_time_feature(out, t, self.horizon)
-        return out
+        t = self._t if indices is None else self._t[indices]
+        return policy_observations(self.normalizer, obs, self.normalize_observations, t,
+                                   self.horizon if self.time_feature else None)
 
     def _restart(self, indices: np.ndarray) -> np.ndarray:
         """Restore a fresh random start state in copies ``indices``; return their raw obs."""

@@ -30,11 +30,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from asa_plugin.demonstrations import Demonstrations, fit_policy, replay_candidate
 from asa_plugin.protocols import SkillTrainingContext, StopFunction, TrainedSkill
 from asa_plugin.records import Candidate
-from asa_plugin.skill_env import (
-    SkillLearningVecEnv,
-    append_time_feature,
-    normalize_observations,
-)
+from asa_plugin.skill_env import SkillLearningVecEnv, policy_observations
 
 
 class SB3SkillFactoryParams(BaseModel):
@@ -230,17 +226,13 @@ class LearnedSkill:
         ``steps``: primitive actions taken since each execution began; required when the skill
         was trained with the time feature (``time_horizon`` set), ignored otherwise.
         """
-        obs = np.asarray(observations)
-        if self.normalize_observations:
-            obs = normalize_observations(self.normalizer, obs)
-        if self.time_horizon is not None:
-            if steps is None:
-                raise ValueError(
-                    f"skill {self.name!r} was trained with time_feature=True, so you must pass "
-                    "steps= (primitive actions taken since the skill began) to predict()"
-                )
-            obs = append_time_feature(np.asarray(obs).reshape(len(obs), -1), steps,
-                                      self.time_horizon)
+        if self.time_horizon is not None and steps is None:
+            raise ValueError(
+                f"skill {self.name!r} was trained with time_feature=True, so you must pass "
+                "steps= (primitive actions taken since the skill began) to predict()"
+            )
+        obs = policy_observations(self.normalizer, np.asarray(observations),
+                                  self.normalize_observations, steps, self.time_horizon)
         deterministic = self.deterministic if deterministic is None else deterministic
         action_space = self.policy.action_space
         if deterministic and self._actor is not None:  # fast path: the same maths in numpy
@@ -438,13 +430,8 @@ class SB3SkillFactory:
 
         def policy_obs(raw: np.ndarray, steps: np.ndarray) -> np.ndarray:
             """What the policy sees in the skill-learning env (steps since the start)."""
-            if venv.normalize_observations:
-                out = normalize_observations(context.normalizer, raw)
-            else:
-                out = np.asarray(raw, dtype=np.float32)
-            if p.time_feature:
-                out = append_time_feature(out, steps, p.horizon)
-            return out
+            return policy_observations(context.normalizer, raw, venv.normalize_observations,
+                                       steps, p.horizon if p.time_feature else None)
 
         demonstrations = replay_candidate(
             candidate, context.skills, context.make_batched_env, policy_obs,
