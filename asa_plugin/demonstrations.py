@@ -187,11 +187,11 @@ def fit_policy(
     """
     obs = torch.as_tensor(demonstrations.observations, dtype=torch.float32)
     actions = torch.as_tensor(np.asarray(demonstrations.actions))
-    if actions.dtype in (torch.float64,):
+    if actions.dtype == torch.float64:
         actions = actions.float()
     n = obs.shape[0]
-    value_params = {id(p) for p in policy.value_net.parameters()}
-    value_params |= {id(p) for p in getattr(policy.mlp_extractor, "value_net", torch.nn.Module()).parameters()}
+    value_modules = [policy.value_net, getattr(policy.mlp_extractor, "value_net", torch.nn.Module())]
+    value_params = {id(p) for module in value_modules for p in module.parameters()}
     params = [p for p in policy.parameters() if id(p) not in value_params]
     optimizer = torch.optim.Adam(params, lr=learning_rate)
     generator = torch.Generator().manual_seed(int(seed))
