@@ -438,14 +438,8 @@ class SB3SkillFactory:
             context.normalizer, eps, skill_cap, p.horizon, num_envs=p.num_envs,
             seed=context.seed,
         )
-        threads = torch.get_num_threads()
-        if p.torch_threads:
-            torch.set_num_threads(p.torch_threads)
-        try:
-            fit_policy(model.policy, demonstrations, epochs=p.warm_start_epochs,
-                       learning_rate=p.warm_start_learning_rate, seed=context.seed)
-        finally:
-            torch.set_num_threads(threads)
+        fit_policy(model.policy, demonstrations, epochs=p.warm_start_epochs,
+                   learning_rate=p.warm_start_learning_rate, seed=context.seed)
         self.last_demonstrations = demonstrations
         return demonstrations
 
@@ -460,10 +454,6 @@ class SB3SkillFactory:
         venv = self.build_env(candidate, context)
         model = self.build_model(venv, context.seed)
         info: dict[str, Any] = {}
-        if p.warm_start == "replay":
-            demonstrations = self.warm_start(model, venv, candidate, context)
-            info["replay_success_rate"] = demonstrations.success_rate
-            info["replay_median_steps"] = float(np.median(demonstrations.lengths))
         rollout_size = model.n_steps * venv.num_envs
         curve = _CurveCallback(venv, context.progress, p.early_stop_success_rate,
                                p.early_stop_patience, p.keep_best)
@@ -471,6 +461,10 @@ class SB3SkillFactory:
         if p.torch_threads:
             torch.set_num_threads(p.torch_threads)
         try:
+            if p.warm_start == "replay":
+                demonstrations = self.warm_start(model, venv, candidate, context)
+                info["replay_success_rate"] = demonstrations.success_rate
+                info["replay_median_steps"] = float(np.median(demonstrations.lengths))
             model.learn(total_timesteps=p.iterations * rollout_size, callback=curve,
                         log_interval=None)
         finally:
