@@ -45,11 +45,9 @@ Budget and metrics (so HiPPO is compared with the SMDP agents on equal terms):
 
 from __future__ import annotations
 
-import contextlib
 import math
 import os
 import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
@@ -61,6 +59,7 @@ from torch import nn
 
 from asa_plugin.protocols import IntegrationContext, Integrator, TrainedSkill, decision_reward
 from asa_plugin.records import Batch, Candidate, HighLevelStep, Trajectory
+from asa_plugin.threads import torch_threads
 
 CHECKPOINT_FILE = "hippo_adapter.pt"
 
@@ -521,7 +520,7 @@ class HippoAdapter:
 
     def _build_networks(self, n_skills: int) -> None:
         p = self.params
-        with torch.random.fork_rng(devices=[]), _torch_threads(p.torch_threads):
+        with torch.random.fork_rng(devices=[]), torch_threads(p.torch_threads):
             torch.manual_seed(self.seed)
             self.manager = Manager(self.obs_dim, n_skills, p.manager_net_arch)
             self.skill_net = LatentConditioned(
@@ -878,7 +877,7 @@ class HippoAdapter:
         self._episode_stats = []
         self._finished_trajectories = []
         n_skills = self.n_skills
-        with _torch_threads(self.params.torch_threads):
+        with torch_threads(self.params.torch_threads):
             buf = self._rollout()
             update = self._update(buf)
         open_parts = [t for t in self.open_trajectories if len(t)]
@@ -1035,25 +1034,6 @@ class HippoAdapter:
             setattr(self, k, v)
         self.open_trajectories = [Trajectory() for _ in range(self.num_envs)]
         self._last_batch = payload["last_batch"]
-
-
-@contextlib.contextmanager
-def _torch_threads(n: int | None) -> Iterator[None]:
-    """Run tiny per-tick forwards with ``n`` intra-op threads (restored afterwards).
-
-    The networks are a few thousand parameters and are called once per low-level tick; with
-    several threads the synchronisation costs more than the arithmetic, and on a loaded
-    2-core machine a (8, 11) x (11, 64) product goes from ~80 us to ~3 ms.
-    """
-    if n is None:
-        yield
-        return
-    previous = torch.get_num_threads()
-    torch.set_num_threads(n)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(previous)
 
 
 def _standardise(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -40,7 +40,8 @@ is ``gamma`` per *high-level* step (not ``gamma**k``), the metric the options ad
 3. critic loss ``L_Q = mean_t (Q(s_t, w_t) - G_t)^2``;
 4. option-policy loss ``L_pi = -mean_t A_t log pi(w_t | s_t)`` with
    ``A_t = Q(s_t, w_t) - V(s_t)`` (``advantage="q_minus_v"``, the option-critic form) or
-   ``A_t = A_t^GAE`` (``advantage="gae"``); ``A_t`` is a constant for this loss;
+   ``A_t = A_t^GAE`` (``advantage="gae"``); ``A_t`` is a constant for this loss, standardised
+   over the update's transitions when ``normalize_advantage`` is on;
 5. loss ``L = L_pi + value_coef * L_Q - entropy_coef * H(pi(. | s_t))``, one Adam step with
    the gradient norm clipped to ``max_grad_norm``.
 
@@ -133,6 +134,12 @@ class OptionCriticParams(BaseModel):
         "q_minus_v",
         description="Advantage of the option-policy loss: Q(s,w) - V(s) (option-critic) or "
         "the GAE(lambda) advantage of the sampled returns.",
+    )
+    normalize_advantage: bool = Field(
+        False,
+        description="Standardise the advantages of each update (zero mean, unit std) before the "
+        "option-policy loss: with small per-step rewards the raw advantages are tiny next to "
+        "the entropy bonus.",
     )
     entropy_coef: float = Field(0.01, ge=0.0, description="Weight of the entropy bonus of pi.")
     value_coef: float = Field(0.5, ge=0.0, description="Weight of the critic loss on Q(s, w).")
@@ -457,6 +464,8 @@ class OptionCriticAdapter:
                 advantage = (q_taken - values).detach()
             else:
                 advantage = gae.reshape(-1)
+            if p.normalize_advantage and advantage.numel() > 1:
+                advantage = (advantage - advantage.mean()) / (advantage.std() + 1e-8)
             policy_loss = -(advantage * log_pi.gather(1, taken[:, None]).squeeze(1)).mean()
             loss = policy_loss + p.value_coef * critic_loss - p.entropy_coef * entropy
         else:  # epsilon-greedy over Q: only the critic learns

@@ -47,6 +47,7 @@ from asa_plugin.protocols import (
     decision_reward,
 )
 from asa_plugin.records import Batch, Candidate, Trajectory
+from asa_plugin.threads import torch_threads
 
 MODEL_FILE = "model.zip"
 SKILLS_FILE = "skills.pkl"
@@ -222,21 +223,18 @@ class OptionsAdapter:
         """Run with the adapter's torch/numpy/random generator states (and torch thread
         count), then put the global ones back."""
         outer = (torch.get_rng_state(), np.random.get_state(), random.getstate())
-        threads = torch.get_num_threads()
-        if self.params.torch_threads is not None:
-            torch.set_num_threads(self.params.torch_threads)
         if self._rng_states is not None:
             torch.set_rng_state(self._rng_states[0])
             np.random.set_state(self._rng_states[1])
             random.setstate(self._rng_states[2])
         try:
-            yield
+            with torch_threads(self.params.torch_threads):
+                yield
         finally:
             self._rng_states = (torch.get_rng_state(), np.random.get_state(), random.getstate())
             torch.set_rng_state(outer[0])
             np.random.set_state(outer[1])
             random.setstate(outer[2])
-            torch.set_num_threads(threads)
 
     # ------------------------------------------------------------------ HRLAdapter
     @property

@@ -31,6 +31,7 @@ from asa_plugin.demonstrations import Demonstrations, fit_policy, replay_candida
 from asa_plugin.protocols import SkillTrainingContext, StopFunction, TrainedSkill
 from asa_plugin.records import Candidate
 from asa_plugin.skill_env import SkillLearningVecEnv, policy_observations
+from asa_plugin.threads import torch_threads
 
 
 class SB3SkillFactoryParams(BaseModel):
@@ -457,18 +458,15 @@ class SB3SkillFactory:
         rollout_size = model.n_steps * venv.num_envs
         curve = _CurveCallback(venv, context.progress, p.early_stop_success_rate,
                                p.early_stop_patience, p.keep_best)
-        threads = torch.get_num_threads()
-        if p.torch_threads:
-            torch.set_num_threads(p.torch_threads)
         try:
-            if p.warm_start == "replay":
-                demonstrations = self.warm_start(model, venv, candidate, context)
-                info["replay_success_rate"] = demonstrations.success_rate
-                info["replay_median_steps"] = float(np.median(demonstrations.lengths))
-            model.learn(total_timesteps=p.iterations * rollout_size, callback=curve,
-                        log_interval=None)
+            with torch_threads(p.torch_threads):
+                if p.warm_start == "replay":
+                    demonstrations = self.warm_start(model, venv, candidate, context)
+                    info["replay_success_rate"] = demonstrations.success_rate
+                    info["replay_median_steps"] = float(np.median(demonstrations.lengths))
+                model.learn(total_timesteps=p.iterations * rollout_size, callback=curve,
+                            log_interval=None)
         finally:
-            torch.set_num_threads(threads)
             venv.close()
         if p.keep_best and curve.best_state is not None and curve.curve and (
             curve.curve[-1]["success_rate"] < curve.best_success

@@ -166,6 +166,25 @@ def test_policy_gradient_moves_pi_towards_the_positive_advantage():
     assert adapter.action_probabilities(obs)[:, 2].mean() > before + 0.1
 
 
+@pytest.mark.parametrize("advantage", ["gae", "q_minus_v"])
+def test_normalized_advantages_make_the_policy_loss_independent_of_the_reward_scale(advantage):
+    def policy_loss(normalize, scale):
+        adapter = make_adapter(advantage=advantage, normalize_advantage=normalize)
+        with torch.no_grad():  # V = 0: the advantages are linear in the rewards
+            adapter.net.q_head.weight.zero_()
+            adapter.net.q_head.bias.zero_()
+        rollout = adapter.collect_rollout(5)
+        rollout.rewards[:] = scale * np.where(rollout.options == 2, 1.0, -0.5)
+        return float(adapter.losses(rollout)["policy_loss"].detach())
+
+    if advantage == "gae":
+        assert policy_loss(True, 1e-3) == pytest.approx(policy_loss(True, 1.0), rel=1e-4)
+        assert policy_loss(False, 1e-3) == pytest.approx(1e-3 * policy_loss(False, 1.0), rel=1e-4)
+        assert abs(policy_loss(True, 1.0)) > 1e-3
+    else:  # Q - V = 0 here: all-zero advantages stay zero when standardised (no 0 / 0)
+        assert policy_loss(True, 1.0) == policy_loss(False, 1.0) == 0.0
+
+
 @pytest.mark.parametrize("integrator", [RandomIntegrator(), SubpathAvgIntegrator(),
                                         StartObsAvgIntegrator()])
 def test_add_skill_grows_both_heads_keeping_old_options_and_optimizer(integrator):
