@@ -50,9 +50,23 @@ conditions:
     spec: maze_bot_base.yaml
     overrides: {env: {discrete_actions: false}}
     reference_skill: {name: bad, at_iteration: asa_rl}
-  - name: oc_asa_rl
+  # the option-critic agent with the adapter's default A2C settings (the first round here)
+  - name: oc_asa_a2c_default
     spec: maze_bot_option_critic.yaml
-    overrides: *rl_only
+    overrides:
+      adapter: {lr: 0.001, advantage: q_minus_v, entropy_coef: 0.01}
+  - name: oc_base_a2c_default
+    spec: maze_bot_option_critic.yaml
+    overrides:
+      adapter: {lr: 0.001, advantage: q_minus_v, entropy_coef: 0.01}
+      decision_rule: {kind: never}
+  - name: oc_asa_rl           # and with ASA's first-round skill settings
+    spec: maze_bot_option_critic.yaml
+    overrides:
+      adapter: {lr: 0.001, advantage: q_minus_v, entropy_coef: 0.01}
+      env: {discrete_actions: false}
+      detector: {max_duration: null}
+      skill_training: {time_feature: false, warm_start: none, keep_best: false}
   - name: hippo               # HiPPO from scratch (the paper's state-of-the-art comparison)
     spec: maze_bot_hippo.yaml
   - name: hippo_asa           # ASA on top of HiPPO
@@ -62,6 +76,7 @@ figures:                      # extra plots <name>_<metric>.png next to the all-
   - {name: overall, conditions: [base, asa, hippo]}          # the paper's Fig. 3a set
   - {name: skill_quality, conditions: [ideal, asa, bad]}
   - {name: skill_quality_rl, conditions: [ideal_rl, asa_rl, asa_rl_eps05, bad_rl]}
-  - {name: option_critic, conditions: [oc_base, oc_asa, oc_asa_rl]}
+  - {name: option_critic, conditions: [oc_base, oc_asa]}
+  - {name: option_critic_a2c_default, conditions: [oc_base_a2c_default, oc_asa_a2c_default, oc_asa_rl]}
   - {name: asa_vs_rl_only, conditions: [base, asa, asa_rl]}
   - {name: hippo_asa, conditions: [hippo, hippo_asa]}

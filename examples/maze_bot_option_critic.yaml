@@ -20,11 +20,14 @@ adapter:
   gae_lambda: 0.95
   n_steps: 10                 # high-level steps per env copy between two updates
   net_arch: [32, 32]          # shared torso under the Q and pi heads
-  lr: 0.001
+  # lr / advantage / entropy_coef: with the adapter's defaults (1e-3, q_minus_v, 0.01) the
+  # policy over options stayed near uniform for most of 80 iterations (results/maze_bot/
+  # README.md, conditions *_a2c_default); these learned fastest in a 30-iteration sweep on seed 0
+  lr: 0.003
   option_policy: softmax      # or epsilon_greedy (over Q) with epsilon / epsilon_final
   temperature: 1.0
-  advantage: q_minus_v        # A = Q(s, w) - V(s); or gae
-  entropy_coef: 0.01
+  advantage: gae              # A = GAE(lambda) of the sampled returns; or q_minus_v = Q(s, w) - V(s)
+  entropy_coef: 0.0
   value_coef: 0.5
   option_durations: null      # keep the suite's fixed durations (forward/backward 5, turn 3)
 budget:
