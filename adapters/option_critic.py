@@ -138,8 +138,8 @@ class OptionCriticParams(BaseModel):
     normalize_advantage: bool = Field(
         False,
         description="Standardise the advantages of each update (zero mean, unit std) before the "
-        "option-policy loss: with small per-step rewards the raw advantages are tiny next to "
-        "the entropy bonus.",
+        "option-policy loss, so the policy step no longer scales with the rewards (on Maze-bot "
+        "it made the policy collapse: results/maze_bot/README.md).",
     )
     entropy_coef: float = Field(0.01, ge=0.0, description="Weight of the entropy bonus of pi.")
     value_coef: float = Field(0.5, ge=0.0, description="Weight of the critic loss on Q(s, w).")
