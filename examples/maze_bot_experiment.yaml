@@ -6,7 +6,7 @@
 #   asa experiment examples/maze_bot_experiment.yaml
 name: maze_bot
 output_dir: results/maze_bot
-seeds: [0, 1, 2]
+seeds: [0, 1, 2, 3, 4]              # results/ has seeds 3 and 4 for asa, base, ideal and bad only
 workers: 2
 metrics: [avg_discounted_return, avg_return]
 final_window: 5
