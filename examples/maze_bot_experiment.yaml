@@ -30,7 +30,7 @@ conditions:
   # new skill learned by RL alone from LIDAR (see results/maze_bot/README.md)
   - name: asa_rl
     spec: maze_bot.yaml
-    overrides: &rl_only
+    overrides:
       env: {discrete_actions: false}
       detector: {max_duration: null}
       skill_training: {time_feature: false, warm_start: none, keep_best: false}

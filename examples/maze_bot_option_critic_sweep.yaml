@@ -15,30 +15,30 @@ conditions:
     spec: maze_bot_option_critic.yaml
     overrides:
       adapter: {lr: 0.001, advantage: q_minus_v, entropy_coef: 0.01}
-  - name: normalized          # A: defaults + standardised advantages
+  - name: normalized          # defaults + standardised advantages
     spec: maze_bot_option_critic.yaml
     overrides:
       adapter: {lr: 0.001, advantage: q_minus_v, entropy_coef: 0.01, normalize_advantage: true}
-  - name: normalized_lr3e-3   # B
+  - name: normalized_lr3e-3 
     spec: maze_bot_option_critic.yaml
     overrides:
       adapter: {lr: 0.003, advantage: q_minus_v, entropy_coef: 0.01, normalize_advantage: true}
-  - name: lr3e-3_ent1e-3      # C
+  - name: lr3e-3_ent1e-3    
     spec: maze_bot_option_critic.yaml
     overrides:
       adapter: {lr: 0.003, advantage: q_minus_v, entropy_coef: 0.001}
-  - name: gae_normalized      # D
+  - name: gae_normalized    
     spec: maze_bot_option_critic.yaml
     overrides:
       adapter: {lr: 0.001, advantage: gae, entropy_coef: 0.01, normalize_advantage: true}
-  - name: epsilon_greedy      # E: epsilon-greedy over Q, 0.3 -> 0.05 in 50 iterations
+  - name: epsilon_greedy      # epsilon-greedy over Q, 0.3 -> 0.05 in 50 iterations
     spec: maze_bot_option_critic.yaml
     overrides:
       adapter: {lr: 0.003, option_policy: epsilon_greedy, epsilon: 0.3, epsilon_final: 0.05,
                 epsilon_decay_iterations: 50}
-  - name: lr1e-2_ent1e-3      # F
+  - name: lr1e-2_ent1e-3    
     spec: maze_bot_option_critic.yaml
     overrides:
       adapter: {lr: 0.01, advantage: q_minus_v, entropy_coef: 0.001}
-  - name: gae_lr3e-3_ent0     # G: the example's settings
+  - name: gae_lr3e-3_ent0     # the example's settings
     spec: maze_bot_option_critic.yaml
