@@ -73,7 +73,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from asa_plugin.adapters.hierarchical_vec_env import HierarchicalVecEnv
+from asa_plugin.vec_env import HierarchicalVecEnv
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.normalization import RunningNormalizer
 from asa_plugin.protocols import (

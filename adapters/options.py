@@ -2,9 +2,14 @@
 
 The high level is an SMDP policy over ``Discrete(n_skills)``: each of its actions runs one
 skill until the skill's stop function fires (or the env terminates, or ``skill_cap`` primitive
-steps), sampled for many env copies at once by
-:class:`~asa_plugin.adapters.hierarchical_vec_env.HierarchicalVecEnv`. One ASA iteration is one
-SB3 rollout of ``steps_per_iteration`` high-level steps plus one policy update.
+steps), sampled for many env copies at once by the core
+:class:`~asa_plugin.hierarchy.HierarchySampler` without waiting: a copy whose skill stopped is
+decided again at once while the others keep running. One ASA iteration is one rollout of
+``steps_per_iteration`` high-level steps (``n_steps`` consecutive steps of every copy, SB3's
+rollout-buffer layout) plus one SB3 policy update, exactly as ``model.learn`` would do it:
+values and log-probabilities from the policy at sampling time, ``gamma * V(terminal obs)``
+added to the reward of a step truncated by the horizon, per-copy GAE bootstrapped from the
+value of the last observation, then ``model.train()``.
 
 A new skill is integrated in place: the categorical head ``policy.action_net`` gains one output
 unit (:func:`asa_plugin.integrators.grow_linear_head`, Adam state kept), and the policy's action
@@ -37,7 +42,7 @@ from stable_baselines3.common.distributions import CategoricalDistribution
 from stable_baselines3.common.logger import Logger, make_output_format
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
-from asa_plugin.adapters.hierarchical_vec_env import HierarchicalVecEnv
+from asa_plugin.vec_env import HierarchicalVecEnv
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.protocols import (
     EnvSuite,
@@ -48,6 +53,7 @@ from asa_plugin.protocols import (
 )
 from asa_plugin.records import Batch, Candidate, Trajectory
 from asa_plugin.threads import torch_threads
+from asa_plugin.vec_env import HierarchicalVecEnv
 
 MODEL_FILE = "model.zip"
 SKILLS_FILE = "skills.pkl"
@@ -66,7 +72,7 @@ class OptionsAdapterParams(BaseModel):
         default_factory=lambda: [32, 32],
         description="Hidden layer sizes of the policy and of the value network (separate nets).",
     )
-    num_envs: int = Field(50, ge=1, description="Env copies sampled in lockstep.")
+    num_envs: int = Field(50, ge=1, description="Env copies sampled together.")
     horizon: int = Field(50, ge=1, description="High-level steps per episode (then truncated).")
     gamma: float = Field(0.99, gt=0.0, le=1.0, description="Discount per high-level step.")
     gae_lambda: float = Field(0.95, ge=0.0, le=1.0, description="GAE lambda of the advantage.")
@@ -89,6 +95,17 @@ class OptionsAdapterParams(BaseModel):
     clip_range: float = Field(0.2, gt=0.0, description="PPO: ratio clipping.")
     record_states: bool = Field(
         True, description="Record env states at every skill start/end (needed to train skills)."
+    )
+    sampler: Literal["no_wait", "lockstep"] = Field(
+        "no_wait",
+        description="no_wait: a copy whose skill stopped is decided again at once (the core "
+        "sampler's collect); lockstep: SB3's own model.learn over the VecEnv, every copy "
+        "waiting for the slowest skill of each step (the reference path; slower).",
+    )
+    compiled_skills: bool = Field(
+        True,
+        description="Let skills that can run to their end in one call (table walkers, fixed "
+        "commands) do so; False ticks every skill (the reference path, same transitions).",
     )
     torch_threads: int | None = Field(
         1,
@@ -171,6 +188,7 @@ class OptionsAdapter:
             record_states=p.record_states,
             gamma=p.gamma,
             decision_reward=decision_reward(self.suite),
+            compiled=p.compiled_skills,
         )
         return env
 
@@ -253,23 +271,32 @@ class OptionsAdapter:
         return self.model.policy
 
     def train_iteration(self) -> dict[str, float]:
-        """One SB3 rollout of ``steps_per_iteration`` high-level steps and one update.
+        """One rollout of ``steps_per_iteration`` high-level steps and one update.
 
         Returns ``avg_discounted_return`` (per finished episode, discounted per high-level step),
         ``avg_return``, ``avg_episode_length`` (high-level steps), ``low_level_steps`` (sampled
-        in this iteration), ``n_skills``, ``n_episodes`` (NaN averages when no episode ended).
+        in this iteration), ``n_skills``, ``n_episodes`` (NaN averages when no episode ended),
+        and the split ``time_sampling`` / ``time_update`` in seconds.
         """
         self.vec_env.pop_trajectories()  # anything sampled outside training is not this batch
         self.vec_env.pop_episode_stats()
         self._batch_n_skills = self.n_skills
         started = time.perf_counter()
         with self._own_rngs():
-            self.model.learn(
-                total_timesteps=self.steps_per_iteration,
-                reset_num_timesteps=False,
-                log_interval=None,
-                progress_bar=False,
-            )
+            if self.params.sampler == "lockstep":
+                self.model.learn(
+                    total_timesteps=self.steps_per_iteration,
+                    reset_num_timesteps=False,
+                    log_interval=None,
+                    progress_bar=False,
+                )
+                sampling = float("nan")
+            else:
+                self.policy.set_training_mode(False)
+                rollout = self.vec_env.collect(self.n_steps, self._decide)
+                sampling = rollout.seconds
+                self._fill_rollout_buffer(rollout)
+                self.model.train()
         seconds = time.perf_counter() - started
         self._trajectories = self.vec_env.pop_trajectories()
         stats = self.vec_env.pop_episode_stats()
@@ -286,6 +313,8 @@ class OptionsAdapter:
             "low_level_steps": float(low_level),
             "n_skills": float(self._batch_n_skills),
             "n_episodes": float(len(stats)),
+            "time_sampling": sampling,
+            "time_update": seconds - sampling if sampling == sampling else float("nan"),
         }
         logger = self.model.logger
         for key, value in metrics.items():
@@ -294,6 +323,49 @@ class OptionsAdapter:
         logger.record("time/high_level_steps_per_second", self.steps_per_iteration / seconds)
         logger.dump(step=self.model.num_timesteps)
         return metrics
+
+    # ------------------------------------------------------------------ sampling without waiting
+    def _decide(self, observations: np.ndarray, copies: np.ndarray) -> tuple[np.ndarray, dict]:
+        """The policy's skills, values and log-probabilities for the copies at a decision point
+        (what SB3's ``collect_rollouts`` computes per step, batched over the deciding copies)."""
+        with torch.no_grad():
+            actions, values, log_probs = self.policy(torch.as_tensor(observations))
+        return actions.numpy(), {"values": values.numpy().reshape(-1),
+                                 "log_probs": log_probs.numpy()}
+
+    def _fill_rollout_buffer(self, rollout: Any) -> None:
+        """Put a no-wait rollout into SB3's rollout buffer as ``collect_rollouts`` would have.
+
+        Copy ``i``'s ``n_steps`` consecutive steps are column ``i``; a step truncated by the
+        horizon gets ``gamma * V(terminal observation)`` added to its reward; advantages and
+        returns are SB3's own ``compute_returns_and_advantage`` (GAE per copy, bootstrapped from
+        the value of each copy's last observation unless its last step ended an episode).
+        """
+        model, policy = self.model, self.policy
+        buffer = model.rollout_buffer
+        rewards = rollout.rewards.astype(np.float32)
+        if rollout.truncated.any():
+            t_idx, e_idx = np.nonzero(rollout.truncated)
+            with torch.no_grad():
+                values = policy.predict_values(
+                    torch.as_tensor(rollout.terminal_observations[t_idx, e_idx])
+                )
+            rewards[t_idx, e_idx] += model.gamma * values.numpy().reshape(-1)
+        buffer.reset()
+        buffer.observations[:] = rollout.observations.reshape(buffer.observations.shape)
+        buffer.actions[:] = rollout.actions.reshape(buffer.actions.shape)
+        buffer.rewards[:] = rewards
+        buffer.episode_starts[:] = rollout.episode_starts
+        buffer.values[:] = rollout.extras["values"]
+        buffer.log_probs[:] = rollout.extras["log_probs"]
+        buffer.pos, buffer.full = buffer.buffer_size, True
+        with torch.no_grad():
+            last_values = policy.predict_values(torch.as_tensor(rollout.last_observations))
+        buffer.compute_returns_and_advantage(last_values=last_values, dones=rollout.dones[-1])
+        model.num_timesteps += rollout.actions.size
+        model._update_current_progress_remaining(model.num_timesteps, model.num_timesteps)
+        model._last_obs = rollout.last_observations
+        model._last_episode_starts = self.vec_env.sampler.episode_starts.copy()
 
     def collect_batch(self) -> Batch:
         """The trajectories (with env states) of the iteration just trained."""
@@ -368,7 +440,7 @@ class OptionsAdapter:
             "iteration": self.iteration,
             "batch_n_skills": self._batch_n_skills,
             "vec_env": self.vec_env.state_dict(),
-            "last_episode_starts": np.array(self.model._last_episode_starts, copy=True),
+            "last_episode_starts": self.vec_env.sampler.episode_starts.copy(),
             "rng_states": self._rng_states,
         }
         tmp_model = directory / (MODEL_FILE + ".tmp")
@@ -410,7 +482,9 @@ class OptionsAdapter:
             )
         self.model.set_logger(self._make_logger())
         self.model._last_obs = self.vec_env.current_observations
-        self.model._last_episode_starts = state["last_episode_starts"]
+        self.model._last_episode_starts = np.array(state["last_episode_starts"], dtype=bool)
+        if "episode_starts" not in state["vec_env"]:  # checkpoints written before the sampler kept them
+            self.vec_env.sampler.episode_starts[:] = self.model._last_episode_starts
         self.added_skills = list(added)
         self.iteration = state["iteration"]
         self._batch_n_skills = state["batch_n_skills"]

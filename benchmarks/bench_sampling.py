@@ -23,7 +23,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from asa_plugin.adapters.hierarchical_vec_env import HierarchicalVecEnv
+from asa_plugin.vec_env import HierarchicalVecEnv
 from asa_plugin.adapters.options import OptionsAdapter
 from asa_plugin.envs.coin_gatherer_skills import CoinGathererSuite
 

@@ -16,6 +16,12 @@ Dynamics of one step (identical in :class:`CoinGathererEnv` and :class:`CoinGath
 Observation (float32, 9 dims): ``[row, col, holding, picked_0, ..., picked_5]``; coins are
 numbered in reading order of the map. The restorable state is an int64 array
 ``[row, col, holding, picked_0, ..., picked_5, delivered]`` (:data:`STATE_SIZE` = 10).
+
+Besides ``step``, :class:`CoinGathererBatch` runs a whole skill execution per copy in one call
+(:meth:`CoinGathererBatch.run_table` for a skill that looks its action up in a per-tile table,
+:meth:`CoinGathererBatch.run_actions` for a fixed action sequence): a numba loop applies the
+same dynamics step by step, with the skill's stop test inside, so a table skill's high-level
+step costs one call instead of one ``step`` per primitive action.
 """
 
 from __future__ import annotations
@@ -29,6 +35,7 @@ from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
+from numba import njit
 
 from asa_plugin.records import Trajectory
 
@@ -300,6 +307,52 @@ class CoinGathererEnv(gym.Env):
 # --------------------------------------------------------------------------------------------
 
 
+@njit(cache=True)
+def _run_skill(cell, holding, picked, delivered, slots, policy, actions, stop_cells,
+               stop_on_blocked, max_steps, next_cell, coin_at, dropoff, n_coins,
+               out_steps, out_rewards, out_terminated):  # pragma: no cover - compiled
+    """Execute one skill in each copy of ``slots``; the step dynamics of the module docstring.
+
+    Action of step ``t`` of slot ``j``: ``actions[j, t]`` when ``actions`` has columns, else
+    ``policy[cell]``. After every step: stop on termination, on a ``stop_cells`` tile, on a move
+    that did not change the tile (``stop_on_blocked``), or after ``max_steps`` steps.
+    """
+    use_table = actions.shape[1] == 0
+    for j in range(slots.shape[0]):
+        i = slots[j]
+        c = cell[i]
+        h = holding[i]
+        d = delivered[i]
+        steps = 0
+        reward = 0.0
+        term = False
+        while steps < max_steps:
+            a = policy[c] if use_table else actions[j, steps]
+            nc = next_cell[c, a]
+            steps += 1
+            coin = coin_at[nc]
+            if coin >= 0 and not h and not picked[i, coin]:
+                picked[i, coin] = True
+                h = True
+            if h and dropoff[nc]:
+                h = False
+                d += 1
+                reward += 1.0
+            blocked = nc == c
+            c = nc
+            if d == n_coins:
+                term = True
+                break
+            if stop_cells[c] or (stop_on_blocked and blocked):
+                break
+        cell[i] = c
+        holding[i] = h
+        delivered[i] = d
+        out_steps[j] = steps
+        out_rewards[j] = reward
+        out_terminated[j] = term
+
+
 class CoinGathererBatch:
     """``num_envs`` Coin-gatherer copies stepped in numpy array operations (``BatchedEnv``).
 
@@ -415,6 +468,56 @@ class CoinGathererBatch:
         self.picked[i] = s[3:-1].astype(bool)
         self.delivered[i] = s[-1]
         return self._obs(np.array([i]))[0]
+
+    def get_states(self, indices: np.ndarray) -> list[np.ndarray]:
+        """Snapshots of copies ``indices`` (rows of one fresh int64 array)."""
+        idx = np.asarray(indices, dtype=np.int64).reshape(-1)
+        states = np.empty((idx.size, STATE_SIZE), dtype=np.int64)
+        states[:, 0], states[:, 1] = np.divmod(self.cell[idx], self.map.cols)
+        states[:, 2] = self.holding[idx]
+        states[:, 3:-1] = self.picked[idx]
+        states[:, -1] = self.delivered[idx]
+        return list(states)
+
+    # -- whole skill executions in one call -------------------------------------------------------
+
+    def run_table(self, slots: np.ndarray, policy: np.ndarray, stop_cells: np.ndarray,
+                  stop_on_blocked: bool, max_steps: int) -> tuple[np.ndarray, ...]:
+        """Run a table skill to its end in copies ``slots``: each step takes ``policy[cell]``;
+        it stops on termination, on a ``stop_cells`` tile, on a blocked move when
+        ``stop_on_blocked``, or after ``max_steps`` steps. Returns ``(steps, rewards,
+        terminated)``, one entry per slot; the same transitions as stepping one action at a time."""
+        return self._run(slots, policy, np.zeros((len(slots), 0), dtype=np.int64), stop_cells,
+                         stop_on_blocked, max_steps)
+
+    def run_actions(self, slots: np.ndarray, actions: np.ndarray, stop_cells: np.ndarray,
+                    stop_on_blocked: bool, max_steps: int) -> tuple[np.ndarray, ...]:
+        """Like :meth:`run_table`, with the fixed action sequence ``actions[j]`` of slot ``j``
+        (shape ``(len(slots), >= max_steps)``) instead of a table."""
+        actions = np.ascontiguousarray(actions, dtype=np.int64)
+        if actions.ndim != 2 or actions.shape[0] != len(slots) or actions.shape[1] < max_steps:
+            raise ValueError(
+                f"run_actions needs one row of at least max_steps={max_steps} actions per slot "
+                f"({len(slots)}), got shape {actions.shape}"
+            )
+        if actions.size and (actions.min() < 0 or actions.max() >= N_ACTIONS):
+            raise ValueError("actions must be in 0..3 (N, E, S, W)")
+        return self._run(slots, np.zeros(0, dtype=np.int64), actions, stop_cells,
+                         stop_on_blocked, max_steps)
+
+    def _run(self, slots, policy, actions, stop_cells, stop_on_blocked, max_steps):
+        slots = np.ascontiguousarray(slots, dtype=np.int64).reshape(-1)
+        k = slots.size
+        steps = np.zeros(k, dtype=np.int64)
+        rewards = np.zeros(k, dtype=np.float64)
+        terminated = np.zeros(k, dtype=bool)
+        if k and int(max_steps) >= 1:
+            _run_skill(self.cell, self.holding, self.picked, self.delivered, slots,
+                       np.ascontiguousarray(policy, dtype=np.int64), actions,
+                       np.ascontiguousarray(stop_cells, dtype=np.bool_), bool(stop_on_blocked),
+                       int(max_steps), self.map.next_cell, self.map.coin_at, self.map.dropoff,
+                       N_COINS, steps, rewards, terminated)
+        return steps, rewards, terminated
 
 
 # --------------------------------------------------------------------------------------------

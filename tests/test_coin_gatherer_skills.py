@@ -129,10 +129,13 @@ def test_suite_contract():
 # -- region skills ----------------------------------------------------------------------------
 
 
+SHORTEST = CoinGathererSuite(skills="shortest_path")
+
+
 def test_region_skills_reach_their_targets_from_every_start_tile():
     game_map = load_map()
     starts = [game_map.position(c) for c in game_map.start_cells]
-    for skill in CoinGathererSuite().skills()[:13]:
+    for skill in SHORTEST.skills()[:13]:
         batch = _batch_at(starts)
         obs, steps, _, fired = run_skill(skill, batch)
         assert (obs[:, :2] == skill.target).all(), skill.name
@@ -147,7 +150,7 @@ def test_region_skills_reach_their_targets_from_random_free_tiles():
     game_map = load_map()
     rng = np.random.default_rng(0)
     free = game_map.free_cells()
-    for skill in CoinGathererSuite().skills()[:13]:
+    for skill in SHORTEST.skills()[:13]:
         distance, _ = navigation(skill.target)
         cells = rng.choice(free[distance[free] > 0], size=64, replace=False)
         batch = _batch_at([game_map.position(c) for c in cells])
@@ -157,10 +160,10 @@ def test_region_skills_reach_their_targets_from_random_free_tiles():
 
 
 def test_region_skill_started_on_its_target_returns_to_it():
-    skill = CoinGathererSuite().skills()[0]  # (6, 5), an open tile inside a room
+    skill = SHORTEST.skills()[0]  # (6, 5), an open tile inside a room
     obs, steps, _, fired = run_skill(skill, _batch_at([skill.target]))
     assert obs[0, :2].tolist() == list(skill.target) and steps[0] == 2 and fired[0]
-    skill_corner = CoinGathererSuite().skills()[5]  # (21, 5): not next to a wall either
+    skill_corner = SHORTEST.skills()[5]  # (21, 5): not next to a wall either
     obs, steps, _, _ = run_skill(skill_corner, _batch_at([skill_corner.target]))
     assert obs[0, :2].tolist() == [21, 5]
 
@@ -207,8 +210,9 @@ def test_step_length_one_makes_step_skills_the_atomic_actions():
 # -- reference skills -------------------------------------------------------------------------
 
 
-def test_ideal_skill_reaches_the_dropoff_from_the_right_middle_corridor():
-    ideal = CoinGathererSuite().reference_skills()["ideal"]
+@pytest.mark.parametrize("kind", ["original", "shortest_path"])
+def test_ideal_skill_reaches_the_dropoff_from_the_right_middle_corridor(kind):
+    ideal = CoinGathererSuite(skills=kind).reference_skills()["ideal"]
     positions = [(r, c) for r in (20, 25, 29) for c in (45, 55, 66)]
     batch = _batch_at(positions)
     for i in range(len(positions)):  # carrying a coin: arrival delivers it
@@ -237,7 +241,7 @@ def test_bad_skill_is_random_for_25_steps_and_seeded():
 
 def test_scripted_episode_delivers_all_six_coins():
     """Coins in order with the region skills, each followed by the ideal skill."""
-    suite = CoinGathererSuite()
+    suite = SHORTEST
     skills = suite.skills()
     ideal = suite.reference_skills()["ideal"]
     batch = suite.make_batched(1, seed=7)
@@ -257,12 +261,88 @@ def test_scripted_episode_delivers_all_six_coins():
 
 
 def test_skills_work_in_the_hierarchical_vec_env():
-    from asa_plugin.adapters.hierarchical_vec_env import HierarchicalVecEnv
+    from asa_plugin.vec_env import HierarchicalVecEnv
 
-    suite = CoinGathererSuite()
+    suite = SHORTEST
     venv = HierarchicalVecEnv(suite.make_batched(4, seed=0), suite.skills(), horizon=5,
                               skill_cap=suite.skill_cap, seed=0)
     venv.reset()
     obs, _, _, infos = venv.step(np.array([0, 4, 13, 16]))
     assert obs[0, :2].tolist() == [6, 5] and obs[1, :2].tolist() == [6, 61]
     assert all(1 <= info["low_level_steps"] <= 150 for info in infos)
+
+
+# -- the original experiment's crude walkers ----------------------------------------------------
+
+
+def test_crude_walker_follows_the_primary_then_secondary_rule():
+    from asa_plugin.envs.coin_gatherer_skills import crude_policy
+
+    game_map = load_map()
+    N, E, S, W = range(4)
+
+    def action(target, row, col):
+        return int(crude_policy(game_map, target)[game_map.cell(row, col)])
+
+    assert action((6, 5), 21, 33) == W  # |d_col| = 28 > |d_row| = 15: columns first
+    assert action((21, 33), 6, 18) == S  # |d_row| = 15 = |d_col|: rows win ties
+    assert action((6, 5), 6, 5) == N  # on the target: north
+    # primary north from (14, 3) runs into the wall row 13 (cols 1-4): secondary east instead
+    assert game_map.chars[13, 3] == "#" and action((6, 10), 14, 3) == E
+    # primary north into a wall with no secondary move (same column): north anyway, blocked
+    assert action((6, 3), 14, 3) == N
+
+
+def test_crude_walker_stops_at_the_target_or_when_blocked():
+    skills = CoinGathererSuite().skills()
+    region_1 = skills[0]  # target (6, 5), the top-left room (door at cols 5-6 of row 13)
+    obs, steps, _, fired = run_skill(region_1, _batch_at([(20, 5)]))  # straight up the door
+    assert obs[0, :2].tolist() == [6, 5] and steps[0] == 14 and fired[0]
+    # from the next room west along row 5, then south-west round the wall at col 11: at
+    # (6, 12) the only move left is west, into the wall, so the walker stops there
+    obs, steps, _, fired = run_skill(region_1, _batch_at([(5, 20)]))
+    assert obs[0, :2].tolist() == [6, 12] and steps[0] == 10 and fired[0]
+    # started on its target: north, then back south onto it
+    obs, steps, _, _ = run_skill(region_1, _batch_at([(6, 5)]))
+    assert obs[0, :2].tolist() == [6, 5] and steps[0] == 2
+
+
+def test_exact_search_original_skills_need_40_decisions_for_six_coins():
+    """The original experiment's launcher: "ideal path is 40" next to the horizon 50."""
+    from asa_plugin.envs.coin_gatherer_search import explore
+
+    suite = CoinGathererSuite()
+    graph = explore(suite.skills(), max_depth=40, skill_cap=suite.skill_cap)
+    depth_of_delivery = np.broadcast_to(graph.depth[:, None] + 1, graph.terminated.shape)[graph.terminated]
+    assert depth_of_delivery.min() == 40  # no sequence of 39 decisions delivers all 6
+
+
+@pytest.mark.parametrize("kind", ["original", "shortest_path"])
+def test_compiled_runs_give_the_tick_path_transitions_for_every_skill(kind):
+    """Every bundled skill (region, step, ideal, bad) executed in one compiled call gives the
+    same transitions, records and states as ticking it primitive step by primitive step."""
+    from asa_plugin.vec_env import HierarchicalVecEnv
+
+    suite = CoinGathererSuite(skills=kind)
+    results = []
+    for compiled in (True, False):
+        venv = HierarchicalVecEnv(suite.make_batched(24, seed=3), suite.skills(), horizon=6,
+                                  skill_cap=suite.skill_cap, seed=3, compiled=compiled)
+        for skill in suite.reference_skills().values():
+            venv.add_skill(skill)
+        rng = np.random.default_rng(4)
+        out = []
+        for _ in range(20):
+            obs, rewards, dones, infos = venv.step(rng.integers(venv.n_skills, size=24))
+            out.append((obs.copy(), rewards.copy(), dones.copy(),
+                        [i["low_level_steps"] for i in infos]))
+        records = [(s.skill, s.start_obs.tolist(), s.end_obs.tolist(), s.start_state.tolist(),
+                    s.end_state.tolist(), s.low_level_steps, s.reward)
+                   for t in venv.pop_trajectories() for s in t.steps]
+        results.append((out, records, venv.sampler.runner.ticks))
+    (fast, fast_records, fast_ticks), (slow, slow_records, slow_ticks) = results
+    for a, b in zip(fast, slow):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+    assert fast_records == slow_records
+    assert fast_ticks == 0 < slow_ticks  # every bundled skill ran compiled

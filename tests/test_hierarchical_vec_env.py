@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from asa_plugin.adapters.hierarchical_vec_env import HierarchicalVecEnv
+from asa_plugin.vec_env import HierarchicalVecEnv
 from asa_plugin.records import Trajectory
 
 MOVES = np.array([[0, -1], [1, 0], [0, 1], [-1, 0]])  # N, E, S, W as (dx, dy)
@@ -264,7 +264,7 @@ def test_horizon_truncation_and_auto_reset():
     obs = env.reset()
     _, _, dones, infos = env.step(np.array([2, 2, 2]))  # west1
     assert not dones.any() and "terminal_observation" not in infos[0]
-    before = env._obs.copy()
+    before = env.current_observations.copy()
     obs, _, dones, infos = env.step(np.array([0, 0, 0]))  # east2
     assert dones.all()
     for i in range(n):
@@ -346,10 +346,10 @@ def test_add_skill_grows_action_space_and_is_usable():
     env.add_skill(new)
     assert env.action_space.n == 7 and env.n_skills == 7
     assert new.reset_sizes == [n]
-    before = env._obs.copy()
+    before = env.current_observations.copy()
     _, _, _, infos = env.step(np.array([6, 6, 6]))
     assert [info["low_level_steps"] for info in infos] == [1, 1, 1]
-    np.testing.assert_array_equal(env._obs, np.clip(before + [1, 0], 0, 5))
+    np.testing.assert_array_equal(env.current_observations, np.clip(before + [1, 0], 0, 5))
     with pytest.raises(ValueError, match="skill indices"):
         env.step(np.array([7, 0, 0]))
 

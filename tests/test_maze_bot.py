@@ -268,7 +268,7 @@ def test_render_rgb_array_or_skip_without_gl():
 
 
 def test_suite_charges_the_time_penalty_per_decision_by_default():
-    from asa_plugin.adapters.hierarchical_vec_env import HierarchicalVecEnv
+    from asa_plugin.vec_env import HierarchicalVecEnv
 
     suite = MazeBotSuite()
     assert suite.decision_reward == STEP_PENALTY

@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from asa_plugin.adapters.hierarchical_vec_env import HierarchicalVecEnv
+from asa_plugin.vec_env import HierarchicalVecEnv
 from asa_plugin.integrators import grow_linear_head
 from asa_plugin.protocols import IntegrationContext, decision_reward
 from asa_plugin.records import Batch
