@@ -16,7 +16,10 @@ which of the six mazes (chosen uniformly at every reset) it is in.
 * Reward: 1 on reaching the goal tile (the episode terminates), ``step_penalty`` (-0.05) per
   step otherwise. In the hierarchy the suite moves the penalty to the *decision* by default
   (``penalty_per: decision``, see :class:`~asa_plugin.envs.maze_bot_skills.MazeBotSuite`): the
-  env then pays 0 per agent step and every high-level step costs -0.05.
+  env then pays 0 per agent step and every high-level step costs -0.05
+  (``penalty_per: low_level_step`` keeps the per-step penalty).
+* :meth:`MazeBotBatch.run_commands` runs a constant command for several agent steps in one
+  call (what the open-loop skills' ``run`` uses), exactly as repeated masked ``step`` calls.
 * ``info["position"]`` (x, y), ``info["yaw"]``, ``info["tile"]`` and ``info["maze"]`` carry the
   true pose for plots and diagnostics only.
 
@@ -319,6 +322,9 @@ class _Copy:
         self.model = maze_model(maze, self.lidar_rays, self.timestep)
         self.physics = physics_model(maze, self.lidar_rays, self.timestep)
         self.data = self._data(maze)
+        layout = load_mazes()[maze]
+        self._rows = layout.rows
+        self._goal = layout.goal
 
     def reset(self, maze: int) -> None:
         """Robot at rest on the start tile facing north; computes the sensors."""
@@ -361,17 +367,22 @@ class _Copy:
         self.sense()
 
     def step(self, ctrl: np.ndarray, frame_skip: int) -> None:
-        """``frame_skip`` physics substeps (sensors off), then one LIDAR reading."""
-        m, d = self.physics, self.data
-        d.ctrl[:] = ctrl
-        for _ in range(frame_skip):
-            mujoco.mj_step(m, d)
-        self.elapsed += 1
+        """One agent step: ``frame_skip`` physics substeps (sensors off), then one LIDAR reading."""
+        self.advance(ctrl, frame_skip)
         self.sense()
+
+    def advance(self, ctrl: np.ndarray, frame_skip: int) -> None:
+        """One agent step without reading the LIDAR: ``frame_skip`` substeps in one C call
+        (bitwise the same as ``frame_skip`` separate ``mj_step`` calls)."""
+        d = self.data
+        d.ctrl[:] = ctrl
+        mujoco.mj_step(self.physics, d, nstep=frame_skip)
+        self.elapsed += 1
 
     def sense(self) -> None:
         """Evaluate the rangefinders at the current state (derived quantities only; the
-        next mj_step recomputes everything from qpos/qvel, so the future is unaffected)."""
+        next mj_step recomputes everything from qpos/qvel, so the future is unaffected:
+        ``tests/test_maze_bot_physics.py`` checks that skipping it changes no later state)."""
         mujoco.mj_kinematics(self.model, self.data)
         mujoco.mj_sensorPos(self.model, self.data)
 
@@ -393,7 +404,12 @@ class _Copy:
         return load_mazes()[self.maze].tile_of(x, y)
 
     def at_goal(self) -> bool:
-        return self.tile() == load_mazes()[self.maze].goal
+        """The robot's centre is on the goal tile (reads qpos only; no sensing needed)."""
+        q = self.data.qpos
+        return (
+            math.floor(self._rows - q[1] / TILE) == self._goal[0]
+            and math.floor(q[0] / TILE) == self._goal[1]
+        )
 
     def info(self) -> dict[str, Any]:
         x, y, yaw = self.pose()
@@ -522,10 +538,16 @@ def _make_renderer(model: Any, size: int = 480) -> Any:
 class MazeBotBatch:
     """``num_envs`` Maze-bot copies (one MjData per copy and maze) stepped in one call.
 
-    ``strategy`` picks how masked copies are advanced: ``"loop"`` (plain Python loop),
+    :meth:`step` advances masked copies by one agent step; :meth:`run_commands` advances
+    copies by a whole constant command (a skill's execution) in one call, reading the LIDAR
+    only at the end, with bitwise the same result.
+
+    ``strategy`` picks how the copies are advanced: ``"loop"`` (plain Python loop),
     ``"threads"`` (a thread pool; MuJoCo releases the GIL while stepping) or ``"rollout"``
-    (``mujoco.rollout`` over per-copy models). ``benchmarks/bench_maze_bot.py`` measures them;
-    the default is the one that paid off there. All strategies give identical results.
+    (``mujoco.rollout`` over per-copy models). ``benchmarks/bench_maze_bot.py`` and
+    ``benchmarks/bench_maze_physics.py`` measure them; the default, ``loop``, is the fastest
+    for one process on one core. ``loop`` and ``threads`` give bitwise identical results;
+    ``rollout`` agrees up to the solver tolerance (it does not return the solver warm start).
     """
 
     def __init__(
@@ -657,6 +679,127 @@ class MazeBotBatch:
         import os
 
         return int(self._num_threads or os.cpu_count() or 1)
+
+    # -- whole commands in one call (skills' ``run``)
+    def run_commands(
+        self, slots: np.ndarray, actions: np.ndarray, n_steps: np.ndarray | int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Advance copy ``slots[j]`` by up to ``n_steps[j]`` agent steps of the constant action
+        ``actions[j]`` (a row in :meth:`step`'s format), stopping it early when it reaches the
+        goal (tested after every agent step, as :meth:`step` does).
+
+        Returns ``(steps, rewards, terminated)``: the agent steps taken (int64), the sum of the
+        per-step rewards exactly as :meth:`step` reports them (float64, summed in step order)
+        and whether the copy terminated. Afterwards :meth:`observations` and :meth:`get_state`
+        of those copies hold the end observations and states; other copies are untouched.
+        The LIDAR is read only once per copy, at its end (reading it never changes the future).
+
+        With the ``loop`` and ``threads`` strategies the result is bitwise the same as calling
+        ``step(actions, mask)`` ``n_steps`` times with a mask of the copies still running;
+        ``rollout`` agrees up to the solver tolerance (``mujoco.rollout`` does not hand back
+        the solver warm start).
+        """
+        slots = np.asarray(slots, dtype=np.int64).reshape(-1)
+        k = slots.size
+        n = np.broadcast_to(np.asarray(n_steps, dtype=np.int64), (k,)).copy()
+        steps = np.zeros(k, dtype=np.int64)
+        rewards = np.zeros(k, dtype=np.float64)
+        terminated = np.zeros(k, dtype=bool)
+        if k == 0:
+            return steps, rewards, terminated
+        if slots.min() < 0 or slots.max() >= self.num_envs or np.unique(slots).size != k:
+            raise ValueError(
+                f"slots must be distinct copy indices in [0, {self.num_envs - 1}], got {slots}"
+            )
+        if n.min() < 0:
+            raise ValueError(f"n_steps must be >= 0 agent steps, got {n}")
+        actions = np.asarray(actions)
+        if actions.shape[0] != k:
+            raise ValueError(
+                f"actions must have one row per slot ({k}), not shape {actions.shape}"
+            )
+        ctrl = _action_to_ctrl(actions.reshape(k, 2), self.discrete_actions)
+        todo = np.flatnonzero(n > 0)
+        if self.strategy == "loop" or todo.size <= 1:
+            self._run_rows(todo, slots, ctrl, n, steps, rewards, terminated)
+        elif self.strategy == "threads":
+            if self._pool is None:
+                self._pool = ThreadPoolExecutor(self._threads())
+            chunks = np.array_split(todo, min(self._threads(), todo.size))
+            futures = [
+                self._pool.submit(self._run_rows, c, slots, ctrl, n, steps, rewards, terminated)
+                for c in chunks
+            ]
+            for future in futures:
+                future.result()
+        else:
+            self._run_rollout(todo, slots, ctrl, n, steps, rewards, terminated)
+        return steps, rewards, terminated
+
+    def _run_rows(self, rows, slots, ctrl, n, steps, rewards, terminated) -> None:
+        """The loop strategy of :meth:`run_commands` for entries ``rows``."""
+        fs = self.frame_skip
+        penalty = float(np.float32(self.step_penalty))  # what step() reports, as float64
+        goal = float(np.float32(GOAL_REWARD))
+        for j in rows:
+            i = slots[j]
+            copy = self._copies[i]
+            total, t, limit, done = 0.0, 0, int(n[j]), False
+            while t < limit:
+                copy.advance(ctrl[j], fs)
+                t += 1
+                if copy.at_goal():
+                    total += goal
+                    done = True
+                    break
+                total += penalty
+            copy.sense()
+            self._obs[i] = copy.observation()
+            steps[j], rewards[j], terminated[j] = t, total, done
+
+    def _run_rollout(self, rows, slots, ctrl, n, steps, rewards, terminated) -> None:
+        """The rollout strategy of :meth:`run_commands`: one ``mujoco.rollout`` call over
+        the longest command; each copy then takes the state of its last agent step."""
+        from mujoco import rollout
+
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        fs = self.frame_skip
+        copies = [self._copies[slots[j]] for j in rows]
+        models = [c.physics for c in copies]
+        initial = np.empty((len(copies), mujoco.mj_stateSize(models[0], spec)))
+        warm = np.empty((len(copies), models[0].nv))
+        for r, c in enumerate(copies):
+            mujoco.mj_getState(c.model, c.data, initial[r], spec)
+            warm[r] = c.data.qacc_warmstart
+        if self._rollout is None:
+            threads = self._threads()
+            self._rollout = rollout.Rollout(nthread=threads)
+            self._rollout_datas = [mujoco.MjData(models[0]) for _ in range(threads)]
+        horizon = int(n[rows].max()) * fs
+        control = np.repeat(ctrl[rows][:, None, :], horizon, axis=1)
+        state, _ = self._rollout.rollout(
+            models, self._rollout_datas, initial, control, initial_warmstart=warm
+        )
+        x_at = mujoco.mj_stateSize(models[0], mujoco.mjtState.mjSTATE_TIME)  # qpos[0]
+        penalty = float(np.float32(self.step_penalty))
+        goal = float(np.float32(GOAL_REWARD))
+        for r, (j, c) in enumerate(zip(rows, copies)):
+            ends = state[r, fs - 1 : int(n[j]) * fs : fs]  # state after every agent step
+            tiles_r = np.floor(c._rows - ends[:, x_at + 1] / TILE)
+            tiles_c = np.floor(ends[:, x_at] / TILE)
+            hit = np.flatnonzero((tiles_r == c._goal[0]) & (tiles_c == c._goal[1]))
+            t = int(hit[0]) + 1 if hit.size else int(n[j])
+            total = 0.0
+            for _ in range(t - 1 if hit.size else t):
+                total += penalty
+            if hit.size:
+                total += goal
+            mujoco.mj_setState(c.model, c.data, ends[t - 1], spec)
+            c.data.ctrl[:] = ctrl[j]
+            c.elapsed += t
+            c.sense()
+            self._obs[slots[j]] = c.observation()
+            steps[j], rewards[j], terminated[j] = t, total, bool(hit.size)
 
     def observations(self) -> np.ndarray:
         return self._obs.copy()

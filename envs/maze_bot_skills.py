@@ -4,13 +4,22 @@ The skills are open-loop wheel-command sequences with fixed durations (the calib
 ``maze_bot.py`` makes full power ~0.2 tile per step and ~30 degrees of turn per step):
 
 * ``forward``: both wheels +1 for 5 steps, about one tile ahead;
-* ``backward``: both wheels -1 for 5 steps, about one tile back;
-* ``turn_left``: left -1, right +1 for 3 steps, about +90 degrees (counter-clockwise).
+* ``turn_left``: left -1, right +1 for 3 steps, about +90 degrees (counter-clockwise);
+* ``backward``: both wheels -1 for 5 steps, about one tile back (optional);
+* ``turn_right``: left +1, right -1 for 3 steps, about -90 degrees (optional; it is the skill
+  ASA should find, so a base skill set with it has nothing to discover).
 
-There is deliberately no turn-right skill: that is the missing skill ASA should find. The
-reference skills are ``ideal`` (turn right, 3 steps) and ``bad`` (uniformly random wheel
-commands for 5 steps). Every command is in ``{-1, 0, 1}`` so the skills work unchanged with
-``discrete_actions=True`` (where they emit the ``MultiDiscrete`` indices ``command + 1``).
+The suite's ``skills`` parameter picks the agent's skill set in high-level action order; the
+default is the original experiment's ``[forward, turn_left]``. The reference skills are
+``ideal`` (turn right, 3 steps), ``bad`` (uniformly random wheel commands for 5 steps) and
+``stall`` (one step with both wheels at 0). Every command is in ``{-1, 0, 1}`` so the skills work
+unchanged with ``discrete_actions=True`` (where they emit the ``MultiDiscrete`` indices
+``command + 1``).
+
+The open-loop skills also offer ``run(env, slots, max_steps)``: on a
+:class:`~asa_plugin.envs.maze_bot.MazeBotBatch` they execute to their end in one call
+(:meth:`~asa_plugin.envs.maze_bot.MazeBotBatch.run_commands`), with exactly the transitions of
+ticking them with ``act`` and the stop function; on any other env ``run`` returns ``None``.
 """
 
 from __future__ import annotations
@@ -18,7 +27,7 @@ from __future__ import annotations
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from asa_plugin.envs import MAZE_BOT_ID
 from asa_plugin.envs.maze_bot import STEP_PENALTY
@@ -27,6 +36,11 @@ from asa_plugin.stop_functions import FixedDuration
 FORWARD_STEPS = 5
 TURN_STEPS = 3
 BAD_STEPS = 5
+STALL_STEPS = 1
+
+#: names the suite's ``skills`` parameter accepts
+SkillName = Literal["forward", "backward", "turn_left", "turn_right"]
+DEFAULT_SKILLS: tuple[str, ...] = ("forward", "turn_left")
 
 #: (left, right) wheel commands of each open-loop skill
 COMMANDS: dict[str, tuple[float, float]] = {
@@ -75,6 +89,28 @@ class OpenLoopSkill(_MazeBotSkill):
     def act(self, observations: np.ndarray, steps: np.ndarray, slots: np.ndarray) -> np.ndarray:
         return self._emit(np.tile(self.command, (len(slots), 1)))
 
+    def run(
+        self, env: Any, slots: np.ndarray, max_steps: int
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """Execute the skill to its end in the copies ``slots`` of ``env`` in one call.
+
+        Runs until the stop function would fire (after ``duration`` primitive steps), the env
+        terminates, or ``max_steps`` primitive steps; returns ``(steps int64 (k,), rewards
+        float64 (k,) summed primitive rewards, terminated bool (k,))`` with
+        ``env.observations()[slots]`` the end observations. The transitions are exactly those
+        of ticking the skill with :meth:`act` and ``stop_function.batch``. Returns ``None``
+        (tick me instead) when ``env`` is not a :class:`~asa_plugin.envs.maze_bot.MazeBotBatch`
+        or the stop function is no longer this skill's fixed duration.
+        """
+        from asa_plugin.envs.maze_bot import MazeBotBatch
+
+        stop = self.stop_function
+        if not isinstance(env, MazeBotBatch) or type(stop) is not FixedDuration:
+            return None
+        slots = np.asarray(slots, dtype=np.int64).reshape(-1)
+        actions = self.act(None, np.zeros(slots.size, dtype=np.int64), slots)
+        return env.run_commands(slots, actions, min(stop.n, int(max_steps)))
+
 
 class RandomCommandSkill(_MazeBotSkill):
     """Uniformly random wheel commands (continuous in [-1, 1], or uniform over {-1, 0, 1})."""
@@ -87,6 +123,10 @@ class RandomCommandSkill(_MazeBotSkill):
         if self.discrete_actions:
             return self.rng.integers(0, 3, size=(len(slots), 2)).astype(np.int64)
         return self.rng.uniform(-1.0, 1.0, size=(len(slots), 2)).astype(np.float32)
+
+    def run(self, env: Any, slots: np.ndarray, max_steps: int) -> None:
+        """Always ``None``: a fresh random command every step stays on the tick path."""
+        return
 
 
 def make_skill(name: str, discrete_actions: bool = False) -> OpenLoopSkill:
@@ -117,16 +157,37 @@ class MazeBotSuiteParams(BaseModel):
         None, ge=1, description="primitive-step time limit of the single env (None: no limit; "
         "the hierarchy's horizon ends episodes)"
     )
-    penalty_per: Literal["decision", "agent_step"] = Field(
+    penalty_per: Literal["low_level_step", "decision"] = Field(
         "decision", description="what the -0.05 time penalty is charged per: 'decision' (one "
-        "high-level step, whatever its length; the env pays 0 per agent step) or 'agent_step' "
-        "(the flat env's reward, summed over a skill's steps)",
+        "high-level step, whatever its length; the env pays 0 per primitive step) or "
+        "'low_level_step' (the flat env's reward, summed over a skill's primitive steps; "
+        "'agent_step' is accepted as an alias)",
+    )
+    skills: list[SkillName] = Field(
+        default_factory=lambda: list(DEFAULT_SKILLS), min_length=1,
+        description="the agent's skill set in high-level action order, from forward, backward, "
+        "turn_left, turn_right (default: the original experiment's [forward, turn_left])",
     )
     batch_strategy: str = Field(
         "loop", pattern="^(loop|threads|rollout)$",
         description="how MazeBotBatch steps its copies: loop, threads or rollout "
-        "(see benchmarks/bench_maze_bot.py)",
+        "(see benchmarks/bench_maze_bot.py and bench_maze_physics.py)",
     )
+
+    @field_validator("penalty_per", mode="before")
+    @classmethod
+    def _agent_step_alias(cls, value: Any) -> Any:
+        return "low_level_step" if value == "agent_step" else value
+
+    @field_validator("skills")
+    @classmethod
+    def _distinct_skills(cls, value: list[str]) -> list[str]:
+        repeated = sorted({name for name in value if value.count(name) > 1})
+        if repeated:
+            raise ValueError(
+                f"skills must be distinct, but {', '.join(repeated)} appears more than once"
+            )
+        return value
 
 
 class MazeBotSuite:
@@ -178,16 +239,19 @@ class MazeBotSuite:
         )
 
     def skills(self) -> list[OpenLoopSkill]:
-        """Fresh ``forward``, ``backward``, ``turn_left`` (in high-level action order)."""
+        """Fresh instances of the ``skills`` parameter (default ``forward``, ``turn_left``), in
+        high-level action order."""
         d = self.params.discrete_actions
-        return [make_skill(name, d) for name in ("forward", "backward", "turn_left")]
+        return [make_skill(name, d) for name in self.params.skills]
 
     def reference_skills(self) -> dict[str, _MazeBotSkill]:
-        """``{"ideal": turn right, "bad": random wheel commands}``."""
+        """``{"ideal": turn right (3 steps), "bad": random wheel commands (5 steps), "stall":
+        both wheels 0 for one step}``."""
         d = self.params.discrete_actions
         return {
             "ideal": make_skill("turn_right", d),
             "bad": RandomCommandSkill("bad", BAD_STEPS, d),
+            "stall": OpenLoopSkill("stall", (0.0, 0.0), STALL_STEPS, d),
         }
 
     def __repr__(self) -> str:

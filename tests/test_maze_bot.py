@@ -133,7 +133,7 @@ def test_lidar_changes_when_robot_turns_and_sees_walls():
 
 
 def test_skills_do_what_they_say_by_true_pose():
-    suite = MazeBotSuite()
+    suite = MazeBotSuite(skills=["forward", "backward", "turn_left"])
     forward, backward, turn_left = suite.skills()
     ideal = suite.reference_skills()["ideal"]
     env = MazeBotEnv()
@@ -176,7 +176,7 @@ def test_bad_skill_is_random_but_seeded():
     assert a.shape == (4, 2) and np.all(np.abs(a) <= 1) and np.unique(a).size > 4
     assert bad.stop_function.n == 5
     disc = MazeBotSuite(discrete_actions=True)
-    assert disc.skills()[2].act(None, np.zeros(1), np.array([0])).tolist() == [[0, 2]]
+    assert disc.skills()[1].act(None, np.zeros(1), np.array([0])).tolist() == [[0, 2]]
 
 
 def test_goal_reward_and_termination_from_placed_state():
@@ -267,25 +267,69 @@ def test_render_rgb_array_or_skip_without_gl():
         pytest.skip(f"no working OpenGL for offscreen rendering: {done.stderr[-300:]}")
 
 
-def test_suite_charges_the_time_penalty_per_decision_by_default():
-    from asa_plugin.vec_env import HierarchicalVecEnv
+def execute(suite: MazeBotSuite, skill, num_envs: int = 2):
+    """Run ``skill`` once in every copy of a fresh batch; return (steps, rewards, terminated)."""
+    batch = suite.make_batched(num_envs, seed=0)
+    slots = np.arange(num_envs)
+    skill.reset(num_envs, np.random.default_rng(0))
+    skill.begin(slots, batch.observations())
+    return skill.run(batch, slots, suite.skill_cap)
 
+
+def test_default_skill_set_is_forward_and_turn_left_and_configurable():
     suite = MazeBotSuite()
-    assert suite.decision_reward == STEP_PENALTY
-    env = HierarchicalVecEnv(
-        suite.make_batched(2, seed=0), suite.skills(), horizon=10, skill_cap=20, seed=0,
-        decision_reward=suite.decision_reward,
-    )
-    env.reset()
-    _, rewards, _, infos = env.step(np.array([0, 2]))  # forward (5 steps), turn left (3 steps)
-    assert [i["low_level_steps"] for i in infos] == [5, 3]
-    np.testing.assert_allclose(rewards, [STEP_PENALTY, STEP_PENALTY])  # same cost per decision
+    assert [s.name for s in suite.skills()] == ["forward", "turn_left"]
+    assert [s.duration for s in suite.skills()] == [5, 3]
+    four = MazeBotSuite(skills=["turn_left", "backward", "forward", "turn_right"])
+    assert [s.name for s in four.skills()] == ["turn_left", "backward", "forward", "turn_right"]
+    assert [s.stop_function.n for s in four.skills()] == [3, 5, 5, 3]
+    with pytest.raises(Exception, match="forward.*backward.*turn_left.*turn_right"):
+        MazeBotSuiteParams(skills=["forward", "sideways"])
+    with pytest.raises(Exception, match="distinct.*forward"):
+        MazeBotSuiteParams(skills=["forward", "forward"])
+    with pytest.raises(Exception, match="at least 1"):
+        MazeBotSuiteParams(skills=[])
 
-    per_step = MazeBotSuite(penalty_per="agent_step")
-    assert per_step.decision_reward == 0.0
-    env = HierarchicalVecEnv(
-        per_step.make_batched(2, seed=0), per_step.skills(), horizon=10, skill_cap=20, seed=0
-    )
-    env.reset()
-    _, rewards, _, _ = env.step(np.array([0, 2]))
-    np.testing.assert_allclose(rewards, [5 * STEP_PENALTY, 3 * STEP_PENALTY], rtol=1e-6)
+
+def test_reference_skills_ideal_bad_and_stall():
+    refs = MazeBotSuite().reference_skills()
+    assert set(refs) == {"ideal", "bad", "stall"}
+    assert refs["ideal"].name == "turn_right" and refs["ideal"].duration == 3
+    assert refs["bad"].duration == 5
+    stall = refs["stall"]
+    assert stall.duration == 1 and stall.stop_function.n == 1
+    assert stall.act(None, np.zeros(2), np.arange(2)).tolist() == [[0, 0], [0, 0]]
+    disc = MazeBotSuite(discrete_actions=True).reference_skills()["stall"]
+    assert disc.act(None, np.zeros(1), np.array([0])).tolist() == [[1, 1]]
+    # one low-level step standing still: the robot stays where it is
+    batch = MazeBotSuite().make_batched(1, seed=0)
+    before = batch.poses()[0]
+    steps, _, _ = execute(MazeBotSuite(), stall, 1)
+    assert steps.tolist() == [1]
+    steps, _, _ = stall.run(batch, np.array([0]), 20)
+    assert steps.tolist() == [1]
+    assert np.abs(batch.poses()[0][:2] - before[:2]).max() < 0.01 * TILE
+
+
+def test_time_penalty_per_decision_or_per_low_level_step():
+    penalty = float(np.float32(STEP_PENALTY))  # the env reports float32 rewards
+    suite = MazeBotSuite()
+    assert suite.params.penalty_per == "decision" and suite.decision_reward == STEP_PENALTY
+    forward, turn_left = suite.skills()
+    steps, rewards, _ = execute(suite, forward)
+    # per decision: the env pays 0 per step; the hierarchy adds one -0.05 per decision
+    assert steps.tolist() == [5, 5] and rewards.tolist() == [0.0, 0.0]
+    assert rewards[0] + suite.decision_reward == pytest.approx(-0.05)
+
+    for name in ("low_level_step", "agent_step"):  # agent_step: the old name, an alias
+        per_step = MazeBotSuite(penalty_per=name)
+        assert per_step.params.penalty_per == "low_level_step"
+        assert per_step.decision_reward == 0.0
+        forward, turn_left = per_step.skills()
+        _, rewards, _ = execute(per_step, forward)
+        np.testing.assert_array_equal(rewards, [sum([penalty] * 5)] * 2)  # summed step by step
+        assert rewards[0] == pytest.approx(5 * -0.05)
+        _, rewards, _ = execute(per_step, turn_left)
+        assert rewards[0] == pytest.approx(3 * -0.05)
+    with pytest.raises(Exception, match="low_level_step"):
+        MazeBotSuiteParams(penalty_per="step")
