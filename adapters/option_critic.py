@@ -1,8 +1,10 @@
 """The ``option_critic`` adapter: a fixed-duration option-critic agent written in plain torch.
 
 This module is meant to be read top to bottom as the model for writing an adapter: it drives
-:class:`~asa_plugin.adapters.hierarchical_vec_env.HierarchicalVecEnv` directly (no RL library
-in between) and implements :class:`~asa_plugin.protocols.HRLAdapter`.
+the core :class:`~asa_plugin.hierarchy.HierarchySampler` directly (no RL library in between;
+``collect`` runs the skills and asks :meth:`OptionCriticAdapter._choose_options` for the next
+option of every copy whose option has just ended) and implements
+:class:`~asa_plugin.protocols.HRLAdapter`.
 
 The agent
 ---------
@@ -64,7 +66,6 @@ from __future__ import annotations
 import os
 import warnings
 from collections.abc import Sequence
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
@@ -73,7 +74,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from asa_plugin.vec_env import HierarchicalVecEnv
+from asa_plugin.hierarchy import Rollout
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.normalization import RunningNormalizer
 from asa_plugin.protocols import (
@@ -86,6 +87,7 @@ from asa_plugin.protocols import (
 )
 from asa_plugin.records import Batch, Candidate, Trajectory
 from asa_plugin.stop_functions import FixedDuration
+from asa_plugin.vec_env import HierarchicalVecEnv
 
 CHECKPOINT_FILE = "option_critic.pt"
 OBS_CLIP = 10.0
@@ -96,7 +98,7 @@ class OptionCriticParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    num_envs: int = Field(50, ge=1, description="Env copies sampled in lockstep.")
+    num_envs: int = Field(50, ge=1, description="Env copies sampled together.")
     horizon: int = Field(50, ge=1, description="High-level steps per episode (then truncated).")
     gamma: float = Field(0.99, gt=0.0, le=1.0, description="Discount per high-level step.")
     gae_lambda: float = Field(
@@ -246,30 +248,6 @@ def option_probabilities(
 # ---------------------------------------------------------------------------- rollouts
 
 
-@dataclass
-class Rollout:
-    """``T`` high-level steps of ``N`` env copies (``(T, N, ...)`` arrays, raw observations).
-
-    ``terminal_obs[t, i]`` is the last observation of an episode that ended at step ``t``
-    (the env auto-resets, so ``obs[t + 1, i]`` already belongs to the next episode).
-    """
-
-    obs: np.ndarray  # (T, N, d)
-    options: np.ndarray  # (T, N) int64
-    rewards: np.ndarray  # (T, N) float32, sum of the option's primitive rewards
-    terminated: np.ndarray  # (T, N) bool: env terminated (no bootstrap)
-    truncated: np.ndarray  # (T, N) bool: horizon reached (bootstrap from terminal_obs)
-    terminal_obs: np.ndarray  # (T, N, d)
-    last_obs: np.ndarray  # (N, d): observations after the last step
-
-    @property
-    def next_obs(self) -> np.ndarray:
-        """``s_{t+1}`` per step, the terminal observation where an episode ended."""
-        nxt = np.concatenate([self.obs[1:], self.last_obs[None]], axis=0)
-        done = (self.terminated | self.truncated)[..., None]
-        return np.where(done, self.terminal_obs, nxt)
-
-
 def lambda_returns(
     rewards: torch.Tensor,
     values: torch.Tensor,
@@ -337,7 +315,7 @@ class OptionCriticAdapter:
         self._batch_n_skills = 0
 
         self.vec_env = self._make_vec_env(with_durations(suite.skills(), p.option_durations))
-        self.obs = self.vec_env.reset()
+        self.obs = self.vec_env.current_observations
         self.rng = np.random.default_rng([self.seed, 1])  # option sampling
         self.normalizer = RunningNormalizer.fit(self.obs) if p.normalize_observations else None
         with torch.random.fork_rng(devices=[]):
@@ -408,43 +386,29 @@ class OptionCriticAdapter:
         with torch.no_grad():
             return self._evaluate(observations)[0]
 
-    def _choose_options(self, observations: np.ndarray) -> np.ndarray:
+    def _choose_options(self, observations: np.ndarray, copies: np.ndarray | None = None
+                        ) -> tuple[np.ndarray, dict]:
         """Sample ``w ~ pi(. | s)`` per copy with the adapter's generator (inverse CDF)."""
         probs = self.action_probabilities(observations)
         u = self.rng.random(len(probs))[:, None]
         choice = (np.cumsum(probs, axis=1) < u).sum(axis=1)
-        return np.minimum(choice, probs.shape[1] - 1).astype(np.int64)
+        return np.minimum(choice, probs.shape[1] - 1).astype(np.int64), {}
 
     # ------------------------------------------------------------------ sampling
     def collect_rollout(self, n_steps: int) -> Rollout:
-        """Run ``n_steps`` high-level steps in every env copy with the current policy."""
-        N, d = self.obs.shape
-        obs = np.zeros((n_steps, N, d), dtype=np.float32)
-        options = np.zeros((n_steps, N), dtype=np.int64)
-        rewards = np.zeros((n_steps, N), dtype=np.float32)
-        terminated = np.zeros((n_steps, N), dtype=bool)
-        truncated = np.zeros((n_steps, N), dtype=bool)
-        terminal_obs = np.zeros((n_steps, N, d), dtype=np.float32)
-        for t in range(n_steps):
-            obs[t] = self.obs
-            options[t] = self._choose_options(self.obs)
-            self.obs, rewards[t], dones, infos = self.vec_env.step(options[t])
-            for i in np.flatnonzero(dones):
-                terminal_obs[t, i] = infos[i]["terminal_observation"]
-                truncated[t, i] = infos[i]["TimeLimit.truncated"]
-                terminated[t, i] = not truncated[t, i]
-        return Rollout(obs, options, rewards, terminated, truncated, terminal_obs,
-                       self.obs.copy())
+        """``n_steps`` high-level steps of every env copy with the current policy; a copy whose
+        option ended is given its next one at once, while the others' options keep running."""
+        return self.vec_env.collect(n_steps, self._choose_options)
 
     # ------------------------------------------------------------------ learning
     def losses(self, rollout: Rollout) -> dict[str, torch.Tensor]:
         """The A2C loss terms of ``rollout`` under the current network (see module docstring)."""
         p = self.params
-        T, N = rollout.options.shape
-        flat_obs = rollout.obs.reshape(T * N, -1)
+        T, N = rollout.actions.shape
+        flat_obs = rollout.observations.reshape(T * N, -1)
         _, q, _, pi, values = self._evaluate(flat_obs)
         with torch.no_grad():
-            next_values = self._evaluate(rollout.next_obs.reshape(T * N, -1))[4].reshape(T, N)
+            next_values = self._evaluate(rollout.next_observations.reshape(T * N, -1))[4].reshape(T, N)
             gae, returns = lambda_returns(
                 torch.as_tensor(rollout.rewards),
                 values.detach().reshape(T, N),
@@ -454,7 +418,7 @@ class OptionCriticAdapter:
                 p.gamma,
                 p.gae_lambda,
             )
-        taken = torch.as_tensor(rollout.options.reshape(-1))
+        taken = torch.as_tensor(rollout.actions.reshape(-1))
         q_taken = q.gather(1, taken[:, None]).squeeze(1)
         critic_loss = ((q_taken - returns.reshape(-1)) ** 2).mean()
         log_pi = torch.log(pi.clamp_min(1e-12))
@@ -500,11 +464,12 @@ class OptionCriticAdapter:
         remaining = self.steps_per_env
         while remaining > 0:
             rollout = self.collect_rollout(min(self.params.n_steps, remaining))
-            remaining -= rollout.options.shape[0]
+            remaining -= rollout.actions.shape[0]
             losses.append(self.update(rollout))
             if self.normalizer is not None:
-                self.normalizer.update(np.concatenate([rollout.obs.reshape(-1, rollout.obs.shape[2]),
-                                                       rollout.last_obs]))
+                obs = rollout.observations
+                self.normalizer.update(np.concatenate([obs.reshape(-1, obs.shape[2]),
+                                                       rollout.last_observations]))
         self._trajectories = self.vec_env.pop_trajectories()
         stats = self.vec_env.pop_episode_stats()
         self.iteration += 1

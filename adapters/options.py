@@ -42,7 +42,6 @@ from stable_baselines3.common.distributions import CategoricalDistribution
 from stable_baselines3.common.logger import Logger, make_output_format
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
-from asa_plugin.vec_env import HierarchicalVecEnv
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.protocols import (
     EnvSuite,
@@ -314,7 +313,7 @@ class OptionsAdapter:
             "n_skills": float(self._batch_n_skills),
             "n_episodes": float(len(stats)),
             "time_sampling": sampling,
-            "time_update": seconds - sampling if sampling == sampling else float("nan"),
+            "time_update": float("nan") if np.isnan(sampling) else seconds - sampling,
         }
         logger = self.model.logger
         for key, value in metrics.items():

@@ -11,9 +11,11 @@ RL then keeps what reaches the end region and may shorten it.
 The module reads in the order the factory uses it:
 
 1. :func:`replay_candidate` executes the candidate's skills one after another in a
-   :class:`~asa_plugin.protocols.BatchedEnv`, from every recorded start state, and records the
-   policy's observation (the same transformation the skill-learning env applies) and the
-   primitive action of every tick: a :class:`Demonstrations`;
+   :class:`~asa_plugin.protocols.BatchedEnv`, from every recorded start state, with the core
+   :class:`~asa_plugin.hierarchy.SkillRunner` (the same skill execution the hierarchy uses,
+   ticked so that every primitive action is seen), and records the policy's observation (the
+   same transformation the skill-learning env applies) and the primitive action of every
+   tick: a :class:`Demonstrations`;
 2. :func:`fit_policy` maximises the log-likelihood of those actions under an SB3
    actor-critic policy (Adam on the policy's own parameters; the value network is left alone).
 """
@@ -28,6 +30,7 @@ from typing import Any
 import numpy as np
 import torch
 
+from asa_plugin.hierarchy import SkillRunner
 from asa_plugin.normalization import within_hypercube
 from asa_plugin.records import Candidate
 
@@ -80,7 +83,7 @@ def replay_candidate(
         horizon: recording stops after this many primitive steps of the whole sequence (the
             skill-training horizon: longer demonstrations could not be imitated there).
         num_envs: env copies replayed at once.
-        seed: seeds the env copies and the skills' generators.
+        seed: seeds the env copies and the skills' generators (``skill_rng(seed, position)``).
     """
     missing = [k for k in candidate.skills if not 0 <= int(k) < len(skills)]
     if missing:
@@ -93,15 +96,9 @@ def replay_candidate(
             "the candidate has no restorable start states; the sequence source must record "
             "HighLevelStep.start_state to replay a candidate"
         )
-    skills = [copy.deepcopy(skills[int(k)]) for k in candidate.skills]
-    rng = np.random.default_rng(seed)
+    sequence = [copy.deepcopy(skills[int(k)]) for k in candidate.skills]
     obs_rows: list[np.ndarray] = []
     act_rows: list[np.ndarray] = []
-
-    def record(obs: np.ndarray, steps: np.ndarray, actions: np.ndarray) -> None:
-        obs_rows.append(policy_obs(obs, steps))
-        act_rows.append(actions.copy())
-
     lengths: list[int] = []
     reached: list[bool] = []
     count = len(candidate.start_states)
@@ -109,18 +106,34 @@ def replay_candidate(
     batched = make_batched_env(min(num_envs, count), seed)
     try:
         n = int(batched.num_envs)
+        runner = SkillRunner(batched, sequence, skill_cap, seed=seed, compiled=False)
+        total = np.zeros(n, dtype=np.int64)  # primitive steps since each replay began
+
+        def record(slots, observations, steps, actions):
+            obs_rows.append(policy_obs(np.asarray(observations, dtype=np.float64),
+                                       total[slots] + steps))
+            act_rows.append(actions)
+
         for first in range(0, count, n):
             chunk = np.arange(first, min(first + n, count))
             k = chunk.size
             for i, j in enumerate(chunk):
                 batched.set_state(i, candidate.start_states[int(j)])
-            obs = np.asarray(batched.observations(), dtype=np.float64)
+            runner.set_observations(np.arange(n), np.asarray(batched.observations()))
             alive = np.arange(n) < k  # copies beyond the chunk stay idle
-            total = np.zeros(n, dtype=np.int64)
-            for skill in skills:
-                obs = _execute(skill, batched, obs, alive, total, skill_cap, horizon, rng, record)
+            total[:] = 0
+            for position in range(len(sequence)):
+                go = np.flatnonzero(alive & (total < horizon))
+                if not go.size:
+                    break
+                runner.begin(go, np.full(go.size, position), max_steps=horizon - total[go])
+                runner.run_until_stopped(record)
+                slots, steps, _, terminated = runner.pop_finished()
+                total[slots] += steps
+                alive[slots[terminated]] = False
             lengths.extend(total[:k].tolist())
-            reached.extend(within_hypercube(normalizer, obs[:k], targets[chunk], eps).tolist())
+            end = np.asarray(runner.obs[:k], dtype=np.float64)
+            reached.extend(within_hypercube(normalizer, end, targets[chunk], eps).tolist())
     finally:
         close = getattr(batched, "close", None)
         if callable(close):
@@ -133,42 +146,6 @@ def replay_candidate(
         lengths=np.asarray(lengths, dtype=np.int64),
         reached=np.asarray(reached, dtype=bool),
     )
-
-
-def _execute(skill: Any, batched: Any, obs: np.ndarray, alive: np.ndarray, total: np.ndarray,
-             skill_cap: int, horizon: int, rng: np.random.Generator,
-             record: Callable[[np.ndarray, np.ndarray, np.ndarray], None]) -> np.ndarray:
-    """Run ``skill`` once in every ``alive`` copy with fewer than ``horizon`` steps so far.
-
-    Each tick calls ``record(obs, total_steps, actions)`` for the running copies. ``alive``
-    (copies whose episode goes on) and ``total`` (steps since the replay began) are updated in
-    place; returns the observations of all copies afterwards.
-    """
-    n = obs.shape[0]
-    skill.reset(n, rng)
-    running = alive & (total < horizon)
-    if not running.any():
-        return obs
-    skill.begin(np.flatnonzero(running), obs[running].astype(np.float32))
-    steps = np.zeros(n, dtype=np.int64)
-    actions = None
-    while running.any():
-        live = np.flatnonzero(running)
-        act = np.asarray(skill.act(obs[live].astype(np.float32), steps[live], live))
-        if actions is None:
-            actions = np.zeros((n, *act.shape[1:]), dtype=act.dtype)
-        record(obs[live], total[live], act)
-        actions[live] = act
-        obs, _, terminated = batched.step(actions, running)
-        obs = np.asarray(obs, dtype=np.float64)
-        steps[live] += 1
-        total[live] += 1
-        terminated = np.asarray(terminated, dtype=bool) & running
-        alive &= ~terminated
-        fired = np.asarray(skill.stop_function.batch(obs[live], steps[live], live), dtype=bool)
-        done = fired | terminated[live] | (steps[live] >= skill_cap) | (total[live] >= horizon)
-        running[live[done]] = False
-    return obs
 
 
 def fit_policy(

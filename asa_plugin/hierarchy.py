@@ -117,6 +117,7 @@ class SkillRunner:
         self.reward = np.zeros(n, dtype=np.float64)
         self.terminated = np.zeros(n, dtype=bool)
         self.skill_of = np.full(n, -1, dtype=np.int64)
+        self.cap_of = np.full(n, self.skill_cap, dtype=np.int64)
         self._ticking: dict[int, np.ndarray] = {}
         self._finished: list[np.ndarray] = []
         self.ticks = 0  # masked env.step calls (for the benchmarks)
@@ -152,23 +153,34 @@ class SkillRunner:
         self.obs[indices] = observations
 
     # -- starting executions ------------------------------------------------------------------
-    def begin(self, slots: np.ndarray, skill_indices: np.ndarray) -> None:
-        """Start skill ``skill_indices[j]`` in slot ``slots[j]`` (slots must be idle)."""
+    def begin(self, slots: np.ndarray, skill_indices: np.ndarray,
+              max_steps: np.ndarray | None = None) -> None:
+        """Start skill ``skill_indices[j]`` in slot ``slots[j]`` (slots must be idle), for at
+        most ``max_steps[j]`` primitive steps (default and upper bound: the skill cap)."""
         slots = np.asarray(slots, dtype=np.int64)
         skill_indices = np.asarray(skill_indices, dtype=np.int64)
         if np.any(self.skill_of[slots] >= 0):
             busy = slots[self.skill_of[slots] >= 0]
             raise RuntimeError(f"SkillRunner.begin: slot {int(busy[0])} is still executing a skill")
+        caps = np.full(slots.size, self.skill_cap, dtype=np.int64)
+        if max_steps is not None:
+            caps = np.minimum(caps, np.asarray(max_steps, dtype=np.int64))
+            if caps.size and caps.min() < 1:
+                raise ValueError("SkillRunner.begin: max_steps must be >= 1 for every slot")
         self.skill_of[slots] = skill_indices
+        self.cap_of[slots] = caps
         self.steps[slots] = 0
         self.reward[slots] = 0.0
         self.terminated[slots] = False
         ran: list[np.ndarray] = []
         for k in np.unique(skill_indices):
-            group = slots[skill_indices == k]
+            in_group = skill_indices == k
+            group = slots[in_group]
             skill = self.skills[int(k)]
             skill.begin(group, self.obs[group])
-            result = self._run_to_end(skill, group) if self.compiled else None
+            result = None
+            if self.compiled and (caps[in_group] == caps[in_group][0]).all():
+                result = self._run_to_end(skill, group, int(caps[in_group][0]))
             if result is None:
                 if int(k) in self._ticking:
                     self._ticking[int(k)] = np.sort(np.concatenate([self._ticking[int(k)], group]))
@@ -185,11 +197,11 @@ class SkillRunner:
             self.obs[done] = np.asarray(self.env.observations(), dtype=self.obs_dtype)[done]
             self._finished.append(done)
 
-    def _run_to_end(self, skill: Any, group: np.ndarray) -> tuple[np.ndarray, ...] | None:
+    def _run_to_end(self, skill: Any, group: np.ndarray, cap: int) -> tuple[np.ndarray, ...] | None:
         run = getattr(skill, "run", None)
         if not callable(run):
             return None
-        result = run(self.env, group, self.skill_cap)
+        result = run(self.env, group, cap)
         if result is None:
             return None
         steps, rewards, terminated = (np.asarray(x) for x in result)
@@ -199,16 +211,18 @@ class SkillRunner:
                 f"{type(skill).__name__}.run must return (steps, rewards, terminated) with one "
                 f"entry per slot ({k}), got shapes {steps.shape}, {rewards.shape}, {terminated.shape}"
             )
-        if k and (steps.min() < 1 or steps.max() > self.skill_cap):
+        if k and (steps.min() < 1 or steps.max() > cap):
             raise ValueError(
-                f"{type(skill).__name__}.run returned step counts outside 1..{self.skill_cap} "
-                "(the skill cap); a run must take at least one and at most max_steps steps"
+                f"{type(skill).__name__}.run returned step counts outside 1..{cap} "
+                "(max_steps); a run must take at least one and at most max_steps steps"
             )
         return steps.astype(np.int64), rewards.astype(np.float64), terminated.astype(bool)
 
     # -- ticking ------------------------------------------------------------------------------
-    def tick(self) -> None:
-        """One primitive step of every ticking execution (one batched act per skill, one env step)."""
+    def tick(self, record: Callable[..., None] | None = None) -> None:
+        """One primitive step of every ticking execution (one batched act per skill, one env
+        step). ``record(slots, observations, steps, actions)``, if given, sees every slot's
+        observation, step count and action before the step (demonstrations are made of these)."""
         if not self._ticking:
             return
         groups = list(self._ticking.items())
@@ -216,6 +230,9 @@ class SkillRunner:
         low = self._low_actions
         for k, live in groups:
             low[live] = self.skills[k].act(self.obs[live], self.steps[live], live)
+        if record is not None:
+            record(live_all, self.obs[live_all].copy(), self.steps[live_all].copy(),
+                   low[live_all].copy())
         mask = np.zeros(self.num_envs, dtype=bool)
         mask[live_all] = True
         obs, rewards, terminated = self.env.step(low, mask)
@@ -226,13 +243,12 @@ class SkillRunner:
         self.reward[live_all] += np.asarray(rewards, dtype=np.float64)[live_all]
         self.steps[live_all] += 1
         terminated = np.asarray(terminated, dtype=bool)
-        cap = self.skill_cap
         ended_all = []
         for k, live in groups:
             term = terminated[live]
             if term.any():
                 self.terminated[live[term]] = True
-            ended = term | (self.steps[live] >= cap)
+            ended = term | (self.steps[live] >= self.cap_of[live])
             rest = live[~ended]
             if rest.size:
                 fired = np.asarray(
@@ -263,10 +279,10 @@ class SkillRunner:
         self.skill_of[slots] = -1
         return slots, self.steps[slots].copy(), self.reward[slots].copy(), self.terminated[slots].copy()
 
-    def run_until_stopped(self) -> None:
+    def run_until_stopped(self, record: Callable[..., None] | None = None) -> None:
         """Tick until no execution is ticking (lockstep: everything begun has ended)."""
         while self._ticking:
-            self.tick()
+            self.tick(record)
 
 
 # --------------------------------------------------------------------------------------------

@@ -29,14 +29,10 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 from gymnasium.utils import seeding
-from stable_baselines3.common.vec_env.base_vec_env import (
-    VecEnv,
-    VecEnvIndices,
-    VecEnvObs,
-    VecEnvStepReturn,
-)
+from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
 from asa_plugin.protocols import BatchedEnv, StatefulEnv
+from asa_plugin.vec_env import BatchedVecEnv
 
 #: normalised observations are clipped to [-OBS_CLIP, OBS_CLIP] before the policy sees them
 OBS_CLIP = 10.0
@@ -222,7 +218,7 @@ class SkillLearningEnv(gym.Wrapper):
         return self._policy_obs(obs), float(rewards[0]), terminated, truncated, info
 
 
-class SkillLearningVecEnv(VecEnv):
+class SkillLearningVecEnv(BatchedVecEnv):
     """Skill-training MDP over a :class:`BatchedEnv`: all copies step in one array call.
 
     Args:
@@ -256,7 +252,6 @@ class SkillLearningVecEnv(VecEnv):
                     f"You must use a BatchedEnv (asa_plugin.protocols) with a {method}() "
                     f"method for SkillLearningVecEnv; {type(batched_env).__name__} has none"
                 )
-        self.batched_env = batched_env
         _set_task(self, start_states, end_observations, reward, normalizer, horizon,
                   normalize_observations, time_feature)
         num_envs = int(batched_env.num_envs)
@@ -264,7 +259,7 @@ class SkillLearningVecEnv(VecEnv):
         obs_space = normalized_space(space) if self.normalize_observations else space
         if self.time_feature:
             obs_space = time_feature_space(obs_space)
-        super().__init__(num_envs, obs_space, batched_env.action_space)
+        super().__init__(batched_env, obs_space, batched_env.action_space)
 
         self._pending_seed = seed
         self._start_rng, _ = seeding.np_random(seed)
@@ -368,58 +363,8 @@ class SkillLearningVecEnv(VecEnv):
             "episodes": float(len(episodes)),
         }
 
-    # -- VecEnv plumbing ------------------------------------------------------------------------
+    # -- VecEnv plumbing (the rest is BatchedVecEnv's) ------------------------------------------
 
-    def _indices(self, indices: VecEnvIndices) -> list[int]:
-        if indices is None:
-            return list(range(self.num_envs))
-        if isinstance(indices, (int, np.integer)):
-            return [int(indices)]
-        return [int(i) for i in indices]
-
-    def close(self) -> None:
-        close = getattr(self.batched_env, "close", None)
-        if callable(close):
-            close()
-
-    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
-        """The batched env's attribute (shared by all copies), once per requested copy."""
-        if hasattr(self.batched_env, attr_name):
-            value = getattr(self.batched_env, attr_name)
-        elif attr_name == "render_mode":
-            value = None
-        else:
-            raise AttributeError(
-                f"SkillLearningVecEnv.get_attr: {type(self.batched_env).__name__} has no "
-                f"attribute {attr_name!r}"
-            )
-        return [value for _ in self._indices(indices)]
-
-    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
-        """Set an attribute of the batched env (shared by all copies, so every index)."""
-        if sorted(self._indices(indices)) != list(range(self.num_envs)):
-            raise ValueError(
-                "SkillLearningVecEnv.set_attr: the copies of a BatchedEnv share attributes; "
-                "you must set them for all indices (indices=None)"
-            )
-        setattr(self.batched_env, attr_name, value)
-
-    def env_method(
-        self, method_name: str, *method_args, indices: VecEnvIndices = None, **method_kwargs
-    ) -> list[Any]:
-        """Call a per-copy method of the batched env: ``method(index, *args, **kwargs)`` for
-        each requested copy (the BatchedEnv convention of ``get_state``/``set_state``)."""
-        method = getattr(self.batched_env, method_name)
-        return [method(i, *method_args, **method_kwargs) for i in self._indices(indices)]
-
-    def env_is_wrapped(self, wrapper_class: type[gym.Wrapper],
-                       indices: VecEnvIndices = None) -> list[bool]:
-        """Copies of a BatchedEnv are never gymnasium-wrapped."""
-        return [False for _ in self._indices(indices)]
-
-    def seed(self, seed: int | None = None) -> Sequence[int | None]:
+    def _apply_seed(self, seed: int) -> None:
         """Seed the batched env and the start-state draws at the next :meth:`reset`."""
-        if seed is None:
-            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
         self._pending_seed = int(seed)
-        return [self._pending_seed + i for i in range(self.num_envs)]

@@ -110,13 +110,13 @@ def test_truncation_bootstraps_from_the_terminal_observation():
     rollout = adapter.collect_rollout(6)
     done = rollout.terminated | rollout.truncated
     assert rollout.truncated.sum() >= 4 and not (rollout.terminated & rollout.truncated).any()
-    following = np.concatenate([rollout.obs[1:], rollout.last_obs[None]])
+    following = np.concatenate([rollout.observations[1:], rollout.last_observations[None]])
     for t, i in zip(*np.nonzero(done)):
         # the env auto-reset: the next row starts a new episode; s' is the old one's last obs
-        np.testing.assert_array_equal(rollout.next_obs[t, i], rollout.terminal_obs[t, i])
+        np.testing.assert_array_equal(rollout.next_observations[t, i], rollout.terminal_observations[t, i])
     for t, i in zip(*np.nonzero(~done)):
-        np.testing.assert_array_equal(rollout.next_obs[t, i], following[t, i])
-    assert (rollout.terminal_obs[done] != following[done]).any(axis=1).any()
+        np.testing.assert_array_equal(rollout.next_observations[t, i], following[t, i])
+    assert (rollout.terminal_observations[done] != following[done]).any(axis=1).any()
 
 
 def test_epsilon_greedy_probabilities_and_schedule():
@@ -136,7 +136,7 @@ def test_epsilon_greedy_probabilities_and_schedule():
     assert adapter.epsilon == pytest.approx(0.1)
     # acting follows the probabilities: greedy option about 1 - eps + eps/n of the time
     probs = adapter.action_probabilities(grid_obs(1))[0]
-    picks = np.array([adapter._choose_options(np.repeat(grid_obs(1), 500, 0)) for _ in range(4)])
+    picks = np.array([adapter._choose_options(np.repeat(grid_obs(1), 500, 0))[0] for _ in range(4)])
     frac = np.mean(picks == probs.argmax())
     assert abs(frac - probs.max()) < 0.05
 
@@ -158,8 +158,8 @@ def test_policy_gradient_moves_pi_towards_the_positive_advantage():
     adapter = make_adapter(advantage="gae", entropy_coef=0.0, lr=5e-2, max_grad_norm=10.0)
     rollout = adapter.collect_rollout(5)
     # pretend only option 2 ever paid off
-    rollout.rewards[:] = np.where(rollout.options == 2, 1.0, -1.0)
-    obs = rollout.obs.reshape(-1, 2)
+    rollout.rewards[:] = np.where(rollout.actions == 2, 1.0, -1.0)
+    obs = rollout.observations.reshape(-1, 2)
     before = adapter.action_probabilities(obs)[:, 2].mean()
     for _ in range(30):
         adapter.update(rollout)
@@ -174,7 +174,7 @@ def test_normalized_advantages_make_the_policy_loss_independent_of_the_reward_sc
             adapter.net.q_head.weight.zero_()
             adapter.net.q_head.bias.zero_()
         rollout = adapter.collect_rollout(5)
-        rollout.rewards[:] = scale * np.where(rollout.options == 2, 1.0, -0.5)
+        rollout.rewards[:] = scale * np.where(rollout.actions == 2, 1.0, -0.5)
         return float(adapter.losses(rollout)["policy_loss"].detach())
 
     if advantage == "gae":

@@ -222,3 +222,45 @@ def test_options_adapter_on_coin_gatherer():
     )
     adapter.add_skill(TrainedSkill(skill=ideal), StartObsAvgIntegrator(), cand)
     assert adapter.train_iteration()["n_skills"] == 18
+
+
+class NoGoalBatch(ToyBatch):
+    goal = (99, 99)  # never reached: no episode terminates mid-skill
+
+
+class EqualDurationSuite(ToySuite):
+    """Four moves of 2 steps each and no termination: every copy decides in every round, so the
+    no-wait sampler draws the policy's samples in the same order as SB3's lockstep
+    collect_rollouts (episodes still end by truncation, with the bootstrap)."""
+
+    def make_batched(self, num_envs, seed=None):
+        batch = NoGoalBatch(num_envs, random_starts=True)
+        batch.seed(seed)
+        batch.reset_at(np.arange(num_envs))
+        return batch
+
+    def skills(self):
+        return [Move(d, Duration(2), f"move{d}") for d in range(4)]
+
+
+@pytest.mark.parametrize("algorithm", ["trpo", "ppo"])
+def test_no_wait_collection_learns_exactly_what_sb3_learn_does(algorithm):
+    """The same rollout buffer (rewards with the truncation bootstrap, values, log-probs,
+    episode starts, GAE) and the same update as ``model.learn`` over the lockstep VecEnv."""
+    adapters = {}
+    for sampler in ("lockstep", "no_wait"):
+        adapter = OptionsAdapter(suite=EqualDurationSuite(), seed=4, steps_per_iteration=40,
+                                 num_envs=4, horizon=3, net_arch=[8, 8], algorithm=algorithm,
+                                 sampler=sampler)
+        metrics = [untimed(adapter.train_iteration()) for _ in range(3)]
+        adapters[sampler] = (adapter, metrics)
+    (a, ma), (b, mb) = adapters["lockstep"], adapters["no_wait"]
+    assert ma == pytest.approx(mb, nan_ok=True)
+    buf_a, buf_b = a.model.rollout_buffer, b.model.rollout_buffer
+    for name in ("observations", "actions", "rewards", "episode_starts", "values", "log_probs",
+                 "advantages", "returns"):
+        np.testing.assert_allclose(getattr(buf_b, name), getattr(buf_a, name), rtol=1e-5,
+                                   atol=1e-6, err_msg=name)
+    for pa, pb in zip(a.policy.parameters(), b.policy.parameters()):
+        torch.testing.assert_close(pb, pa, rtol=1e-4, atol=1e-5)
+    assert a.model.num_timesteps == b.model.num_timesteps == 120

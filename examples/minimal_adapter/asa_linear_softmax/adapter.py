@@ -1,8 +1,9 @@
 """A linear softmax high level over skills, trained by REINFORCE: ``pi(w | s) = softmax(W x + b)``.
 
 ``x``: the observation scaled to ``[0, 1]`` by its space's bounds. An iteration samples through
-asa-plugin's ``HierarchicalVecEnv`` and takes one Adam step on ``-mean(A log pi(w | s))``, ``A``
-the standardised discounted return-to-go (cut at episode ends).
+asa-plugin's core ``HierarchySampler`` (``collect`` runs the skills and asks ``_decide`` for the
+next skill of every copy whose skill has just stopped) and takes one Adam step on
+``-mean(A log pi(w | s))``, ``A`` the standardised discounted return-to-go (cut at episode ends).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from asa_plugin.vec_env import HierarchicalVecEnv
+from asa_plugin.hierarchy import HierarchySampler
 from asa_plugin.integrators import grow_linear_head
 from asa_plugin.protocols import IntegrationContext, decision_reward
 from asa_plugin.records import Batch
@@ -26,7 +27,7 @@ class LinearSoftmaxParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    num_envs: int = Field(16, ge=1, description="env copies sampled in lockstep")
+    num_envs: int = Field(16, ge=1, description="env copies sampled together")
     horizon: int = Field(20, ge=1, description="high-level steps per episode")
     gamma: float = Field(0.99, gt=0, le=1, description="discount per high-level step")
     lr: float = Field(0.05, gt=0, description="Adam step size")
@@ -41,64 +42,62 @@ class LinearSoftmaxAdapter:
         self.suite, self.seed = suite, int(seed)
         self.steps_per_env = max(1, steps_per_iteration // p.num_envs)
         self.skill_cap = p.skill_cap or suite.skill_cap
-        self.vec_env = self._make_vec_env(list(suite.skills()))
-        self.obs = self.vec_env.reset()
-        space = self.vec_env.observation_space
+        self.sampler = self._make_sampler(list(suite.skills()))
+        space = self.sampler.env.observation_space
         finite = np.isfinite(space.low) & np.isfinite(space.high) & (space.high > space.low)
         self.low = np.where(finite, space.low, 0.0)
         self.span = np.where(finite, space.high - space.low, 1.0)
         self.rng = np.random.default_rng(self.seed)
         with torch.random.fork_rng(devices=[]):  # seeded init, global RNG untouched
             torch.manual_seed(self.seed)
-            self.head = torch.nn.Linear(self.obs.shape[1], self.n_skills)
+            self.head = torch.nn.Linear(space.shape[0], self.n_skills)
         self.optimizer = torch.optim.Adam(self.head.parameters(), lr=p.lr)
         self.iteration, self.added_skills, self._batch = 0, [], Batch([], self.n_skills)
 
-    def _make_vec_env(self, skills: list) -> HierarchicalVecEnv:  # gamma: for episode stats
-        return HierarchicalVecEnv(self.suite.make_batched(self.p.num_envs, self.seed), skills,
-                                  horizon=self.p.horizon, skill_cap=self.skill_cap,
-                                  seed=self.seed, gamma=self.p.gamma,
-                                  decision_reward=decision_reward(self.suite))
+    def _make_sampler(self, skills: list) -> HierarchySampler:  # gamma: for episode stats
+        return HierarchySampler(self.suite.make_batched(self.p.num_envs, self.seed), skills,
+                                horizon=self.p.horizon, skill_cap=self.skill_cap,
+                                seed=self.seed, gamma=self.p.gamma,
+                                decision_reward=decision_reward(self.suite))
 
     @property
     def n_skills(self) -> int:
-        return self.vec_env.n_skills
+        return self.sampler.n_skills
 
     def features(self, observations: np.ndarray) -> torch.Tensor:
         """The head's input ``x`` (what integrators get as ``start_features``)."""
         x = (np.asarray(observations, dtype=np.float64) - self.low) / self.span
         return torch.as_tensor(x, dtype=torch.float32)
 
+    def _decide(self, observations: np.ndarray, copies: np.ndarray) -> tuple[np.ndarray, dict]:
+        """Sample the next skill of the copies at a decision point (inverse CDF)."""
+        with torch.no_grad():
+            probs = torch.softmax(self.head(self.features(observations)), dim=1).numpy()
+        u = self.rng.random(len(probs))[:, None]
+        return np.minimum((np.cumsum(probs, 1) < u).sum(1), len(probs[0]) - 1), {}
+
     def train_iteration(self) -> dict[str, float]:
-        self.vec_env.pop_trajectories()  # drop anything sampled outside training
-        self.vec_env.pop_episode_stats()
+        self.sampler.pop_trajectories()  # drop anything sampled outside training
+        self.sampler.pop_episode_stats()
         n_skills = self.n_skills
-        obs, options, rewards, dones = [], [], [], []
-        for _ in range(self.steps_per_env):  # sample with the current policy
-            with torch.no_grad():
-                probs = torch.softmax(self.head(self.features(self.obs)), dim=1).numpy()
-            u = self.rng.random(len(probs))[:, None]
-            w = np.minimum((np.cumsum(probs, 1) < u).sum(1), n_skills - 1)
-            obs.append(self.obs)
-            options.append(w)
-            self.obs, r, done, _ = self.vec_env.step(w)
-            rewards.append(r)
-            dones.append(done)
-        returns, running = np.zeros((len(rewards), len(self.obs))), np.zeros(len(self.obs))
+        rollout = self.sampler.collect(self.steps_per_env, self._decide)  # (T, num_envs) arrays
+        rewards, dones = rollout.rewards, rollout.dones
+        returns, running = np.zeros(rewards.shape), np.zeros(rewards.shape[1])
         for t in reversed(range(len(rewards))):  # discounted return-to-go within episodes
             running = rewards[t] + self.p.gamma * running * (1.0 - dones[t])
             returns[t] = running
         advantage = torch.as_tensor((returns - returns.mean()) / (returns.std() + 1e-8)).float()
-        logits = self.head(self.features(np.concatenate(obs)))
+        obs = rollout.observations
+        logits = self.head(self.features(obs.reshape(-1, obs.shape[-1])))
         log_pi = torch.log_softmax(logits, dim=1)
-        taken = torch.as_tensor(np.concatenate(options))
+        taken = torch.as_tensor(rollout.actions.reshape(-1))
         loss = -(advantage.reshape(-1) * log_pi[torch.arange(len(taken)), taken]).mean()
         self.optimizer.zero_grad(), loss.backward(), self.optimizer.step()
 
-        trajectories = self.vec_env.pop_trajectories()  # with env states, for the detector
+        trajectories = self.sampler.pop_trajectories()  # with env states, for the detector
         self._batch = Batch(trajectories, n_skills=n_skills, iteration=self.iteration)
         self.iteration += 1
-        stats = self.vec_env.pop_episode_stats()
+        stats = self.sampler.pop_episode_stats()
         mean = lambda key: float(np.mean([s[key] for s in stats])) if stats else float("nan")
         low_level_steps = sum(s.low_level_steps for t in trajectories for s in t.steps)
         return {"avg_discounted_return": mean("discounted_return"), "avg_return": mean("return"),
@@ -117,14 +116,14 @@ class LinearSoftmaxAdapter:
         context = IntegrationContext(candidate=candidate, start_features=features,
                                      generator=torch.Generator().manual_seed(self.seed))
         self.head = grow_linear_head(self.head, integrator, context, optimizer=self.optimizer)
-        self.vec_env.add_skill(trained.skill)
+        self.sampler.add_skill(trained.skill)
         self.added_skills.append(trained.skill)
 
     def save(self, directory: Path) -> None:
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         state = {"head": self.head.state_dict(), "optimizer": self.optimizer.state_dict(),
-                 "added_skills": self.added_skills, "vec_env": self.vec_env.state_dict(),
+                 "added_skills": self.added_skills, "sampler": self.sampler.state_dict(),
                  "rng": self.rng.bit_generator.state, "iteration": self.iteration}
         torch.save(state, directory / "linear_softmax.pt.tmp")
         os.replace(directory / "linear_softmax.pt.tmp", directory / "linear_softmax.pt")
@@ -132,11 +131,10 @@ class LinearSoftmaxAdapter:
     def load(self, directory: Path) -> None:
         state = torch.load(Path(directory) / "linear_softmax.pt", weights_only=False)
         self.added_skills = list(state["added_skills"])
-        self.vec_env = self._make_vec_env(list(self.suite.skills()) + self.added_skills)
-        self.vec_env.load_state_dict(state["vec_env"])
-        self.obs = self.vec_env.current_observations
+        self.sampler = self._make_sampler(list(self.suite.skills()) + self.added_skills)
+        self.sampler.load_state_dict(state["sampler"])
         with torch.random.fork_rng(devices=[]):  # the weights are overwritten below
-            self.head = torch.nn.Linear(self.obs.shape[1], self.n_skills)
+            self.head = torch.nn.Linear(self.head.in_features, self.n_skills)
         self.head.load_state_dict(state["head"])
         self.optimizer = torch.optim.Adam(self.head.parameters(), lr=self.p.lr)
         self.optimizer.load_state_dict(state["optimizer"])
