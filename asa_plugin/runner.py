@@ -75,6 +75,23 @@ class RunnerState:
     wall_time: float = 0.0
     low_level_steps: int = 0
     added_skills: list | None = None  # [{"iteration", "skills", "f_score", "name"}]
+    timings: dict | None = None  # seconds per phase, see TIMING_PHASES
+
+
+#: where a run's wall time goes (``timings.json``, printed at the end of ``asa run``)
+TIMING_PHASES = ("sampling", "learner_update", "adapter_other", "detection", "skill_training",
+                 "checkpointing")
+
+
+def format_timings(timings: dict[str, float]) -> str:
+    """A small table of the phases' seconds and shares of their total."""
+    total = sum(timings.values()) or 1.0
+    lines = [f"{'phase':16s} {'seconds':>9s} {'share':>6s}"]
+    for phase in TIMING_PHASES:
+        if phase in timings:
+            lines.append(f"{phase:16s} {timings[phase]:9.1f} {timings[phase] / total:6.1%}")
+    lines.append(f"{'total':16s} {sum(timings.values()):9.1f}")
+    return "\n".join(lines)
 
 
 class Run:
@@ -102,7 +119,7 @@ class Run:
         self.decision_rule = build("decision_rule", spec.decision_rule)
         self.integrator = build("integrator", spec.integrator)
         self.skill_factory = build("skill_factory", spec.skill_training)
-        self.state = RunnerState(added_skills=[])
+        self.state = RunnerState(added_skills=[], timings={})
         self._tb = None
 
     # ------------------------------------------------------------------ files
@@ -140,8 +157,18 @@ class Run:
             return
         self._tb = SummaryWriter(log_dir=str(self.out_dir / "tensorboard"))
 
+    def _time(self, phase: str, seconds: float) -> None:
+        if self.state.timings is None:  # checkpoints written before timings were kept
+            self.state.timings = {}
+        self.state.timings[phase] = self.state.timings.get(phase, 0.0) + float(seconds)
+
+    def _log(self, message: str) -> None:
+        if self.show_progress:
+            print(message, file=sys.stderr, flush=True)
+
     def save_checkpoint(self) -> None:
         """Write adapter + runner state into ``checkpoint/`` atomically (temp dir, then rename)."""
+        started = time.perf_counter()
         tmp = self.out_dir / (CHECKPOINT + ".tmp")
         old = self.out_dir / (CHECKPOINT + ".old")
         shutil.rmtree(tmp, ignore_errors=True)
@@ -155,6 +182,7 @@ class Run:
             os.replace(self.checkpoint_dir, old)
         os.replace(tmp, self.checkpoint_dir)
         shutil.rmtree(old, ignore_errors=True)
+        self._time("checkpointing", time.perf_counter() - started)
 
     def load_checkpoint(self) -> None:
         path = self.checkpoint_dir
@@ -190,14 +218,15 @@ class Run:
         name = f"asa_{self.state.n_added + 1}"
         curve: list[dict[str, float]] = []
 
+        budget = getattr(getattr(self.skill_factory, "params", None), "iterations", None)
+        bar = _progress_bar(None, total=budget, initial=0, enabled=self.show_progress,
+                            desc=f"  {name} skill training", unit="it", leave=False)
+
         def progress(i: int, metrics: dict[str, float]) -> None:
             curve.append({"iteration": i, **metrics})
-            if self.show_progress and (i % 10 == 0):
-                print(
-                    f"  [{name}] skill iteration {i}: "
-                    + ", ".join(f"{k}={v:.3f}" for k, v in metrics.items()),
-                    file=sys.stderr,
-                )
+            if hasattr(bar, "update"):
+                bar.update(1)
+                bar.set_postfix(success=f"{metrics.get('success_rate', float('nan')):.3f}")
 
         context = SkillTrainingContext(
             make_batched_env=self.suite.make_batched,
@@ -211,7 +240,11 @@ class Run:
             skill_cap=getattr(self.adapter, "skill_cap", None),
         )
         started = time.perf_counter()
-        trained = self.skill_factory(chosen, context)
+        try:
+            trained = self.skill_factory(chosen, context)
+        finally:
+            if hasattr(bar, "close"):
+                bar.close()
         self._hook("asa_skill_trained", iteration=iteration, trained=trained)
         self.adapter.add_skill(trained, self.integrator, chosen)
         skill_index = self.adapter.n_skills - 1
@@ -219,6 +252,15 @@ class Run:
         self.state.n_added += 1
         self.state.added_skills.append(
             {"iteration": iteration, "name": name, **chosen.summary()}
+        )
+        info = dict(getattr(trained, "info", {}) or {})
+        final = (trained.curve or curve)[-1] if (trained.curve or curve) else {}
+        self._log(
+            f"iteration {iteration}: added skill {name} (high-level action {skill_index}) for "
+            f"{list(chosen.skills)}; trained {time.perf_counter() - started:.0f} s, "
+            f"{len(trained.curve or curve)} iterations, last success rate "
+            f"{final.get('success_rate', float('nan')):.3f}"
+            + (f"; stopped early: {info['early_stop']}" if "early_stop" in info else "")
         )
         self._event(
             "skill_added",
@@ -258,9 +300,21 @@ class Run:
 
         getattr(get_plugin_manager().hook, name)(**kwargs)
 
+    def _time_adapter(self, metrics: dict[str, Any], seconds: float) -> None:
+        """Split an iteration's time by the adapter's own ``time_sampling`` / ``time_update``."""
+        sampling = metrics.get("time_sampling", float("nan"))
+        update = metrics.get("time_update", float("nan"))
+        if np.isfinite(sampling) and np.isfinite(update):
+            self._time("sampling", sampling)
+            self._time("learner_update", update)
+            self._time("adapter_other", max(0.0, seconds - sampling - update))
+        else:
+            self._time("adapter_other", seconds)
+
     # ------------------------------------------------------------------ the loop
     def run(self, resume: bool = False) -> Path:
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        self._log(f"asa run {self.spec.name!r} (seed {self.spec.seed}): writing to {self.out_dir}")
         if resume:
             self.load_checkpoint()
         self._open_tensorboard()
@@ -274,6 +328,8 @@ class Run:
             for iteration in bar:
                 started = time.perf_counter()
                 metrics = self.adapter.train_iteration()
+                trained_at = time.perf_counter()
+                self._time_adapter(metrics, trained_at - started)
                 batch = self.adapter.collect_batch()
                 batch.iteration = iteration
                 candidates = self.detector.detect(batch)
@@ -283,9 +339,16 @@ class Run:
                     n_candidates=len(candidates),
                 )
                 chosen = self.decision_rule.decide(iteration, candidates, self.state.n_added)
+                self._time("detection", time.perf_counter() - trained_at)
                 if chosen is not None:
                     self._event("decision", iteration, add=True, **chosen.summary())
+                    self._log(
+                        f"iteration {iteration}: detected {list(chosen.skills)} (count "
+                        f"{chosen.count}, f-score {chosen.f_score:.2f}); training a new skill"
+                    )
+                    training_started = time.perf_counter()
                     self._add_asa_skill(iteration, chosen, batch)
+                    self._time("skill_training", time.perf_counter() - training_started)
                 ref = getattr(spec, "reference_skill", None)
                 if ref is not None and ref.at_iteration == iteration:
                     self._add_reference_skill(iteration, candidates)
@@ -313,6 +376,9 @@ class Run:
         finally:
             if self._tb is not None:
                 self._tb.close()
+        timings = dict(self.state.timings or {})
+        atomic_write_text(self.out_dir / "timings.json", json.dumps(timings, indent=2) + "\n")
+        self._log("where the time went:\n" + format_timings(timings))
         from asa_plugin.plotting import plot_run_curve
 
         if batch is not None and hasattr(self.suite, "plot_batch"):
@@ -322,14 +388,16 @@ class Run:
         return self.out_dir
 
 
-def _progress_bar(iterable, total: int, initial: int, enabled: bool):
+def _progress_bar(iterable, total: int | None, initial: int, enabled: bool, desc: str = "asa run",
+                  unit: str = "it", leave: bool = True):
     if not enabled:
         return iterable
     try:
         from tqdm.auto import tqdm
     except ImportError:
         return iterable
-    return tqdm(iterable, total=total, initial=initial, desc="asa run", unit="it", dynamic_ncols=True)
+    return tqdm(iterable, total=total, initial=initial, desc=desc, unit=unit,
+                dynamic_ncols=True, leave=leave)
 
 
 def _adapter_skills(adapter: Any) -> list[Any] | None:

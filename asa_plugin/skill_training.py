@@ -72,6 +72,16 @@ class SB3SkillFactoryParams(BaseModel):
     early_stop_patience: int = Field(
         10, ge=1, description="iterations the success rate must stay above the early-stop level"
     )
+    early_stop_plateau: int | None = Field(
+        None,
+        ge=1,
+        description="stop training once the success rate of the training episodes has not "
+        "risen above its best so far by more than early_stop_min_delta for this many "
+        "iterations (a plateau; None: off). The iteration and reason are logged with the skill",
+    )
+    early_stop_min_delta: float = Field(
+        0.01, ge=0, le=1, description="improvement of the success rate that ends a plateau"
+    )
     keep_best: bool = Field(
         False,
         description="if the last iteration's success rate is below the best one seen, end with "
@@ -332,7 +342,7 @@ class _CurveCallback(BaseCallback):
     def __init__(self, venv: SkillLearningVecEnv,
                  progress: Callable[[int, dict[str, float]], None] | None,
                  stop_success_rate: float | None = None, patience: int = 10,
-                 keep_best: bool = False):
+                 keep_best: bool = False, plateau: int | None = None, min_delta: float = 0.01):
         super().__init__(verbose=0)
         self.venv = venv
         self.progress = progress
@@ -340,6 +350,11 @@ class _CurveCallback(BaseCallback):
         self.stop_success_rate = stop_success_rate
         self.patience = patience
         self.good_iterations = 0
+        self.plateau = plateau
+        self.min_delta = min_delta
+        self.plateau_best = -1.0
+        self.since_improvement = 0
+        self.stop_reason: str | None = None
         self.keep_best = keep_best
         self.best_success = -1.0
         self.best_iteration = -1
@@ -348,7 +363,7 @@ class _CurveCallback(BaseCallback):
     def _on_step(self) -> bool:
         # False ends model.learn(); it is checked from the first step of the next rollout, so
         # the update of the rollout that met the criterion still happens.
-        return self.stop_success_rate is None or self.good_iterations < self.patience
+        return self.stop_reason is None
 
     def _on_rollout_end(self) -> None:
         iteration = len(self.curve)
@@ -360,9 +375,23 @@ class _CurveCallback(BaseCallback):
             self.best_success, self.best_iteration = metrics["success_rate"], iteration
             self.best_state = {k: v.detach().clone()
                                for k, v in self.model.policy.state_dict().items()}
+        success = metrics.get("success_rate", 0.0)
         if self.stop_success_rate is not None:
-            good = metrics.get("success_rate", 0.0) >= self.stop_success_rate
+            good = success >= self.stop_success_rate
             self.good_iterations = self.good_iterations + 1 if good else 0
+            if self.good_iterations >= self.patience and self.stop_reason is None:
+                self.stop_reason = (f"success rate >= {self.stop_success_rate} for "
+                                    f"{self.patience} iterations")
+        if self.plateau is not None:
+            if success > self.plateau_best + self.min_delta:
+                self.plateau_best, self.since_improvement = success, 0
+            else:
+                self.since_improvement += 1
+            if self.since_improvement >= self.plateau and self.stop_reason is None:
+                self.stop_reason = (f"success rate plateaued at {self.plateau_best:.3f} for "
+                                    f"{self.plateau} iterations")
+        if self.stop_reason is not None and "stopped_at_iteration" not in self.__dict__:
+            self.stopped_at_iteration = iteration
         if self.progress is not None:
             self.progress(iteration, dict(metrics))
 
@@ -457,7 +486,8 @@ class SB3SkillFactory:
         info: dict[str, Any] = {}
         rollout_size = model.n_steps * venv.num_envs
         curve = _CurveCallback(venv, context.progress, p.early_stop_success_rate,
-                               p.early_stop_patience, p.keep_best)
+                               p.early_stop_patience, p.keep_best, p.early_stop_plateau,
+                               p.early_stop_min_delta)
         try:
             with torch_threads(p.torch_threads):
                 if p.warm_start == "replay":
@@ -468,6 +498,10 @@ class SB3SkillFactory:
                             log_interval=None)
         finally:
             venv.close()
+        info["iterations"] = len(curve.curve)
+        if curve.stop_reason is not None:
+            info["early_stop"] = curve.stop_reason
+            info["early_stop_iteration"] = curve.stopped_at_iteration
         if p.keep_best and curve.best_state is not None and curve.curve and (
             curve.curve[-1]["success_rate"] < curve.best_success
         ):

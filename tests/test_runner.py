@@ -169,7 +169,8 @@ def test_maze_bot_example_replays_its_candidate_to_warm_start_the_new_skill(tmp_
               "adapter.horizon=25", "detector.min_count=3", "decision_rule.kind=manual",
               "decision_rule.iterations=[1]", "skill_training.iterations=2",
               "skill_training.steps_per_iteration=256", "skill_training.num_envs=4",
-              "skill_training.horizon=30", "skill_training.warm_start_epochs=20"]
+              "skill_training.horizon=30", "skill_training.warm_start_epochs=20",
+              "env.skills=[forward,backward,turn_left]"]
     run = prepare_run(EXAMPLES / "maze_bot.yaml", out=str(out), budget=budget, show_progress=False)
     run.run()
     added = [e for e in _events(out / "events.jsonl") if e["event"] == "skill_added"]

@@ -313,6 +313,29 @@ def test_early_stop_ends_training_once_the_success_rate_holds():
     )(make_candidate(), make_context())
     # same seed, same curve up to the stop; then no further iterations
     assert [c["success_rate"] for c in stopped.curve] == rates[:expected]
+    assert stopped.info["early_stop_iteration"] == expected - 1
+    assert "success rate >= 0.5" in stopped.info["early_stop"]
+    assert stopped.info["iterations"] == expected and "early_stop" not in full.info
+
+
+def test_plateau_early_stop_ends_training_when_the_success_rate_stops_rising():
+    full = SB3SkillFactory(iterations=12, **TINY)(make_candidate(), make_context())
+    rates = [c["success_rate"] for c in full.curve]
+    window, delta = 3, 0.01
+    best, since, expected = -1.0, 0, None
+    for i, rate in enumerate(rates):  # the rule, written out independently
+        if rate > best + delta:
+            best, since = rate, 0
+        else:
+            since += 1
+        if since >= window:
+            expected = i + 1
+            break
+    assert expected is not None and expected < 12, rates
+    stopped = SB3SkillFactory(iterations=12, early_stop_plateau=window,
+                              early_stop_min_delta=delta, **TINY)(make_candidate(), make_context())
+    assert [c["success_rate"] for c in stopped.curve] == rates[:expected]
+    assert "plateaued" in stopped.info["early_stop"]
 
 
 @pytest.mark.parametrize("kind", ["discrete", "continuous", "multidiscrete"])
