@@ -21,7 +21,22 @@ for the manager term (both unbiased). Advantages are GAE over low-level steps.
 
 Sampling runs ``num_envs`` copies of a :class:`~asa_plugin.protocols.BatchedEnv` in lockstep:
 per low-level tick one manager forward for the copies whose period ended, one skill-network
-forward for every copy executing a latent, one value forward and one ``env.step``.
+forward for every copy executing a latent and one ``env.step``. The forwards run in numpy on
+float32 copies of the weights taken at the start of every rollout (``sampler: numpy``; the
+torch modules themselves with ``sampler: torch``, the reference path); latents and actions are
+drawn from the adapter's seeded numpy generator by inverting the categorical CDF at a uniform
+(or adding ``std`` times a standard normal), so both paths turn the same random numbers into
+the same samples. The value network is not needed to act: its values of the rollout's steps
+are computed after it, in one batched forward of the same weights. Start and end states of the
+decisions come from ``env.get_states(indices)`` when the env offers it (else ``get_state`` per
+copy). ``train_iteration`` reports its wall-clock split (``time_sampling``, ``time_env_step``,
+``time_update``, ``time_other``).
+
+The PPO update computes what is constant over its epochs once (the flat tensors, the networks'
+input ``[obs, tau, one_hot(z)]``, the advantages), permutes all of it once per epoch and
+slices contiguous minibatches; its losses, minibatches, order of operations and so its
+results are those of indexing minibatch by minibatch (bit-identical weights for the same
+rollout; ``benchmarks/bench_hippo.py`` checks it against the earlier code).
 
 ASA on HiPPO: :meth:`HippoAdapter.add_skill` appends a new latent index executed by the trained
 skill (its stop function ends the execution instead of the period, capped at ``skill_cap``
@@ -48,8 +63,9 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import gymnasium as gym
 import numpy as np
@@ -63,25 +79,15 @@ from asa_plugin.threads import torch_threads
 
 CHECKPOINT_FILE = "hippo_adapter.pt"
 
-#: Per-environment defaults for the fields left at ``None`` (see :class:`HippoParams`). The
-#: periods follow the skill lengths of each env's own pre-trained skill set (Coin-gatherer region
-#: and step skills take ~7-40 moves; Maze-bot skills 3-5 steps), so a latent lasts about as long
-#: as a skill of the SMDP agents.
-ENV_DEFAULTS: dict[str, dict[str, int]] = {
-    "asa/CoinGatherer-v0": {"period_min": 10, "period_max": 30},
-    "asa/MazeBot-v0": {"period_min": 3, "period_max": 6},
-}
-#: Defaults for environments not listed in :data:`ENV_DEFAULTS` (the range around the HiPPO
-#: paper's fixed period of 10).
-GENERIC_DEFAULTS: dict[str, int] = {"period_min": 5, "period_max": 15}
-
 
 class HippoParams(BaseModel):
     """Parameters of the ``hippo`` adapter (YAML: ``adapter: {kind: hippo, <field>: ...}``).
 
-    Fields left at ``None`` are resolved per environment when the adapter is built: the period
-    range from :data:`ENV_DEFAULTS` (by ``suite.env_id``), ``latent_dim`` from the suite's skill
-    set, ``skill_cap`` from the suite. Set them explicitly in the YAML to override.
+    The adapter knows no environment by name: env-specific settings (the period range, the
+    number of latents, ...) belong in the spec; the example YAMLs carry the original
+    experiment's values for Coin-gatherer and Maze-bot. Fields left at ``None`` are resolved
+    from the suite's protocol when the adapter is built: ``latent_dim`` from the size of its
+    skill set, ``skill_cap`` from its ``skill_cap``.
     """
 
     model_config = ConfigDict(extra="forbid")
@@ -93,14 +99,15 @@ class HippoParams(BaseModel):
         "skill set, i.e. as many skills as the ASA agent has after adding one (the paper's "
         "comparison; HiPPO's only structural choice).",
     )
-    period_min: int | None = Field(
-        default=None,
+    period_min: int = Field(
+        default=5,
         ge=1,
-        description="Shortest time commitment p (low-level steps). None: per-env default "
-        "(ENV_DEFAULTS), chosen to match the length of the env's own skills.",
+        description="Shortest time commitment p (low-level steps). The default range 5..15 is "
+        "centred on the HiPPO paper's fixed period of 10; set the env's own range in the spec "
+        "(the example YAMLs use the original experiment's).",
     )
-    period_max: int | None = Field(
-        default=None,
+    period_max: int = Field(
+        default=15,
         ge=1,
         description="Longest time commitment p; p ~ U{period_min..period_max} at every decision "
         "(HiPPO's randomised period makes skills robust to when they are stopped).",
@@ -174,6 +181,14 @@ class HippoParams(BaseModel):
         description="Torch intra-op threads while sampling/updating (restored afterwards); 1 "
         "because the networks are tiny and called once per tick. None: leave torch's setting.",
     )
+    sampler: Literal["numpy", "torch"] = Field(
+        default="numpy",
+        description="Inference while sampling. numpy: float32 numpy copies of the manager and "
+        "skill network (refreshed before every rollout, i.e. after every update), one batched "
+        "forward per network per tick. torch: the same forwards through the torch modules "
+        "(the reference path; slower). Both draw the same random numbers from the adapter's "
+        "seeded generator and give the same latents and actions for the same seed.",
+    )
     skill_cap: int | None = Field(
         default=None, ge=1,
         description="Low-level step cap of added (ASA) skills. None: the suite's skill_cap, "
@@ -182,11 +197,7 @@ class HippoParams(BaseModel):
 
     @model_validator(mode="after")
     def _check_periods(self) -> HippoParams:
-        if (
-            self.period_min is not None
-            and self.period_max is not None
-            and self.period_min > self.period_max
-        ):
+        if self.period_min > self.period_max:
             raise ValueError(
                 f"period_min ({self.period_min}) must be <= period_max ({self.period_max}); "
                 "swap them or set both"
@@ -229,6 +240,11 @@ def _trunk(in_dim: int, hidden: list[int]) -> tuple[nn.Sequential, int]:
     return nn.Sequential(*layers), in_dim
 
 
+def _linears(*modules: nn.Module) -> list[nn.Linear]:
+    """The ``nn.Linear`` layers of ``modules`` in call order (the nets are tanh MLPs)."""
+    return [m for module in modules for m in module.modules() if isinstance(m, nn.Linear)]
+
+
 class Manager(nn.Module):
     """``pi(z | s)``: an MLP body and a categorical ``head`` with one row per skill."""
 
@@ -243,6 +259,9 @@ class Manager(nn.Module):
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         return self.head(self.body(obs))
+
+    def linears(self) -> list[nn.Linear]:
+        return _linears(self.body, self.head)
 
 
 class LatentConditioned(nn.Module):
@@ -262,37 +281,148 @@ class LatentConditioned(nn.Module):
     def n_latents(self) -> int:
         return self.input_layer.in_features - self.obs_dim - 1
 
-    def forward(self, obs: torch.Tensor, tau: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    def inputs(self, obs: torch.Tensor, tau: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        """The network input ``[obs, tau, one_hot(z)]`` (built once per update, see _update)."""
         one_hot = nn.functional.one_hot(z, self.n_latents).to(obs.dtype)
-        x = torch.cat([obs, tau.unsqueeze(-1), one_hot], dim=-1)
+        return torch.cat([obs, tau.unsqueeze(-1), one_hot], dim=-1)
+
+    def forward_inputs(self, x: torch.Tensor) -> torch.Tensor:
         return self.out(self.trunk(self.input_layer(x)))
+
+    def forward(self, obs: torch.Tensor, tau: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return self.forward_inputs(self.inputs(obs, tau, z))
+
+    def linears(self) -> list[nn.Linear]:
+        return _linears(self.input_layer, self.trunk, self.out)
 
 
 class StateValue(nn.Module):
     """``V(s)``: the latent-independent baseline."""
+
+    latent_inputs = False
 
     def __init__(self, obs_dim: int, hidden: list[int]):
         super().__init__()
         self.body, h = _trunk(obs_dim, hidden)
         self.out = _linear(h, 1, 1.0)
 
-    def forward(self, obs: torch.Tensor, tau: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    def forward_inputs(self, obs: torch.Tensor) -> torch.Tensor:
         return self.out(self.body(obs)).squeeze(-1)
+
+    def forward(self, obs: torch.Tensor, tau: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+        return self.forward_inputs(obs)
 
 
 class LatentValue(nn.Module):
     """``V(s, z, tau)``: HiPPO's latent-dependent baseline."""
 
+    latent_inputs = True
+
     def __init__(self, obs_dim: int, n_latents: int, hidden: list[int]):
         super().__init__()
         self.net = LatentConditioned(obs_dim, n_latents, hidden, 1, 1.0)
+
+    def forward_inputs(self, x: torch.Tensor) -> torch.Tensor:
+        return self.net.forward_inputs(x).squeeze(-1)
 
     def forward(self, obs: torch.Tensor, tau: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         return self.net(obs, tau, z).squeeze(-1)
 
 
+class NumpyMLP:
+    """A float32 numpy copy of a tanh MLP's weights, for sampling without torch per tick.
+
+    ``layers`` are the MLP's ``nn.Linear`` layers in call order (tanh between them, none after
+    the last). With ``obs_dim`` set the first layer's input is ``[obs, tau, one_hot(z)]`` (a
+    :class:`LatentConditioned` net): its weight is split into the ``obs`` block, the ``tau``
+    column and one row per latent, so ``one_hot(z) @ W`` becomes a row lookup ``W_z[z]`` (the
+    same sum, without building the one-hot matrix). Copies, so later updates of the torch
+    weights do not show until the copy is rebuilt.
+    """
+
+    def __init__(self, layers: list[nn.Linear], obs_dim: int | None = None):
+        weights = [
+            np.ascontiguousarray(layer.weight.detach().cpu().numpy().T, dtype=np.float32)
+            for layer in layers
+        ]
+        biases = [layer.bias.detach().cpu().numpy().astype(np.float32) for layer in layers]
+        first = weights[0]
+        self.latent = obs_dim is not None
+        if self.latent:
+            self.w_obs = np.ascontiguousarray(first[:obs_dim])
+            self.w_tau = first[obs_dim].copy()
+            self.w_z = np.ascontiguousarray(first[obs_dim + 1:])
+        else:
+            self.w_obs = first
+        self.b0 = biases[0]
+        self.rest = list(zip(weights[1:], biases[1:]))
+
+    def __call__(
+        self, obs: np.ndarray, tau: np.ndarray | None = None, z: np.ndarray | None = None
+    ) -> np.ndarray:
+        h = obs @ self.w_obs
+        if self.latent:
+            h += tau[:, None] * self.w_tau
+            h += self.w_z[z]
+        h += self.b0
+        for w, b in self.rest:
+            np.tanh(h, out=h)
+            h = h @ w
+            h += b
+        return h
+
+
+_HALF_LOG_2PI = math.log(math.sqrt(2 * math.pi))
+
+
+def categorical_sample(logits: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Draw one index per row of ``softmax(logits)`` by inverting its CDF at ``u`` in [0, 1).
+
+    Returns ``(index, log_prob)``. An exact draw from the categorical distribution for uniform
+    ``u`` (one uniform per row); :func:`categorical_sample_torch` is the same computation in
+    torch, so both give the same index for the same ``u`` except when ``u`` falls within
+    rounding (~1e-7) of a CDF step.
+    """
+    shifted = logits - logits.max(axis=-1, keepdims=True)
+    cdf = np.cumsum(np.exp(shifted), axis=-1)
+    total = cdf[:, -1]
+    index = (cdf[:, :-1] < (u * total)[:, None]).sum(axis=-1)
+    logp = shifted[np.arange(len(index)), index] - np.log(total)
+    return index, logp.astype(np.float32, copy=False)
+
+
+def categorical_sample_torch(logits: torch.Tensor, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`categorical_sample` on torch logits (the reference sampler)."""
+    shifted = logits - logits.max(dim=-1, keepdim=True).values
+    cdf = shifted.exp().cumsum(dim=-1)
+    total = cdf[:, -1]
+    threshold = torch.as_tensor(u, dtype=torch.float64) * total.double()
+    index = (cdf[:, :-1].double() < threshold[:, None]).sum(dim=-1)
+    logp = shifted.gather(-1, index[:, None]).squeeze(-1) - total.log()
+    return index.numpy().astype(np.int64), logp.numpy().astype(np.float32)
+
+
+def categorical_log_prob_entropy(
+    logits: torch.Tensor, actions: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """``(log pi(a), entropy)`` per row of a categorical; the operations of
+    ``torch.distributions.Categorical`` (same values), without its per-call validation."""
+    norm = logits - logits.logsumexp(dim=-1, keepdim=True)
+    logp = norm.gather(-1, actions.long().unsqueeze(-1)).squeeze(-1)
+    # clamp before softmax: Categorical's order, so autograd sums the gradients of ``norm`` in
+    # the same order (bit-identical updates)
+    clamped = norm.clamp(min=torch.finfo(norm.dtype).min)
+    entropy = -(clamped * torch.softmax(norm, dim=-1)).sum(-1)
+    return logp, entropy
+
+
 class ActionDistribution:
-    """Categorical, multi-categorical or diagonal-Gaussian actions from a network output."""
+    """Categorical, multi-categorical or diagonal-Gaussian actions from a network output.
+
+    Sampling takes its randomness as an argument (:meth:`noise`: one uniform per categorical,
+    one standard normal per continuous dimension), so the numpy and the torch sampler turn the
+    same random numbers into the same actions.
+    """
 
     def __init__(self, space: gym.Space):
         if isinstance(space, gym.spaces.Discrete):
@@ -311,26 +441,66 @@ class ActionDistribution:
                 f"{type(space).__name__}"
             )
 
-    def _categoricals(self, out: torch.Tensor) -> list[torch.distributions.Categorical]:
+    @property
+    def action_shape(self) -> tuple[int, ...]:
+        """Shape of one (raw) action."""
         if self.kind == "discrete":
-            return [torch.distributions.Categorical(logits=out)]
-        return [torch.distributions.Categorical(logits=o) for o in out.split(self.nvec, dim=-1)]
+            return ()
+        if self.kind == "multidiscrete":
+            return (len(self.nvec),)
+        return (self.out_dim,)
 
-    def sample(
-        self, out: torch.Tensor, log_std: torch.Tensor, generator: torch.Generator
-    ) -> tuple[torch.Tensor, torch.Tensor]:
-        """Sample actions (seeded) and return ``(actions, log_prob)``."""
-        if self.kind == "continuous":
-            std = log_std.exp().expand_as(out)
-            actions = out + std * torch.randn(out.shape, generator=generator)
-        else:
-            parts = [
-                torch.multinomial(c.probs, 1, generator=generator).squeeze(-1)
-                for c in self._categoricals(out)
+    @property
+    def action_dtype(self) -> type:
+        return np.float32 if self.kind == "continuous" else np.int64
+
+    def noise(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """The random numbers of ``n`` action draws."""
+        if self.kind == "discrete":
+            return rng.random(n)
+        if self.kind == "multidiscrete":
+            return rng.random((n, len(self.nvec)))
+        return rng.standard_normal((n, self.out_dim), dtype=np.float32)
+
+    def sample_numpy(
+        self, out: np.ndarray, log_std: np.ndarray, noise: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(actions, log_prob)`` from a numpy network output and :meth:`noise`."""
+        if self.kind == "discrete":
+            return categorical_sample(out, noise)
+        if self.kind == "multidiscrete":
+            parts, logp, start = [], 0.0, 0
+            for i, k in enumerate(self.nvec):
+                a, lp = categorical_sample(out[:, start:start + k], noise[:, i])
+                parts.append(a)
+                logp = logp + lp
+                start += k
+            return np.stack(parts, axis=-1), np.asarray(logp, dtype=np.float32)
+        std = np.exp(log_std)
+        actions = out + std * noise
+        logp = (
+            -((actions - out) ** 2) / (2 * std**2) - np.log(std) - np.float32(_HALF_LOG_2PI)
+        ).sum(-1)
+        return actions.astype(np.float32), logp.astype(np.float32)
+
+    def sample_torch(
+        self, out: torch.Tensor, log_std: torch.Tensor, noise: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`sample_numpy` through torch (the reference sampler)."""
+        if self.kind == "discrete":
+            return categorical_sample_torch(out, noise)
+        if self.kind == "multidiscrete":
+            draws = [
+                categorical_sample_torch(o, noise[:, i])
+                for i, o in enumerate(out.split(self.nvec, dim=-1))
             ]
-            actions = parts[0] if self.kind == "discrete" else torch.stack(parts, dim=-1)
+            return (
+                np.stack([a for a, _ in draws], axis=-1),
+                np.asarray(sum(lp for _, lp in draws), dtype=np.float32),
+            )
+        actions = out + log_std.exp() * torch.as_tensor(noise)
         logp, _ = self.log_prob_entropy(out, log_std, actions)
-        return actions, logp
+        return actions.numpy().astype(np.float32), logp.numpy().astype(np.float32)
 
     def log_prob_entropy(
         self, out: torch.Tensor, log_std: torch.Tensor, actions: torch.Tensor
@@ -339,11 +509,13 @@ class ActionDistribution:
         if self.kind == "continuous":
             dist = torch.distributions.Normal(out, log_std.exp().expand_as(out))
             return dist.log_prob(actions).sum(-1), dist.entropy().sum(-1)
-        cats = self._categoricals(out)
         if self.kind == "discrete":
-            return cats[0].log_prob(actions), cats[0].entropy()
-        logp = sum(c.log_prob(actions[..., i]) for i, c in enumerate(cats))
-        return logp, sum(c.entropy() for c in cats)
+            return categorical_log_prob_entropy(out, actions)
+        pairs = [
+            categorical_log_prob_entropy(o, actions[..., i])
+            for i, o in enumerate(out.split(self.nvec, dim=-1))
+        ]
+        return sum(lp for lp, _ in pairs), sum(e for _, e in pairs)
 
     def to_env(self, actions: np.ndarray) -> np.ndarray:
         """Env actions: continuous samples clipped to the Box bounds."""
@@ -430,16 +602,60 @@ def gae(
     termination, ``V(s_T)`` on truncation) replaces the next value; ``last_values`` (N,)
     bootstraps the rollout's end.
     """
-    steps = rewards.shape[0]
+    next_values = np.concatenate([values[1:], np.asarray(last_values, values.dtype)[None]])
+    next_values = np.where(episode_end, end_values, next_values)
+    deltas = rewards + gamma * next_values - values
+    carry = gamma * lam * ~episode_end  # float64, as the running sum below
     advantages = np.zeros_like(rewards, dtype=np.float32)
     running = np.zeros(rewards.shape[1], dtype=np.float32)
-    for t in reversed(range(steps)):
-        next_values = last_values if t == steps - 1 else values[t + 1]
-        next_values = np.where(episode_end[t], end_values[t], next_values)
-        delta = rewards[t] + gamma * next_values - values[t]
-        running = delta + gamma * lam * (~episode_end[t]) * running
+    for t in range(rewards.shape[0] - 1, -1, -1):
+        running = deltas[t] + carry[t] * running
         advantages[t] = running
     return advantages
+
+
+# --------------------------------------------------------------------------------------------
+# Sampling inference
+# --------------------------------------------------------------------------------------------
+
+
+class _NumpySampler:
+    """Manager and skill-network inference on float32 numpy copies of the current weights."""
+
+    def __init__(self, adapter: HippoAdapter):
+        self.manager = NumpyMLP(adapter.manager.linears())
+        self.skill = NumpyMLP(adapter.skill_net.linears(), obs_dim=adapter.obs_dim)
+        self.log_std = adapter.log_std.detach().cpu().numpy().astype(np.float32)
+        self.dist = adapter.action_dist
+
+    def decide(self, obs_n: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Latents and their log-probabilities for the rows of ``obs_n``."""
+        return categorical_sample(self.manager(obs_n), u)
+
+    def act(
+        self, obs_n: np.ndarray, tau: np.ndarray, z: np.ndarray, noise: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Raw actions and their log-probabilities."""
+        return self.dist.sample_numpy(self.skill(obs_n, tau, z), self.log_std, noise)
+
+
+class _TorchSampler:
+    """The reference: the same draws through the torch modules (no copies; slower per tick)."""
+
+    def __init__(self, adapter: HippoAdapter):
+        self.adapter = adapter
+
+    def decide(self, obs_n: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        with torch.no_grad():
+            return categorical_sample_torch(self.adapter.manager(torch.as_tensor(obs_n)), u)
+
+    def act(
+        self, obs_n: np.ndarray, tau: np.ndarray, z: np.ndarray, noise: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        a = self.adapter
+        with torch.no_grad():
+            out = a.skill_net(torch.as_tensor(obs_n), torch.as_tensor(tau), torch.as_tensor(z))
+            return a.action_dist.sample_torch(out, a.log_std.detach(), noise)
 
 
 # --------------------------------------------------------------------------------------------
@@ -452,8 +668,8 @@ class HippoAdapter:
 
     Args:
         suite: the env suite (:class:`~asa_plugin.protocols.EnvSuite`); only ``make_batched``,
-            ``env_id``, ``skill_cap`` and the number of its skills are used (HiPPO learns its
-            skills from scratch).
+            ``skill_cap`` and the number of its skills are used (HiPPO learns its skills from
+            scratch).
         seed: seeds the networks, the samplers, the periods and the env copies.
         steps_per_iteration: the other agents' high-level budget per iteration (used when
             ``low_level_steps_per_iteration`` is unset).
@@ -472,31 +688,27 @@ class HippoAdapter:
         self.scaler = ObservationScaler(self.env.observation_space)
         self.obs_dim = int(np.prod(self.env.observation_space.shape))
         self._build_networks(self.latent_dim)
-        self.optimizer = torch.optim.Adam(self._parameters(), lr=self.params.learning_rate)
+        self.optimizer = torch.optim.Adam(
+            self._parameters(), lr=self.params.learning_rate, foreach=True
+        )
+        #: periods and minibatch orders
         self.rng = np.random.default_rng(np.random.SeedSequence([self.seed, 1]))
-        self.generator = torch.Generator().manual_seed(self.seed + 2)
+        #: latents and actions (uniforms / normals, see ActionDistribution.noise)
+        self.sample_rng = np.random.default_rng(np.random.SeedSequence([self.seed, 2]))
         self.added_skills: list[Any] = []
         self.iteration = 0
         self.total_low_level_steps = 0
         self._last_batch = Batch([], self.n_skills, 0)
         self._episode_stats: list[dict[str, float]] = []
         self._finished_trajectories: list[Trajectory] = []
+        self._env_time = 0.0
         self._init_carry()
 
     # -- set-up ---------------------------------------------------------------------------
 
     def _resolve(self, suite: Any) -> None:
         p = self.params
-        defaults = ENV_DEFAULTS.get(getattr(suite, "env_id", ""), GENERIC_DEFAULTS)
-        self.period_min = p.period_min if p.period_min is not None else defaults["period_min"]
-        self.period_max = p.period_max if p.period_max is not None else defaults["period_max"]
-        if p.period_max is None and self.period_max < self.period_min:
-            self.period_max = self.period_min
-        if self.period_min > self.period_max:
-            raise ValueError(
-                f"period_min ({self.period_min}) must be <= period_max ({self.period_max}) for "
-                f"env {getattr(suite, 'env_id', '?')}; set both in the adapter spec"
-            )
+        self.period_min, self.period_max = p.period_min, p.period_max
         self.mean_period = (self.period_min + self.period_max) / 2.0
         if p.latent_dim is not None:
             self.latent_dim = p.latent_dim
@@ -558,16 +770,17 @@ class HippoAdapter:
         self.episode_discounted = np.zeros(n, dtype=np.float64)
         self.episode_low_steps = np.zeros(n, dtype=np.int64)
         self.decision_reward = np.zeros(n, dtype=np.float64)
-        self.decision_start_obs: list[np.ndarray | None] = [None] * n
+        self.decision_start_obs = np.zeros_like(self.obs)
         self.decision_start_state: list[Any] = [None] * n
         self.open_trajectories = [Trajectory() for _ in range(n)]
 
     # -- evaluation helpers ---------------------------------------------------------------
 
     def _tau(self) -> np.ndarray:
-        latent = self.z < self.latent_dim
-        tau = np.where(latent, time_remaining(self.period, self.count, self.period_max), 0.0)
-        return tau.astype(np.float32)
+        tau = time_remaining(self.period, self.count, self.period_max)
+        if self.added_skills:
+            tau = np.where(self.z < self.latent_dim, tau, np.float32(0.0)).astype(np.float32)
+        return tau
 
     def _state_value(self, obs_n: torch.Tensor) -> torch.Tensor:
         """Value of a state where the manager is about to decide.
@@ -576,8 +789,7 @@ class HippoAdapter:
         mean period's ``tau`` for the latents (0 for added skills).
         """
         if not self.params.latent_dependent_baseline:
-            zeros = torch.zeros(obs_n.shape[0])
-            return self.value_net(obs_n, zeros, torch.zeros(obs_n.shape[0], dtype=torch.long))
+            return self.value_net.forward_inputs(obs_n)
         tau_mean = self.mean_period / self.period_max
         return self._expected_latent_value(obs_n, lambda z: tau_mean if z < self.latent_dim else 0.0)
 
@@ -594,74 +806,89 @@ class HippoAdapter:
 
     # -- sampling -------------------------------------------------------------------------
 
-    def _decide(self, idx: np.ndarray, obs_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Manager forward for the copies ``idx`` whose period ended; start their executions."""
-        with torch.no_grad():
-            logits = self.manager(torch.as_tensor(obs_n[idx]))
-            dist = torch.distributions.Categorical(logits=logits)
-            z = torch.multinomial(dist.probs, 1, generator=self.generator).squeeze(-1)
-            logp = dist.log_prob(z)
-        z_np = z.numpy().astype(np.int64)
-        self.z[idx] = z_np
+    def _sampler(self) -> _NumpySampler | _TorchSampler:
+        """The inference used while sampling, built from the current weights."""
+        if self.params.sampler == "torch":
+            return _TorchSampler(self)
+        return _NumpySampler(self)
+
+    def _get_states(self, idx: np.ndarray) -> list[Any]:
+        """``env.get_state`` of the copies ``idx``; one call if the env offers ``get_states``."""
+        batched = getattr(self.env, "get_states", None)
+        if batched is not None:
+            return list(batched(idx))
+        get = self.env.get_state
+        return [get(i) for i in idx.tolist()]
+
+    def _decide(
+        self, sampler: _NumpySampler | _TorchSampler, idx: np.ndarray, obs_n: np.ndarray
+    ) -> np.ndarray:
+        """Manager forward for the copies ``idx`` whose period ended; start their executions.
+
+        Returns the log-probabilities of the chosen latents.
+        """
+        z, logp = sampler.decide(obs_n, self.sample_rng.random(len(idx)))
+        self.z[idx] = z
         self.period[idx] = sample_periods(self.rng, len(idx), self.period_min, self.period_max)
         self.count[idx] = 0
         self.need_decision[idx] = False
         self.decision_reward[idx] = 0.0
-        for i in idx:
-            self.decision_start_obs[i] = self.obs[i].copy()
-            self.decision_start_state[i] = self.env.get_state(int(i))
+        self.decision_start_obs[idx] = self.obs[idx]
+        for i, state in zip(idx.tolist(), self._get_states(idx)):
+            self.decision_start_state[i] = state
         for k, skill in enumerate(self.added_skills):
-            slots = idx[z_np == self.latent_dim + k]
+            slots = idx[z == self.latent_dim + k]
             if len(slots):
                 skill.begin(slots, self.obs[slots])
-        return z_np, logp.numpy()
+        return logp
 
-    def _act(self, obs_n: np.ndarray, tau: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Primitive actions of every copy: one skill-network forward plus each added skill."""
+    def _act(
+        self, sampler: _NumpySampler | _TorchSampler, obs_n: np.ndarray, tau: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+        """Primitive actions of every copy: one skill-network forward plus each added skill.
+
+        Returns ``(raw actions, env actions, log-probs, latent mask or None if all latent)``.
+        """
+        dist = self.action_dist
+        if not self.added_skills:  # every copy executes a latent
+            raw, logp = sampler.act(obs_n, tau, self.z, dist.noise(self.sample_rng, self.num_envs))
+            return raw, dist.to_env(raw), logp, None
         n = self.num_envs
         latent = self.z < self.latent_dim
-        kind = self.action_dist.kind
-        shape = (n,) if kind == "discrete" else (n, self.action_dist.out_dim)
-        if kind == "multidiscrete":
-            shape = (n, len(self.action_dist.nvec))
-        raw = np.zeros(shape, dtype=np.float32 if kind == "continuous" else np.int64)
+        raw = np.zeros((n, *dist.action_shape), dtype=dist.action_dtype)
         logp = np.zeros(n, dtype=np.float32)
         idx = np.flatnonzero(latent)
         if len(idx):
-            with torch.no_grad():
-                out = self.skill_net(
-                    torch.as_tensor(obs_n[idx]),
-                    torch.as_tensor(tau[idx], dtype=torch.float32),
-                    torch.as_tensor(self.z[idx]),
-                )
-                a, lp = self.action_dist.sample(out, self.log_std.detach(), self.generator)
-            raw[idx] = a.numpy()
-            logp[idx] = lp.numpy()
-        env_actions = self.action_dist.to_env(raw).copy()
+            raw[idx], logp[idx] = sampler.act(
+                obs_n[idx], tau[idx], self.z[idx], dist.noise(self.sample_rng, len(idx))
+            )
+        env_actions = dist.to_env(raw).copy()
         for k, skill in enumerate(self.added_skills):
             slots = np.flatnonzero(self.z == self.latent_dim + k)
             if len(slots):
                 acts = np.asarray(skill.act(self.obs[slots], self.count[slots], slots))
                 env_actions[slots] = acts.reshape(env_actions[slots].shape)
                 raw[slots] = acts.reshape(raw[slots].shape)
-        return raw, env_actions, logp
+        return raw, env_actions, logp, latent
 
     def _rollout(self) -> dict[str, np.ndarray]:
-        """Sample ``rollout_length`` low-level ticks of all copies with the current policies."""
+        """Sample ``rollout_length`` low-level ticks of all copies with the current policies.
+
+        Per tick: one manager forward (copies whose period ended), one skill-network forward,
+        one ``env.step`` and array bookkeeping. The value network is not needed to act, so its
+        values (per step, at truncations and for the bootstrap) are computed after the rollout
+        in one batched forward of the same weights.
+        """
         t_len, n = self.rollout_length, self.num_envs
-        kind = self.action_dist.kind
-        act_shape = () if kind == "discrete" else (
-            (len(self.action_dist.nvec),) if kind == "multidiscrete" else (self.action_dist.out_dim,)
-        )
+        dist = self.action_dist
+        sampler = self._sampler()
         buf = {
             "obs": np.zeros((t_len, n, self.obs_dim), dtype=np.float32),
             "tau": np.zeros((t_len, n), dtype=np.float32),
             "z": np.zeros((t_len, n), dtype=np.int64),
-            "actions": np.zeros(
-                (t_len, n, *act_shape), dtype=np.float32 if kind == "continuous" else np.int64
-            ),
+            "actions": np.zeros((t_len, n, *dist.action_shape), dtype=dist.action_dtype),
             "skill_logp": np.zeros((t_len, n), dtype=np.float32),
-            "latent_step": np.zeros((t_len, n), dtype=bool),
+            "latent_step": np.ones((t_len, n), dtype=bool),
             "decision": np.zeros((t_len, n), dtype=bool),
             "manager_logp": np.zeros((t_len, n), dtype=np.float32),
             "decision_tau": np.zeros((t_len, n), dtype=np.float32),
@@ -670,31 +897,37 @@ class HippoAdapter:
             "episode_end": np.zeros((t_len, n), dtype=bool),
             "end_values": np.zeros((t_len, n), dtype=np.float32),
         }
+        offset, scale = self.scaler.offset, self.scaler.scale
+        truncated_at: list[tuple[int, np.ndarray, np.ndarray]] = []
+        env_time = 0.0
+        clock = time.perf_counter
         for t in range(t_len):
-            obs_n = self.scaler(self.obs)
-            idx = np.flatnonzero(self.need_decision)
-            if len(idx):
-                _, logp_h = self._decide(idx, obs_n)
+            obs_n = buf["obs"][t]
+            np.subtract(self.obs, offset, out=obs_n)
+            np.divide(obs_n, scale, out=obs_n)
+            if self.need_decision.any():
+                idx = np.flatnonzero(self.need_decision)
+                buf["manager_logp"][t, idx] = self._decide(sampler, idx, obs_n[idx])
                 buf["decision"][t, idx] = True
-                buf["manager_logp"][t, idx] = logp_h
                 buf["decision_tau"][t, idx] = self.period[idx] / self.period_max
             tau = self._tau()
-            raw, env_actions, logp_l = self._act(obs_n, tau)
-            with torch.no_grad():
-                values = self.value_net(
-                    torch.as_tensor(obs_n), torch.as_tensor(tau), torch.as_tensor(self.z)
-                )
-            buf["obs"][t], buf["tau"][t], buf["z"][t] = obs_n, tau, self.z
+            raw, env_actions, logp_l, latent = self._act(sampler, obs_n, tau)
+            buf["tau"][t], buf["z"][t] = tau, self.z
             buf["actions"][t], buf["skill_logp"][t] = raw, logp_l
-            buf["latent_step"][t] = self.z < self.latent_dim
-            buf["values"][t] = values.numpy()
+            if latent is not None:
+                buf["latent_step"][t] = latent
 
+            started = clock()
             next_obs, rewards, terminated = self.env.step(env_actions)
+            env_time += clock() - started
             next_obs = np.asarray(next_obs, dtype=np.float32)
             rewards = np.asarray(rewards, dtype=np.float64).reshape(n)
             terminated = np.asarray(terminated, dtype=bool).reshape(n)
             self.count += 1
-            decision_end = self._decision_end(next_obs) | terminated
+            if self.added_skills:
+                decision_end = self._decision_end(next_obs) | terminated
+            else:
+                decision_end = (self.count >= self.period) | terminated
             if self.decision_penalty:  # the suite's per-decision reward, on the decision's last tick
                 rewards = rewards + np.where(decision_end & ~terminated, self.decision_penalty, 0.0)
             buf["rewards"][t] = rewards
@@ -707,20 +940,37 @@ class HippoAdapter:
                 buf["episode_end"][t] = ended
                 if truncated.any():
                     tr = np.flatnonzero(truncated)
-                    with torch.no_grad():
-                        v = self._state_value(torch.as_tensor(self.scaler(next_obs[tr])))
-                    buf["end_values"][t, tr] = v.numpy()
+                    truncated_at.append((t, tr, self.scaler(next_obs[tr])))
                 if ended.any():
                     self._reset_episodes(np.flatnonzero(ended))
+        self._env_time = env_time
+        obs_last = self.scaler(self.obs)
         with torch.no_grad():
-            obs_n = torch.as_tensor(self.scaler(self.obs))
-            last = self.value_net(obs_n, torch.as_tensor(self._tau()), torch.as_tensor(self.z))
+            buf["values"] = self._values(buf["obs"], buf["tau"], buf["z"])
+            if truncated_at:
+                values = self._state_value(
+                    torch.as_tensor(np.concatenate([o for _, _, o in truncated_at]))
+                ).numpy()
+                start = 0
+                for t, tr, _ in truncated_at:
+                    buf["end_values"][t, tr] = values[start:start + len(tr)]
+                    start += len(tr)
+            last = self._values(obs_last[None], self._tau()[None], self.z[None])[0]
             if self.need_decision.any():
-                last = torch.where(
-                    torch.as_tensor(self.need_decision), self._state_value(obs_n), last
-                )
-        buf["last_values"] = last.numpy()
+                state_values = self._state_value(torch.as_tensor(obs_last)).numpy()
+                last = np.where(self.need_decision, state_values, last)
+        buf["last_values"] = last
         return buf
+
+    def _values(self, obs: np.ndarray, tau: np.ndarray, z: np.ndarray) -> np.ndarray:
+        """``V`` of ``(..., obs_dim)`` observations with their ``tau`` and ``z`` (one forward)."""
+        shape = tau.shape
+        v = self.value_net(
+            torch.as_tensor(obs.reshape(-1, self.obs_dim)),
+            torch.as_tensor(tau.reshape(-1)),
+            torch.as_tensor(z.reshape(-1)),
+        )
+        return v.numpy().reshape(shape).astype(np.float32)
 
     def _decision_end(self, next_obs: np.ndarray) -> np.ndarray:
         """Which executions end after this tick: period over, or an added skill's stop."""
@@ -739,21 +989,25 @@ class HippoAdapter:
         self, idx: np.ndarray, terminated: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Record the finished decisions as high-level steps; return (episode ended, truncated)."""
-        for i in idx:
-            reward = float(self.decision_reward[i])
+        rewards = self.decision_reward[idx]
+        self.episode_discounted[idx] += self.gamma ** self.decisions[idx] * rewards
+        self.decisions[idx] += 1
+        starts = self.decision_start_obs[idx]  # fancy indexing: fresh arrays, rows not shared
+        ends = self.obs[idx]
+        end_states = self._get_states(idx)
+        skills, counts = self.z[idx].tolist(), self.count[idx].tolist()
+        for k, (i, reward) in enumerate(zip(idx.tolist(), rewards.tolist())):
             self.open_trajectories[i].steps.append(
                 HighLevelStep(
-                    skill=int(self.z[i]),
-                    start_obs=self.decision_start_obs[i],
-                    end_obs=self.obs[i].copy(),
+                    skill=skills[k],
+                    start_obs=starts[k],
+                    end_obs=ends[k],
                     start_state=self.decision_start_state[i],
-                    end_state=self.env.get_state(int(i)),
-                    low_level_steps=int(self.count[i]),
+                    end_state=end_states[k],
+                    low_level_steps=counts[k],
                     reward=reward,
                 )
             )
-            self.episode_discounted[i] += self.gamma ** int(self.decisions[i]) * reward
-            self.decisions[i] += 1
         self.need_decision[idx] = True
         finished = np.zeros(self.num_envs, dtype=bool)
         finished[idx] = True
@@ -762,7 +1016,7 @@ class HippoAdapter:
         return ended, truncated
 
     def _reset_episodes(self, idx: np.ndarray) -> None:
-        for i in idx:
+        for i in idx.tolist():
             self._episode_stats.append(
                 {
                     "return": float(self.episode_return[i]),
@@ -782,6 +1036,14 @@ class HippoAdapter:
     # -- update ---------------------------------------------------------------------------
 
     def _update(self, buf: dict[str, np.ndarray]) -> dict[str, float]:
+        """PPO epochs over the rollout (HiPPO's joint clipped loss; see the module docstring).
+
+        What is constant over the epochs is computed once: the flat tensors, the skill
+        network's (and a latent value network's) input ``[obs, tau, one_hot(z)]``, the
+        advantages; every epoch gathers all of them once in its permuted order and slices
+        contiguous minibatches from that. The minibatches, their rows' order and the losses
+        are those of indexing the unpermuted tensors minibatch by minibatch.
+        """
         p = self.params
         advantages = gae(
             buf["rewards"], buf["values"], buf["episode_end"], buf["end_values"],
@@ -792,7 +1054,6 @@ class HippoAdapter:
         obs = torch.as_tensor(flat["obs"])
         tau = torch.as_tensor(flat["tau"])
         z = torch.as_tensor(flat["z"])
-        actions = torch.as_tensor(flat["actions"])
         decision = torch.as_tensor(flat["decision"])
         latent_step = torch.as_tensor(flat["latent_step"])
         returns_t = torch.as_tensor(returns.reshape(-1))
@@ -812,56 +1073,87 @@ class HippoAdapter:
         n_total = obs.shape[0]
         n_decisions = int(decision.sum())
         average_period = n_total / max(1, n_decisions)
-        old_skill_logp = torch.as_tensor(flat["skill_logp"])
-        old_manager_logp = torch.as_tensor(flat["manager_logp"])
+        all_latent = bool(latent_step.all())
+        with torch.no_grad():
+            latent_inputs = self.skill_net.inputs(obs, tau, z)
+        columns = {
+            "obs": obs,
+            "x": latent_inputs,
+            "z": z,
+            "actions": torch.as_tensor(flat["actions"]),
+            "decision": decision,
+            "latent_step": latent_step,
+            "returns": returns_t,
+            "skill_adv": skill_adv,
+            "manager_adv": manager_adv,
+            "old_skill_logp": torch.as_tensor(flat["skill_logp"]),
+            "old_manager_logp": torch.as_tensor(flat["manager_logp"]),
+        }
+        value_key = "x" if getattr(self.value_net, "latent_inputs", False) else "obs"
 
         mb_size = max(1, n_total // p.minibatches)
-        logs: dict[str, list[float]] = {k: [] for k in ("loss", "manager_term", "skill_term",
-                                                         "value_loss", "manager_entropy",
-                                                         "skill_entropy", "clip_fraction")}
+        keys = ("loss", "manager_term", "skill_term", "value_loss", "manager_entropy",
+                "skill_entropy", "clip_fraction")
+        logs: dict[str, list[float]] = {k: [] for k in keys}
         for _ in range(p.epochs):
             order = torch.as_tensor(self.rng.permutation(n_total))
+            permuted = {k: v.index_select(0, order) for k, v in columns.items()}
             for start in range(0, n_total, mb_size):
-                mb = order[start:start + mb_size]
-                dm = mb[decision[mb]]
-                lm = mb[latent_step[mb]]
-                logits = self.manager(obs[dm])
-                dist_h = torch.distributions.Categorical(logits=logits)
-                logp_h = dist_h.log_prob(z[dm])
-                out = self.skill_net(obs[lm], tau[lm], z[lm])
-                logp_l, ent_l = self.action_dist.log_prob_entropy(out, self.log_std, actions[lm])
-                terms = hippo_policy_loss(
-                    logp_h, old_manager_logp[dm], manager_adv[dm],
-                    logp_l, old_skill_logp[lm], skill_adv[lm],
-                    average_period, p.clip_range,
-                )
-                v = self.value_net(obs[mb], tau[mb], z[mb])
-                value_loss = 0.5 * ((returns_t[mb] - v) ** 2).mean()
-                ent_h = dist_h.entropy().mean() if len(dm) else logits.new_zeros(())
-                ent_l_mean = ent_l.mean() if len(lm) else out.new_zeros(())
-                loss = (
-                    terms["loss"]
-                    - p.ent_coef_manager * ent_h
-                    - p.ent_coef_skill * ent_l_mean
-                    + p.vf_coef * value_loss
-                )
+                mb = {k: v[start:start + mb_size] for k, v in permuted.items()}
+                terms = self._minibatch_loss(mb, average_period, all_latent, value_key)
                 self.optimizer.zero_grad()
-                loss.backward()
+                terms["loss"].backward()
                 nn.utils.clip_grad_norm_(self._parameters(), p.max_grad_norm)
                 self.optimizer.step()
-                with torch.no_grad():
-                    ratio = torch.exp(logp_l - old_skill_logp[lm])
-                    clipped = ((ratio - 1).abs() > p.clip_range).float()
-                logs["loss"].append(float(loss.detach()))
-                logs["manager_term"].append(float(terms["manager_term"].detach()))
-                logs["skill_term"].append(float(terms["skill_term"].detach()))
-                logs["value_loss"].append(float(value_loss.detach()))
-                logs["manager_entropy"].append(float(ent_h.detach()))
-                logs["skill_entropy"].append(float(ent_l_mean.detach()))
-                logs["clip_fraction"].append(float(clipped.mean()) if len(lm) else 0.0)
+                for k in keys:
+                    logs[k].append(float(terms[k].detach()))
         metrics = {k: float(np.mean(v)) for k, v in logs.items()}
         metrics["average_period"] = float(average_period)
         return metrics
+
+    def _minibatch_loss(
+        self, mb: dict[str, torch.Tensor], average_period: float, all_latent: bool, value_key: str
+    ) -> dict[str, torch.Tensor]:
+        """The loss of one minibatch ``mb`` (rows of the update's columns) and its terms."""
+        p = self.params
+        dm = mb["decision"]
+        logits = self.manager(mb["obs"][dm])
+        logp_h, ent_h_rows = categorical_log_prob_entropy(logits, mb["z"][dm])
+        if all_latent:
+            x_l, actions_l = mb["x"], mb["actions"]
+            old_l, adv_l = mb["old_skill_logp"], mb["skill_adv"]
+        else:
+            lm = mb["latent_step"]
+            x_l, actions_l = mb["x"][lm], mb["actions"][lm]
+            old_l, adv_l = mb["old_skill_logp"][lm], mb["skill_adv"][lm]
+        out = self.skill_net.forward_inputs(x_l)
+        logp_l, ent_l = self.action_dist.log_prob_entropy(out, self.log_std, actions_l)
+        terms = hippo_policy_loss(
+            logp_h, mb["old_manager_logp"][dm], mb["manager_adv"][dm],
+            logp_l, old_l, adv_l,
+            average_period, p.clip_range,
+        )
+        v = self.value_net.forward_inputs(mb[value_key])
+        value_loss = 0.5 * ((mb["returns"] - v) ** 2).mean()
+        ent_h = ent_h_rows.mean() if len(logp_h) else logits.new_zeros(())
+        ent_l_mean = ent_l.mean() if len(logp_l) else out.new_zeros(())
+        loss = (
+            terms["loss"]
+            - p.ent_coef_manager * ent_h
+            - p.ent_coef_skill * ent_l_mean
+            + p.vf_coef * value_loss
+        )
+        with torch.no_grad():
+            clipped = ((torch.exp(logp_l - old_l) - 1).abs() > p.clip_range).float()
+        return {
+            "loss": loss,
+            "manager_term": terms["manager_term"],
+            "skill_term": terms["skill_term"],
+            "value_loss": value_loss,
+            "manager_entropy": ent_h,
+            "skill_entropy": ent_l_mean,
+            "clip_fraction": clipped.mean() if len(logp_l) else torch.zeros(()),
+        }
 
     # -- HRLAdapter -----------------------------------------------------------------------
 
@@ -872,14 +1164,24 @@ class HippoAdapter:
         manager decisions), ``avg_return``, ``avg_episode_length`` (decisions), ``n_episodes``,
         ``low_level_steps`` (this iteration), ``n_skills`` and loss diagnostics. Averages are NaN
         when no episode finished in this iteration.
+
+        Also the wall-clock split of the iteration in seconds: ``time_sampling`` (the rollout,
+        including ``time_env_step`` spent in ``env.step``), ``time_update`` (GAE and the PPO
+        epochs) and ``time_other`` (the rest: the batch for ASA, metrics). These ``time_*``
+        keys are the only metrics that differ between two runs of the same seed.
         """
+        clock = time.perf_counter
+        started = clock()
         self.env.seed(_derived_seed(self.seed, self.iteration))
         self._episode_stats = []
         self._finished_trajectories = []
         n_skills = self.n_skills
         with torch_threads(self.params.torch_threads):
+            sampling_started = clock()
             buf = self._rollout()
+            update_started = clock()
             update = self._update(buf)
+            update_ended = clock()
         open_parts = [t for t in self.open_trajectories if len(t)]
         self._last_batch = Batch(self._finished_trajectories + open_parts, n_skills, self.iteration)
         self.open_trajectories = [Trajectory() for _ in range(self.num_envs)]
@@ -902,6 +1204,11 @@ class HippoAdapter:
             "n_skills": float(self.n_skills),
         }
         metrics.update(update)
+        sampling, updating = update_started - sampling_started, update_ended - update_started
+        metrics["time_sampling"] = sampling
+        metrics["time_env_step"] = self._env_time
+        metrics["time_update"] = updating
+        metrics["time_other"] = clock() - started - sampling - updating
         return metrics
 
     def pop_episode_stats(self) -> list[dict[str, float]]:
@@ -969,7 +1276,7 @@ class HippoAdapter:
             "episode_low_steps": self.episode_low_steps, "decision_reward": self.decision_reward,
             "decision_start_obs": self.decision_start_obs,
             "decision_start_state": self.decision_start_state,
-            "env_states": [self.env.get_state(i) for i in range(self.num_envs)],
+            "env_states": self._get_states(np.arange(self.num_envs)),
         }
         payload = {
             "params": self.params.model_dump(),
@@ -983,7 +1290,7 @@ class HippoAdapter:
             "optimizer_order": order,
             "added_skills": self.added_skills,
             "rng": self.rng.bit_generator.state,
-            "generator": self.generator.get_state(),
+            "sample_rng": self.sample_rng.bit_generator.state,
             "carry": carry,
             "last_batch": self._last_batch,
         }
@@ -1019,14 +1326,15 @@ class HippoAdapter:
                     raise ValueError(f"{path}: parameter {k} does not fit this adapter")
                 named[k].copy_(v)
         self.optimizer = torch.optim.Adam(
-            [named[k] for k in payload["optimizer_order"]], lr=self.params.learning_rate
+            [named[k] for k in payload["optimizer_order"]], lr=self.params.learning_rate,
+            foreach=True,
         )
         self.optimizer.load_state_dict(payload["optimizer"])
         self.added_skills = list(payload["added_skills"])
         self.iteration = int(payload["iteration"])
         self.total_low_level_steps = int(payload["total_low_level_steps"])
         self.rng.bit_generator.state = payload["rng"]
-        self.generator.set_state(payload["generator"])
+        self.sample_rng.bit_generator.state = payload["sample_rng"]
         carry = payload["carry"]
         for i, state in enumerate(carry.pop("env_states")):
             self.env.set_state(i, state)

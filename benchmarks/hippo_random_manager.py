@@ -28,17 +28,6 @@ from asa_plugin.runner import Run
 from asa_plugin.spec import load_spec
 
 
-class _UniformLogits(torch.nn.Module):
-    """Stands in for the manager's forward: equal logits over all skills."""
-
-    def __init__(self, n_skills: int):
-        super().__init__()
-        self.n_skills = n_skills
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return torch.zeros(obs.shape[0], self.n_skills)
-
-
 def score(run_dir: Path, mode: str, iterations: int) -> tuple[float, float, int]:
     """(mean discounted return, mean return, episodes) of ``mode`` in the run's env."""
     spec, _ = load_spec(run_dir / "spec.yaml")
@@ -49,7 +38,11 @@ def score(run_dir: Path, mode: str, iterations: int) -> tuple[float, float, int]
     if mode != "untrained":
         adapter.load(run_dir / "checkpoint" / "adapter")
     if mode == "random_manager":
-        adapter.manager = _UniformLogits(adapter.n_skills)
+        # a zero head gives equal logits over all skills: latents uniformly at random (the
+        # sampler copies the manager's weights at the start of every rollout)
+        with torch.no_grad():
+            adapter.manager.head.weight.zero_()
+            adapter.manager.head.bias.zero_()
     adapter._init_carry()  # fresh episodes, identical for every mode
     discounted, returns = [], []
     for i in range(iterations):

@@ -10,9 +10,15 @@ import pytest
 import torch
 from pydantic import ValidationError
 
+from asa_plugin.adapters import hippo
 from asa_plugin.adapters.hippo import (
+    ActionDistribution,
     HippoAdapter,
     HippoParams,
+    NumpyMLP,
+    categorical_log_prob_entropy,
+    categorical_sample,
+    categorical_sample_torch,
     gae,
     hippo_policy_loss,
     sample_periods,
@@ -29,16 +35,27 @@ from asa_plugin.stop_functions import FixedDuration
 
 
 class Corridor:
-    """``num_envs`` corridors; Discrete(2) (left, right) or Box([-1, 1]) moves."""
+    """``num_envs`` corridors; Discrete(2) (left, right) or Box([-1, 1]) moves.
+
+    ``multidiscrete``: MultiDiscrete([2, 3]) actions whose first component is the move.
+    ``batched_states``: also offer ``get_states(indices)`` (counted in ``get_states_calls``).
+    """
 
     def __init__(self, num_envs: int, seed: int | None = None, length: int = 8,
-                 continuous: bool = False, terminal: bool = True):
+                 continuous: bool = False, terminal: bool = True, multidiscrete: bool = False,
+                 batched_states: bool = False):
         self.num_envs, self.length, self.terminal = num_envs, length, terminal
         self.continuous = continuous
         self.observation_space = gym.spaces.Box(0.0, float(length), (2,), np.float32)
-        self.action_space = (
-            gym.spaces.Box(-1.0, 1.0, (1,), np.float32) if continuous else gym.spaces.Discrete(2)
-        )
+        if continuous:
+            self.action_space = gym.spaces.Box(-1.0, 1.0, (1,), np.float32)
+        elif multidiscrete:
+            self.action_space = gym.spaces.MultiDiscrete([2, 3])
+        else:
+            self.action_space = gym.spaces.Discrete(2)
+        if batched_states:
+            self.get_states = self._get_states
+        self.get_states_calls = 0
         self.pos = np.zeros(num_envs, dtype=np.float64)
         self.seed(seed)
 
@@ -68,6 +85,10 @@ class Corridor:
     def get_state(self, index):
         return float(self.pos[index])
 
+    def _get_states(self, indices):
+        self.get_states_calls += 1
+        return [float(p) for p in self.pos[np.asarray(indices)]]
+
     def set_state(self, index, state):
         self.pos[index] = float(state)
         return self._obs(np.array([index]))[0]
@@ -92,9 +113,9 @@ class WalkRight:
 
     name = "walk_right"
 
-    def __init__(self, n: int = 3, continuous: bool = False):
+    def __init__(self, n: int = 3, continuous: bool = False, multidiscrete: bool = False):
         self.stop_function = FixedDuration(n)
-        self.continuous = continuous
+        self.continuous, self.multidiscrete = continuous, multidiscrete
         self.began = 0
 
     def reset(self, num_slots, rng):
@@ -107,6 +128,8 @@ class WalkRight:
     def act(self, observations, steps, slots):
         if self.continuous:
             return np.ones((len(slots), 1), dtype=np.float32)
+        if self.multidiscrete:
+            return np.ones((len(slots), 2), dtype=np.int64)
         return np.ones(len(slots), dtype=np.int64)
 
 
@@ -118,6 +141,14 @@ def make(seed=0, suite=None, **kw):
     params = {**TINY, **kw}
     return HippoAdapter(suite=suite or CorridorSuite(), seed=seed, steps_per_iteration=100,
                         **params)
+
+
+def learning(metrics):
+    """``metrics`` (a dict or a list of them) without the wall-clock ``time_*`` entries, the
+    only ones that differ between two runs of the same seed."""
+    if isinstance(metrics, list):
+        return [learning(m) for m in metrics]
+    return {k: v for k, v in metrics.items() if not k.startswith("time_")}
 
 
 # --------------------------------------------------------------------------------------------
@@ -145,15 +176,21 @@ def test_budget_defaults_to_high_level_budget_times_mean_period():
     assert isinstance(a, HRLAdapter)
 
 
-def test_per_env_defaults_resolve_from_env_id():
+def test_period_defaults_are_generic_and_never_keyed_by_env_id():
+    # the adapter knows no env by name: the env-specific periods live in the spec (examples)
+    assert not hasattr(hippo, "ENV_DEFAULTS")
+
     class MazeLike(CorridorSuite):
         env_id = "asa/MazeBot-v0"
 
     a = HippoAdapter(suite=MazeLike(), seed=0, steps_per_iteration=10, num_envs=2)
-    assert (a.period_min, a.period_max) == (3, 6)
+    default = HippoParams()
+    assert (a.period_min, a.period_max) == (default.period_min, default.period_max) == (5, 15)
     b = HippoAdapter(suite=MazeLike(), seed=0, steps_per_iteration=10, num_envs=2,
                      period_min=7, period_max=7, latent_dim=5)
     assert (b.period_min, b.period_max, b.latent_dim) == (7, 7, 5)
+    with pytest.raises(ValidationError, match="period_min"):
+        HippoParams(period_min=16)  # above the default period_max
 
 
 # --------------------------------------------------------------------------------------------
@@ -299,10 +336,10 @@ def test_continuous_actions_train_and_same_seed_same_result():
     runs = []
     for _ in range(2):
         a = make(seed=5, suite=CorridorSuite(continuous=True))
-        runs.append([a.train_iteration() for _ in range(2)])
+        runs.append(learning([a.train_iteration() for _ in range(2)]))
     assert runs[0] == runs[1]
     other = make(seed=6, suite=CorridorSuite(continuous=True)).train_iteration()
-    assert other != runs[0][0]
+    assert learning(other) != runs[0][0]
 
 
 def test_collect_batch_carries_restorable_states():
@@ -351,16 +388,180 @@ def test_save_load_round_trip_continues_identically(tmp_path):
     a.train_iteration()
     a.save(tmp_path)
     assert [p.name for p in tmp_path.iterdir()] == ["hippo_adapter.pt"]
-    expected = [a.train_iteration() for _ in range(2)]
+    expected = learning([a.train_iteration() for _ in range(2)])
     b = make(seed=2)
     b.load(tmp_path)
     assert b.n_skills == 4 and b.iteration == 2
-    got = [b.train_iteration() for _ in range(2)]
+    got = learning([b.train_iteration() for _ in range(2)])
     assert got == expected
     with pytest.raises(ValueError, match="different HippoParams"):
         make(seed=2, horizon=11).load(tmp_path)
     with pytest.raises(FileNotFoundError, match="no hippo checkpoint"):
         make().load(tmp_path / "missing")
+
+
+# --------------------------------------------------------------------------------------------
+# Sampling inference: numpy copies vs the torch reference, timings
+# --------------------------------------------------------------------------------------------
+
+
+def test_numpy_copies_compute_the_torch_forwards():
+    a = make(latent_dim=3)
+    a.train_iteration()  # weights moved away from their initialisation
+    g = torch.Generator().manual_seed(0)
+    obs = torch.rand(30, 2, generator=g) * 2 - 1
+    tau = torch.rand(30, generator=g)
+    z = torch.randint(0, 3, (30,), generator=g)
+    with torch.no_grad():
+        logits = a.manager(obs).numpy()
+        out = a.skill_net(obs, tau, z).numpy()
+    sampler = a._sampler()
+    np.testing.assert_allclose(sampler.manager(obs.numpy()), logits, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(
+        sampler.skill(obs.numpy(), tau.numpy(), z.numpy()), out, rtol=0, atol=1e-6
+    )
+    # copies: an update of the torch weights shows in the next sampler, not in this one
+    with torch.no_grad():
+        a.manager.head.bias += 1.0
+    np.testing.assert_allclose(sampler.manager(obs.numpy()), logits, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(a._sampler().manager(obs.numpy()), logits + 1.0, atol=1e-5)
+    mlp = NumpyMLP([m for m in a.value_net.modules() if isinstance(m, torch.nn.Linear)])
+    with torch.no_grad():
+        v = a.value_net(obs, tau, z).numpy()
+    np.testing.assert_allclose(mlp(obs.numpy())[:, 0], v, rtol=0, atol=1e-6)
+
+
+def test_categorical_sampler_draws_the_softmax_distribution():
+    rng = np.random.default_rng(0)
+    logits = np.array([[0.0, 1.0, -1.0, 2.0]], dtype=np.float32).repeat(200_000, axis=0)
+    u = rng.random(len(logits))
+    index, logp = categorical_sample(logits, u)
+    probs = torch.softmax(torch.as_tensor(logits[0]), -1).numpy()
+    np.testing.assert_allclose(np.bincount(index, minlength=4) / len(index), probs, atol=0.003)
+    np.testing.assert_allclose(logp, np.log(probs)[index], rtol=0, atol=1e-6)
+    # the torch reference turns the same uniforms into the same indices
+    index_t, logp_t = categorical_sample_torch(torch.as_tensor(logits), u)
+    np.testing.assert_array_equal(index_t, index)
+    np.testing.assert_allclose(logp_t, logp, rtol=0, atol=1e-6)
+    # u at the CDF's ends stays inside the support
+    edge, _ = categorical_sample(logits[:2], np.array([0.0, np.nextafter(1.0, 0.0)]))
+    assert edge.tolist() == [0, 3]
+
+
+def test_gaussian_and_multicategorical_samplers_match_their_torch_references():
+    rng = np.random.default_rng(1)
+    box = ActionDistribution(gym.spaces.Box(-1.0, 1.0, (2,), np.float32))
+    out = rng.normal(size=(100_000, 2)).astype(np.float32)
+    log_std = np.array([-0.5, 0.3], dtype=np.float32)
+    noise = box.noise(np.random.default_rng(2), len(out))
+    actions, logp = box.sample_numpy(out, log_std, noise)
+    np.testing.assert_allclose((actions - out).std(axis=0), np.exp(log_std), rtol=0.01)
+    ref = torch.distributions.Normal(torch.as_tensor(out), torch.as_tensor(np.exp(log_std)))
+    np.testing.assert_allclose(
+        logp, ref.log_prob(torch.as_tensor(actions)).sum(-1).numpy(), rtol=0, atol=2e-5
+    )
+    actions_t, logp_t = box.sample_torch(torch.as_tensor(out), torch.as_tensor(log_std), noise)
+    np.testing.assert_allclose(actions_t, actions, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(logp_t, logp, rtol=0, atol=2e-5)
+
+    multi = ActionDistribution(gym.spaces.MultiDiscrete([2, 3]))
+    out = rng.normal(size=(1000, 5)).astype(np.float32)
+    noise = multi.noise(np.random.default_rng(3), len(out))
+    actions, logp = multi.sample_numpy(out, np.zeros(5, np.float32), noise)
+    actions_t, logp_t = multi.sample_torch(torch.as_tensor(out), torch.zeros(5), noise)
+    np.testing.assert_array_equal(actions_t, actions)
+    np.testing.assert_allclose(logp_t, logp, rtol=0, atol=1e-6)
+    logp_ref, _ = multi.log_prob_entropy(torch.as_tensor(out), torch.zeros(5),
+                                         torch.as_tensor(actions))
+    np.testing.assert_allclose(logp, logp_ref.numpy(), rtol=0, atol=1e-6)
+
+
+def test_update_log_prob_entropy_equals_torch_categorical_exactly():
+    g = torch.Generator().manual_seed(0)
+    logits = torch.randn(500, 6, generator=g, requires_grad=True)
+    actions = torch.randint(0, 6, (500,), generator=g)
+    weights = torch.randn(2, generator=g)
+
+    def loss(logp, entropy):
+        return weights[0] * logp.mean() + weights[1] * entropy.mean()
+
+    logp, entropy = categorical_log_prob_entropy(logits, actions)
+    (grad,) = torch.autograd.grad(loss(logp, entropy), logits)
+    dist = torch.distributions.Categorical(logits=logits)
+    logp_ref = dist.log_prob(actions)
+    entropy_ref = dist.entropy()
+    (grad_ref,) = torch.autograd.grad(loss(logp_ref, entropy_ref), logits)
+    assert torch.equal(logp, logp_ref) and torch.equal(entropy, entropy_ref)
+    assert torch.equal(grad, grad_ref)  # same values and same summation order
+
+
+@pytest.mark.parametrize("kind", ["discrete", "continuous", "multidiscrete"])
+def test_numpy_and_torch_samplers_give_the_same_rollout(kind):
+    """Same seed, same random numbers: the same latents, periods and actions on both paths.
+
+    Log-probabilities and values agree to float32 rounding (numpy's and torch's matmul and exp
+    round differently); an action could differ only if a uniform fell within that rounding of
+    a CDF step, which no draw of this test does.
+    """
+    suite = CorridorSuite(continuous=kind == "continuous", multidiscrete=kind == "multidiscrete")
+    bufs = []
+    for sampler in ("numpy", "torch"):
+        a = make(seed=3, suite=suite, sampler=sampler, latent_dim=3)
+        a.train_iteration()  # the second rollout runs on updated weights
+        skill = WalkRight(continuous=kind == "continuous", multidiscrete=kind == "multidiscrete")
+        a.add_skill(TrainedSkill(skill), RandomIntegrator(), None)
+        with torch.no_grad():
+            bufs.append(a._rollout())
+    numpy_buf, torch_buf = bufs
+    assert numpy_buf["z"].max() == 3  # the added skill ran too
+    for key in ("z", "decision", "latent_step", "episode_end", "obs", "tau", "rewards"):
+        np.testing.assert_array_equal(numpy_buf[key], torch_buf[key], err_msg=key)
+    if kind == "continuous":
+        np.testing.assert_allclose(numpy_buf["actions"], torch_buf["actions"], rtol=0, atol=1e-6)
+    else:
+        np.testing.assert_array_equal(numpy_buf["actions"], torch_buf["actions"])
+    for key in ("skill_logp", "manager_logp", "values", "end_values", "last_values"):
+        np.testing.assert_allclose(numpy_buf[key], torch_buf[key], rtol=0, atol=2e-5, err_msg=key)
+
+
+def test_torch_reference_sampler_trains_like_the_numpy_one():
+    runs = {}
+    for sampler in ("numpy", "torch"):
+        a = make(seed=4, sampler=sampler)
+        runs[sampler] = learning([a.train_iteration() for _ in range(3)])
+    for m_numpy, m_torch in zip(runs["numpy"], runs["torch"]):
+        assert m_numpy.keys() == m_torch.keys()
+        for key in m_numpy:
+            assert m_numpy[key] == pytest.approx(m_torch[key], rel=1e-4, abs=1e-6), key
+
+
+def test_same_seed_same_metrics_twice_and_timings_reported():
+    runs = []
+    for _ in range(2):
+        a = make(seed=7, latent_dim=3)
+        runs.append([a.train_iteration() for _ in range(2)])
+    assert learning(runs[0]) == learning(runs[1])
+    for m in runs[0]:
+        for key in ("time_sampling", "time_env_step", "time_update", "time_other"):
+            assert m[key] >= 0.0, key
+        assert m["time_env_step"] <= m["time_sampling"]
+
+
+def test_batched_get_states_is_used_when_the_env_offers_it():
+    a = make(suite=CorridorSuite(batched_states=True))
+    a.train_iteration()
+    assert a.env.get_states_calls > 0
+    batch = a.collect_batch()
+    env = Corridor(1, 0)
+    steps = [s for t in batch.trajectories for s in t.steps]
+    assert steps
+    for step in steps:
+        np.testing.assert_array_equal(env.set_state(0, step.start_state), step.start_obs)
+        np.testing.assert_array_equal(env.set_state(0, step.end_state), step.end_obs)
+    # the env's get_states gives the same states as get_state one by one
+    b = make(suite=CorridorSuite())
+    b.train_iteration()
+    assert learning(b.train_iteration()) == learning(a.train_iteration())
 
 
 # --------------------------------------------------------------------------------------------
@@ -370,9 +571,11 @@ def test_save_load_round_trip_continues_identically(tmp_path):
 
 def test_coin_gatherer_iteration():
     mod = pytest.importorskip("asa_plugin.envs.coin_gatherer_skills")
+    # the original experiment's Coin-gatherer settings (examples/coin_gatherer_hippo.yaml)
     a = HippoAdapter(suite=mod.CoinGathererSuite(), seed=0, steps_per_iteration=10,
-                     num_envs=4, horizon=5, low_level_steps_per_iteration=200, epochs=1)
-    assert (a.period_min, a.period_max) == (10, 30) and a.latent_dim == 18
+                     num_envs=4, horizon=5, low_level_steps_per_iteration=200, epochs=1,
+                     period_min=2, period_max=23)
+    assert (a.period_min, a.period_max) == (2, 23) and a.latent_dim == 18
     m = a.train_iteration()
     assert m["low_level_steps"] == 200 and np.isfinite(m["loss"])
     assert a.collect_batch().n_steps > 0
@@ -381,9 +584,11 @@ def test_coin_gatherer_iteration():
 def test_maze_bot_iteration():
     pytest.importorskip("mujoco")
     mod = pytest.importorskip("asa_plugin.envs.maze_bot_skills")
+    # the original experiment's Maze-bot settings (examples/maze_bot_hippo.yaml)
     a = HippoAdapter(suite=mod.MazeBotSuite(), seed=0, steps_per_iteration=10,
-                     num_envs=2, horizon=5, low_level_steps_per_iteration=40, epochs=1)
-    assert (a.period_min, a.period_max) == (3, 6) and a.latent_dim == 4
+                     num_envs=2, horizon=5, low_level_steps_per_iteration=40, epochs=1,
+                     latent_dim=3, period_min=3, period_max=5)
+    assert (a.period_min, a.period_max, a.latent_dim) == (3, 5, 3)
     m = a.train_iteration()
     assert m["low_level_steps"] == 40 and np.isfinite(m["loss"])
 
