@@ -1,5 +1,6 @@
 # Maze-bot with the HiPPO-like baseline: latent skills and manager learned from scratch,
-# no ASA (decision rule `never`). The paper's HiPPO comparison.
+# no ASA (decision rule `never`). The paper's HiPPO comparison, at the original experiment's
+# Maze-bot settings: latent dimension 3, period uniform in 3..5.
 # For a quick look: asa run examples/maze_bot_hippo.yaml --budget iterations=20
 name: maze_bot_hippo
 seed: 0
@@ -10,13 +11,13 @@ env:
   penalty_per: decision       # -0.05 per high-level step (see MazeBotSuite; agent_step: per agent step)
 adapter:
   kind: hippo
-  latent_dim: 4               # as many skills as the ASA agent ends with (3 + 1)
-  period_min: 3               # time commitment p ~ U{3..6} low-level steps per decision,
-  period_max: 6               #   about the length of forward / backward / turn-left
+  latent_dim: 3               # the original experiment's latent dimension
+  period_min: 3               # the original experiment's time commitment: p ~ U{3..5}
+  period_max: 5               #   low-level steps per decision (mean 4)
   horizon: 100                # manager decisions per episode (high-level steps)
   num_envs: 16
   gamma: 0.9                  # per manager decision, as maze_bot.yaml
-  # low_level_steps_per_iteration left unset: 5000 high-level steps x mean period 4.5 = 22500
+  # low_level_steps_per_iteration left unset: 5000 high-level steps x mean period 4 = 20000
   clip_range: 0.1
   epochs: 10
   minibatches: 4

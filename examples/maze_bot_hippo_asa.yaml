@@ -1,6 +1,7 @@
 # ASA plugged onto the HiPPO-like baseline on Maze-bot: HiPPO learns its latent skills from
 # scratch, ASA watches the manager's latent choices, and a detected missing skill becomes a
-# new latent (executed by the trained skill with its end-region stop function).
+# new latent (executed by the trained skill with its end-region stop function). HiPPO at the
+# original experiment's Maze-bot settings (latent dimension 3, period uniform in 3..5).
 # For a quick look: asa run examples/maze_bot_hippo_asa.yaml --budget iterations=20
 name: maze_bot_hippo_asa
 seed: 0
@@ -11,9 +12,9 @@ env:
   penalty_per: decision       # -0.05 per high-level step (see MazeBotSuite; agent_step: per agent step)
 adapter:
   kind: hippo
-  latent_dim: 3               # start with as many latents as the base skill set; ASA adds one
-  period_min: 3
-  period_max: 6
+  latent_dim: 3               # the original experiment's latent dimension; ASA adds one
+  period_min: 3               # the original experiment's time commitment: p ~ U{3..5}
+  period_max: 5               #   low-level steps per decision (mean 4)
   horizon: 100                # manager decisions per episode (high-level steps)
   num_envs: 16
   gamma: 0.9                  # as maze_bot.yaml
