@@ -313,6 +313,7 @@ class Rollout:
     extras: dict[str, np.ndarray] = field(default_factory=dict)
     seconds: float = 0.0
     rounds: int = 0
+    slot_use: float = 1.0  # share of (copy, round) pairs in which the copy's skill advanced
 
     @property
     def dones(self) -> np.ndarray:
@@ -469,8 +470,9 @@ class HierarchySampler:
         """Start the chosen skills; returns the start observations (a fresh (k, d) array)."""
         start = self.runner.obs[slots].copy()
         self._action[slots] = actions
-        for j, i in enumerate(slots):
-            self._start_obs[i] = start[j]
+        start_obs = self._start_obs
+        for i, row in zip(slots.tolist(), list(start)):
+            start_obs[i] = row
         self.runner.begin(slots, actions)
         return start
 
@@ -490,17 +492,13 @@ class HierarchySampler:
         self._ep_low_level[slots] += steps
         truncated = ~terminated & (self._ep_len[slots] >= self.horizon)
         dones = terminated | truncated
-        for j, i in enumerate(slots):
-            self._open[i].append(HighLevelStep(
-                skill=int(self._action[i]),
-                start_obs=self._start_obs[i],
-                end_obs=end_obs[j],
-                start_state=self._start_states[i],
-                end_state=end_states[j],
-                low_level_steps=int(steps[j]),
-                reward=float(rewards[j]),
-            ))
-            self._start_states[i] = end_states[j]
+        start_obs, start_states, open_ = self._start_obs, self._start_states, self._open
+        for i, skill, end, end_state, n, r in zip(slots.tolist(), self._action[slots].tolist(),
+                                                  list(end_obs), end_states, steps.tolist(),
+                                                  rewards.tolist()):
+            open_[i].append(HighLevelStep(skill, start_obs[i], end, start_states[i], end_state,
+                                          n, r))
+            start_states[i] = end_state
         self.episode_starts[slots] = False
         stats: list[dict] = []
         ended = slots[dones]
@@ -566,7 +564,7 @@ class HierarchySampler:
         issued = np.zeros(N, dtype=np.int64)
         ready = np.ones(N, dtype=bool)
         runner = self.runner
-        rounds = 0
+        rounds = busy = 0
         while True:
             deciders = np.flatnonzero(ready & (issued < T))
             if deciders.size:
@@ -588,6 +586,7 @@ class HierarchySampler:
             elif runner.n_running == 0:
                 break
             rounds += 1
+            busy += runner.n_running
             runner.tick()
             slots, steps, reward, term = runner.pop_finished()
             if slots.size:
@@ -605,6 +604,7 @@ class HierarchySampler:
             truncated=truncated, terminal_observations=terminal, episode_starts=starts,
             low_level_steps=low, last_observations=self.observations, extras=extras,
             seconds=time.perf_counter() - started, rounds=rounds,
+            slot_use=busy / max(1, rounds * N),
         )
 
     # ------------------------------------------------------------------ records

@@ -1,36 +1,52 @@
-"""Sampling speed of the hierarchy on Coin-gatherer, and the projected time of a paper-size run.
+"""Sampling speed of the hierarchy, side by side in one run, and where a whole run's time goes.
 
-Measured in one run (median of repeats) and printed with ratios:
+Coin-gatherer, the paper's batch (5,000 high-level steps per iteration, 100 env copies, horizon
+50), the original skill set, a uniformly random high level (so every sampler sees the same
+policy); median of interleaved repeats:
 
-1. ``HierarchicalVecEnv`` (lockstep skills over ``CoinGathererBatch``), random high-level
-   policy: high-level and low-level steps per second (with and without state recording);
-2. the raw ``CoinGathererBatch`` with random primitive actions: low-level steps per second;
-3. the naive way: SB3 ``DummyVecEnv`` over a gymnasium wrapper that runs the chosen skill on
-   one ``CoinGathererEnv`` step by step in Python;
-4. a few ``options``-adapter TRPO iterations at the paper's budget (5,000 high-level steps per
-   iteration), and the projected time of 300 of them.
+1. ``no-wait``: the core ``HierarchySampler.collect`` with compiled skill executions (every
+   bundled Coin-gatherer skill runs to its end in one numba call; a copy is decided again as
+   soon as its skill stops);
+2. ``no-wait, ticked``: the same without the compiled runs (one ``act`` per skill and one masked
+   ``env.step`` per low-level tick, no waiting);
+3. ``lockstep, ticked``: the previous sampler: every copy waits for the slowest skill of each
+   high-level step, one ``act`` per running skill per tick (``HierarchySampler.step`` with
+   ``compiled=False``, the algorithm of the old ``HierarchicalVecEnv``);
+4. ``naive``: SB3 ``DummyVecEnv`` over a gymnasium env that runs the chosen skill on one
+   ``CoinGathererEnv`` step by step in Python;
+5. ``raw``: ``CoinGathererBatch.step`` with random primitive actions (low-level steps/s only).
 
-Run: ``python benchmarks/bench_sampling.py [--repeats 5] [--iterations 3]``.
+Slot use: the share of (copy, tick-or-round) pairs in which the copy's skill advanced. Then one
+options-adapter TRPO iteration at the paper's budget (its split into sampling and update) and,
+with ``--whole-runs``, whole ``asa run`` s at the paper's budget with their time split.
+
+Run: ``python benchmarks/bench_sampling.py [--repeats 5] [--whole-runs]``.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
 import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from asa_plugin.vec_env import HierarchicalVecEnv
-from asa_plugin.adapters.options import OptionsAdapter
 from asa_plugin.envs.coin_gatherer_skills import CoinGathererSuite
+from asa_plugin.hierarchy import HierarchySampler
 
-NUM_ENVS = 50
+NUM_ENVS = 100
 HORIZON = 50
 STEPS_PER_ITERATION = 5000
-PAPER_ITERATIONS = 300
+N_STEPS = STEPS_PER_ITERATION // NUM_ENVS
+ROOT = Path(__file__).resolve().parent.parent
 
 
 class NaiveSkillEnv(gym.Env):
@@ -74,151 +90,143 @@ class NaiveSkillEnv(gym.Env):
         return obs, total, terminated, self._t >= HORIZON, {"low_level_steps": steps}
 
 
-def sample_hierarchical(vec_env, n_vec_steps: int, rng) -> tuple[float, int, int]:
-    """Seconds, high-level steps and low-level steps of ``n_vec_steps`` random steps."""
-    n_skills = vec_env.action_space.n
+def make_sampler(suite: CoinGathererSuite, compiled: bool) -> HierarchySampler:
+    return HierarchySampler(suite.make_batched(NUM_ENVS, 0), suite.skills(), HORIZON,
+                            suite.skill_cap, seed=0, compiled=compiled)
+
+
+def random_decide(rng: np.random.Generator, n_skills: int):
+    def decide(observations, copies):
+        return rng.integers(n_skills, size=len(copies)), {}
+    return decide
+
+
+def run_no_wait(sampler: HierarchySampler, rng) -> tuple[float, int, int, float]:
+    """Seconds, high-level steps, low-level steps and slot use of one collect of 5,000 steps."""
+    started = time.perf_counter()
+    rollout = sampler.collect(N_STEPS, random_decide(rng, sampler.n_skills))
+    seconds = time.perf_counter() - started
+    sampler.pop_trajectories()
+    sampler.pop_episode_stats()
+    return seconds, rollout.actions.size, int(rollout.low_level_steps.sum()), rollout.slot_use
+
+
+def run_lockstep(sampler: HierarchySampler, rng) -> tuple[float, int, int, float]:
+    runner = sampler.runner
+    ticks, busy = runner.ticks, runner.busy_slot_ticks
+    low = 0
+    started = time.perf_counter()
+    for _ in range(N_STEPS):
+        _, _, _, infos = sampler.step(rng.integers(sampler.n_skills, size=NUM_ENVS))
+        low += sum(info["low_level_steps"] for info in infos)
+    seconds = time.perf_counter() - started
+    sampler.pop_trajectories()
+    sampler.pop_episode_stats()
+    use = (runner.busy_slot_ticks - busy) / max(1, (runner.ticks - ticks) * NUM_ENVS)
+    return seconds, N_STEPS * NUM_ENVS, low, use
+
+
+def run_naive(env: DummyVecEnv, rng, n_vec_steps: int) -> tuple[float, int, int, float]:
     low = 0
     started = time.perf_counter()
     for _ in range(n_vec_steps):
-        _, _, _, infos = vec_env.step(rng.integers(n_skills, size=vec_env.num_envs))
+        _, _, _, infos = env.step(rng.integers(env.action_space.n, size=env.num_envs))
         low += sum(info["low_level_steps"] for info in infos)
-    seconds = time.perf_counter() - started
-    vec_env.pop_trajectories()
-    vec_env.pop_episode_stats()
-    return seconds, n_vec_steps * vec_env.num_envs, low
+    return time.perf_counter() - started, n_vec_steps * env.num_envs, low, 1.0
 
 
-def sample_raw(batch, n_ticks: int, rng) -> tuple[float, int]:
+def run_raw(batch, rng, n_ticks: int) -> tuple[float, int, int, float]:
     actions = rng.integers(4, size=(n_ticks, batch.num_envs))
     started = time.perf_counter()
     for t in range(n_ticks):
         _, _, terminated = batch.step(actions[t])
         if terminated.any():
             batch.reset_at(np.flatnonzero(terminated))
-    return time.perf_counter() - started, n_ticks * batch.num_envs
+    return time.perf_counter() - started, 0, n_ticks * batch.num_envs, 1.0
 
 
-def median_rates(runs: list[tuple]) -> tuple[float, ...]:
-    """Median over repeats of (count / seconds) for every count of a run."""
-    return tuple(statistics.median(r[k] / r[0] for r in runs) for k in range(1, len(runs[0])))
+def whole_runs(out: Path) -> None:
+    """``asa run`` at the paper's budget, one at a time; print wall time and the time split."""
+    runs = [
+        ("Coin-gatherer base", "coin_gatherer_base.yaml", []),
+        ("Coin-gatherer ASA", "coin_gatherer.yaml", []),
+        ("Maze-bot ASA", "maze_bot.yaml", []),
+        ("Coin-gatherer HiPPO", "coin_gatherer_hippo.yaml", []),
+    ]
+    for label, spec, extra in runs:
+        run_dir = out / spec.replace(".yaml", "")
+        started = time.perf_counter()
+        subprocess.run([sys.executable, "-m", "asa_plugin.cli", "run", str(ROOT / "examples" / spec),
+                        "--out", str(run_dir), "--quiet", *extra], check=True)
+        wall = time.perf_counter() - started
+        timings = json.loads((run_dir / "timings.json").read_text())
+        split = ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
+        print(f"{label:22s} {wall:7.0f} s wall ({split})")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--naive-steps", type=int, default=5,
+                        help="vec steps of the naive loop per repeat (it is slow)")
     parser.add_argument("--iterations", type=int, default=3, help="TRPO iterations to time")
-    parser.add_argument("--naive-steps", type=int, default=20, help="vec steps of the naive loop")
+    parser.add_argument("--whole-runs", action="store_true",
+                        help="also time whole asa runs at the paper budget (about 15 minutes)")
     args = parser.parse_args()
     suite = CoinGathererSuite()
     rng = np.random.default_rng(0)
-    n_vec_steps = STEPS_PER_ITERATION // NUM_ENVS
-
-    hier = {}
-    for record in (True, False):
-        env = HierarchicalVecEnv(
-            suite.make_batched(NUM_ENVS, 0), suite.skills(), HORIZON, suite.skill_cap, seed=0,
-            record_states=record,
-        )
-        env.reset()
-        hier[record] = env
-    batch = suite.make_batched(NUM_ENVS, 0)
-    naive_env = DummyVecEnv([lambda i=i: NaiveSkillEnv(suite, i) for i in range(NUM_ENVS)])
-    naive_env.reset()
-    sample_naive = _naive_sampler(naive_env, rng)
     samplers = {
-        "hier_states": lambda n: sample_hierarchical(hier[True], n, rng),
-        "hier_no_states": lambda n: sample_hierarchical(hier[False], n, rng),
-        "raw": lambda n: sample_raw(batch, 20 * n, rng),
-        "naive": lambda n: sample_naive(max(1, n * args.naive_steps // n_vec_steps)),
+        "no-wait (compiled skills)": (make_sampler(suite, True), run_no_wait),
+        "no-wait, ticked skills": (make_sampler(suite, False), run_no_wait),
+        "lockstep, ticked (previous sampler)": (make_sampler(suite, False), run_lockstep),
     }
-    for sample in samplers.values():  # warm-up
-        sample(2)
-    # interleaved repeats: a load change on a shared machine hits every sampler alike
-    runs: dict[str, list] = {name: [] for name in samplers}
-    for _ in range(args.repeats):
-        for name, sample in samplers.items():
-            runs[name].append(sample(n_vec_steps))
-    rates = {name: median_rates(r) for name, r in runs.items()}
+    naive = DummyVecEnv([lambda i=i: NaiveSkillEnv(suite, i) for i in range(NUM_ENVS)])
+    naive.reset()
+    batch = suite.make_batched(NUM_ENVS, 0)
+    jobs = {name: (lambda s=s, f=f: f(s, rng)) for name, (s, f) in samplers.items()}
+    jobs["naive DummyVecEnv, one env at a time"] = lambda: run_naive(naive, rng, args.naive_steps)
+    jobs["raw CoinGathererBatch, random actions"] = lambda: run_raw(batch, rng, 1000)
+    for job in jobs.values():  # warm-up (numba compilation, first torch calls)
+        job()
+    results: dict[str, list] = {name: [] for name in jobs}
+    for _ in range(args.repeats):  # interleaved: a load change hits every sampler alike
+        for name, job in jobs.items():
+            results[name].append(job())
 
-    print(f"Coin-gatherer, {NUM_ENVS} envs, {len(suite.skills())} skills, skill_cap "
-          f"{suite.skill_cap}, random high-level policy, median of {args.repeats} interleaved "
-          "repeats")
-    hier_hl, hier_ll = rates["hier_states"]
-    naive_hl, naive_ll = rates["naive"]
-    raw = rates["raw"][0]
-    print(f"{'sampler':46s} {'high-level/s':>13s} {'low-level/s':>13s}")
-    print(f"{'HierarchicalVecEnv (record_states=True)':46s} {hier_hl:13,.0f} {hier_ll:13,.0f}")
-    print(f"{'HierarchicalVecEnv (record_states=False)':46s} {rates['hier_no_states'][0]:13,.0f} "
-          f"{rates['hier_no_states'][1]:13,.0f}")
-    print(f"{'CoinGathererBatch, random primitive actions':46s} {'-':>13s} {raw:13,.0f}")
-    print(f"{'naive DummyVecEnv, one env at a time':46s} {naive_hl:13,.0f} {naive_ll:13,.0f}")
-    print(f"ratio hierarchical / naive (high-level steps/s): {hier_hl / naive_hl:.2f}x")
-    print(f"ratio hierarchical / raw batch (low-level steps/s): {hier_ll / raw:.3f}")
-    print(f"one iteration of {STEPS_PER_ITERATION} high-level steps samples in "
-          f"{STEPS_PER_ITERATION / hier_hl:.2f} s (hierarchical) vs "
-          f"{STEPS_PER_ITERATION / naive_hl:.2f} s (naive)")
+    def rate(name: str, k: int) -> float:
+        return statistics.median(r[k] / r[0] for r in results[name])
 
-    print("lockstep scaling (record_states=True): the per-tick cost is mostly per running skill,")
-    print("so more env copies share it (num_envs is an adapter parameter)")
-    for num_envs in (25, 50, 100, 200):
-        env = HierarchicalVecEnv(
-            suite.make_batched(num_envs, 0), suite.skills(), HORIZON, suite.skill_cap, seed=0
-        )
-        env.reset()
-        n_steps = max(STEPS_PER_ITERATION // num_envs // 2, 5)
-        ticks = _count_ticks(env.batched_env)
-        runs = [sample_hierarchical(env, n_steps, rng) for _ in range(args.repeats)]
-        hl, ll = median_rates(runs)
-        per_step = ticks[0] / (args.repeats * n_steps)
-        print(f"  num_envs {num_envs:4d}: {hl:9,.0f} high-level/s {ll:11,.0f} low-level/s, "
-              f"{per_step:5.1f} ticks per high-level step, lockstep use "
-              f"{ll / hl / per_step:.0%}")
+    print(f"Coin-gatherer (original skills), {NUM_ENVS} envs, horizon {HORIZON}, "
+          f"{STEPS_PER_ITERATION} high-level steps per sample, random high level; median of "
+          f"{args.repeats} interleaved repeats; load {os.getloadavg()[0]:.2f}")
+    print(f"{'sampler':40s} {'high-level/s':>13s} {'low-level/s':>13s} {'slot use':>9s}")
+    for name in jobs:
+        hl = rate(name, 1)
+        use = statistics.median(r[3] for r in results[name])
+        print(f"{name:40s} {hl:13,.0f} {rate(name, 2):13,.0f} {use:9.0%}" if hl else
+              f"{name:40s} {'-':>13s} {rate(name, 2):13,.0f} {'':>9s}")
+    new = rate("no-wait (compiled skills)", 1)
+    print(f"no-wait / naive (high-level steps/s):    {new / rate('naive DummyVecEnv, one env at a time', 1):6.1f}x"
+          "  (target >= 20x)")
+    print(f"no-wait / lockstep (high-level steps/s): {new / rate('lockstep, ticked (previous sampler)', 1):6.1f}x"
+          "  (target >= 5x)")
+    print(f"one sample of {STEPS_PER_ITERATION} high-level steps: {STEPS_PER_ITERATION / new:.3f} s "
+          f"(no-wait) vs {STEPS_PER_ITERATION / rate('lockstep, ticked (previous sampler)', 1):.3f} s "
+          "(lockstep)")
 
-    adapter = OptionsAdapter(suite=suite, seed=0, steps_per_iteration=STEPS_PER_ITERATION)
-    adapter.train_iteration()  # warm-up (first torch calls)
-    times, cpu_times = [], []
-    for _ in range(args.iterations):
-        started, cpu_started = time.perf_counter(), time.process_time()
-        metrics = adapter.train_iteration()
-        times.append(time.perf_counter() - started)
-        cpu_times.append(time.process_time() - cpu_started)
-    per_iteration = statistics.median(times)
-    per_iteration_cpu = statistics.median(cpu_times)
-    print(f"options adapter (TRPO, {NUM_ENVS} envs, {STEPS_PER_ITERATION} high-level steps): "
-          f"{per_iteration:.2f} s wall / {per_iteration_cpu:.2f} s CPU per iteration (median of "
-          f"{args.iterations}), {metrics['low_level_steps']:.0f} low-level steps, avg_return "
-          f"{metrics['avg_return']:.2f}")
-    for label, seconds in (("wall", per_iteration), ("CPU", per_iteration_cpu)):
-        projected = seconds * PAPER_ITERATIONS
-        print(f"projected high-level training of {PAPER_ITERATIONS} iterations ({label}): "
-              f"{projected:.0f} s = {projected / 60:.1f} min "
-              f"(target for the whole run incl. skill training: 10 min)")
+    from asa_plugin.adapters.options import OptionsAdapter
 
-
-def _count_ticks(batch) -> list[int]:
-    """Wrap ``batch.step`` to count ticks (batched env steps); returns the live counter."""
-    counter = [0]
-    step = batch.step
-
-    def counting_step(actions, mask=None):
-        counter[0] += 1
-        return step(actions, mask)
-
-    batch.step = counting_step
-    return counter
-
-
-def _naive_sampler(vec_env, rng):
-    def sample(n_vec_steps: int) -> tuple[float, int, int]:
-        low = 0
-        started = time.perf_counter()
-        for _ in range(n_vec_steps):
-            actions = rng.integers(vec_env.action_space.n, size=vec_env.num_envs)
-            _, _, _, infos = vec_env.step(actions)
-            low += sum(info["low_level_steps"] for info in infos)
-        return time.perf_counter() - started, n_vec_steps * vec_env.num_envs, low
-
-    return sample
+    adapter = OptionsAdapter(suite=suite, seed=0, steps_per_iteration=STEPS_PER_ITERATION,
+                             num_envs=NUM_ENVS, horizon=HORIZON, gae_lambda=1.0)
+    adapter.train_iteration()  # warm-up
+    rows = [adapter.train_iteration() for _ in range(args.iterations)]
+    sampling = statistics.median(r["time_sampling"] for r in rows)
+    update = statistics.median(r["time_update"] for r in rows)
+    print(f"options adapter, TRPO, one iteration: sampling {sampling:.3f} s + update {update:.3f} s "
+          f"(median of {args.iterations}); 300 iterations ~ {300 * (sampling + update):.0f} s")
+    if args.whole_runs:
+        with tempfile.TemporaryDirectory() as tmp:
+            whole_runs(Path(tmp))
 
 
 if __name__ == "__main__":
