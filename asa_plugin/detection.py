@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from asa_plugin.records import Batch, Candidate, Trajectory
 
@@ -463,13 +463,19 @@ class TrieDetectorParams(BaseModel):
         description="Skill probabilities of the null policy: 'empirical' (batch frequencies, "
         "as in the paper) or 'uniform' (1 / n_skills).",
     )
-    max_duration: int | None = Field(
+    max_duration: int | Literal["t_max"] | None = Field(
         None,
-        ge=1,
         description="Drop candidates whose occurrences took more primitive steps than this "
-        "(median over occurrences); set it to the stop function's t_max so every candidate can "
-        "be done within the new skill's step limit. None keeps every candidate.",
+        "(median over occurrences); 't_max': the new skill's step limit (the stop function's "
+        "t_max), so every candidate can be done within it. None keeps every candidate.",
     )
+
+    @field_validator("max_duration")
+    @classmethod
+    def _positive_duration(cls, value: int | str | None) -> int | str | None:
+        if isinstance(value, int) and value < 1:
+            raise ValueError(f"max_duration must be >= 1 primitive steps, 't_max' or null, not {value}")
+        return value
 
     @model_validator(mode="after")
     def _lengths(self) -> TrieDetectorParams:
@@ -482,6 +488,11 @@ class TrieDetector:
 
     def __init__(self, **params: Any):
         self.params = TrieDetectorParams(**params)
+        if isinstance(self.params.max_duration, str):
+            raise ValueError(
+                "detector.max_duration is 't_max', which only a run can resolve (from the stop "
+                "function's t_max); give a number of primitive steps to use the detector alone"
+            )
 
     def detect(self, batch: Batch) -> list[Candidate]:
         """Candidates of ``batch``, best first."""

@@ -115,12 +115,33 @@ class Run:
             seed=spec.seed,
             steps_per_iteration=spec.budget.steps_per_iteration,
         )
-        self.detector = build("detector", spec.detector)
+        self.skill_cap = getattr(self.adapter, "skill_cap", None) or getattr(
+            self.suite, "skill_cap", None)
+        self.detector = build("detector", self._resolve_max_duration(spec.detector))
         self.decision_rule = build("decision_rule", spec.decision_rule)
         self.integrator = build("integrator", spec.integrator)
         self.skill_factory = build("skill_factory", spec.skill_training)
         self.state = RunnerState(added_skills=[], timings={})
         self._tb = None
+
+    def _resolve_max_duration(self, detector: Any) -> Any:
+        """``detector.max_duration: t_max`` becomes the new skill's step limit in steps."""
+        if getattr(detector, "max_duration", None) != "t_max":
+            return detector
+        from asa_plugin.stop_functions import resolve_t_max
+
+        t_max = getattr(self.spec.stop_function, "t_max", None)
+        if t_max is None:
+            raise RunError(
+                f"detector.max_duration is 't_max', but stop_function "
+                f"{self.spec.stop_function.kind!r} has no t_max; give max_duration in primitive "
+                "steps, or use a stop function with t_max (end_region)"
+            )
+        try:
+            steps = resolve_t_max(t_max, self.skill_cap)
+        except ValueError as exc:
+            raise RunError(str(exc)) from None
+        return detector.model_copy(update={"max_duration": steps})
 
     # ------------------------------------------------------------------ files
     @property
@@ -213,6 +234,7 @@ class Run:
             end_observations=chosen.end_observations,
             normalizer=normalizer,
             predicates=getattr(self.suite, "predicates", {}) or {},
+            skill_cap=self.skill_cap,
         )
         stop_function = self.registry.build("stop_function", self.spec.stop_function, context=stop_context)
         name = f"asa_{self.state.n_added + 1}"
@@ -237,7 +259,7 @@ class Run:
             name=name,
             progress=progress,
             skills=_adapter_skills(self.adapter),
-            skill_cap=getattr(self.adapter, "skill_cap", None),
+            skill_cap=self.skill_cap,
         )
         started = time.perf_counter()
         try:

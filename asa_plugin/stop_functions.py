@@ -21,10 +21,10 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from asa_plugin.normalization import RunningNormalizer, matches_any
 
@@ -38,11 +38,14 @@ class StopFunctionContext:
         normalizer: phi, fitted on the batch the candidate was detected in.
         predicates: named functions ``fn(observations (k, d)) -> bool (k,)`` that ``predicate``
             specs refer to by name.
+        skill_cap: the hierarchy's primitive-step cap of one skill execution, when known (what
+            ``t_max: skill_cap`` refers to).
     """
 
     end_observations: np.ndarray
     normalizer: RunningNormalizer
     predicates: dict[str, Callable[[np.ndarray], np.ndarray]] = field(default_factory=dict)
+    skill_cap: int | None = None
 
 
 class StopFunctionBase:
@@ -297,7 +300,31 @@ class EndRegionParams(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     eps: float = Field(0.1, gt=0, description="half side of the end-region hypercube (phi units)")
-    t_max: int = Field(150, ge=1, description="stop after this many primitive steps at the latest")
+    t_max: int | Literal["skill_cap"] = Field(
+        150,
+        description="stop after this many primitive steps at the latest; 'skill_cap': the "
+        "hierarchy's cap of one skill execution (the env suite's skill_cap), so one setting "
+        "serves environments with different caps",
+    )
+
+    @field_validator("t_max")
+    @classmethod
+    def _positive(cls, value: int | str) -> int | str:
+        if isinstance(value, int) and value < 1:
+            raise ValueError(f"t_max must be >= 1 primitive steps or 'skill_cap', not {value}")
+        return value
+
+
+def resolve_t_max(t_max: int | str, skill_cap: int | None) -> int:
+    """``t_max`` as a number of steps: ``'skill_cap'`` is replaced by ``skill_cap``."""
+    if t_max == "skill_cap":
+        if skill_cap is None:
+            raise ValueError(
+                "stop_function.t_max is 'skill_cap' but the hierarchy's skill cap is unknown; "
+                "you must give t_max as a number of primitive steps for this adapter"
+            )
+        return int(skill_cap)
+    return int(t_max)
 
 
 class RandomDurationParams(BaseModel):
@@ -342,7 +369,7 @@ def make_fixed_duration(context: StopFunctionContext | None = None, n: int = 10)
 
 
 def make_end_region(
-    context: StopFunctionContext, eps: float = 0.1, t_max: int = 150
+    context: StopFunctionContext, eps: float = 0.1, t_max: int | str = 150
 ) -> EndRegion:
     """``end_region`` factory: the candidate's end observations and phi come from ``context``."""
     if context is None:
@@ -350,7 +377,8 @@ def make_end_region(
             "end_region needs a StopFunctionContext with the candidate's end_observations and "
             "the fitted normalizer; it cannot be built without a candidate"
         )
-    return EndRegion(context.end_observations, context.normalizer, eps=eps, t_max=t_max)
+    return EndRegion(context.end_observations, context.normalizer, eps=eps,
+                     t_max=resolve_t_max(t_max, context.skill_cap))
 
 
 def make_random_duration(

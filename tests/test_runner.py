@@ -183,3 +183,18 @@ def test_maze_bot_example_replays_its_candidate_to_warm_start_the_new_skill(tmp_
     assert skill.time_horizon == 30 and run.adapter.n_skills == 4
     rows = _rows(out / "metrics.csv")
     assert [int(r["n_skills"]) for r in rows] == [3, 4, 4]
+
+
+def test_symbolic_t_max_and_max_duration_resolve_from_the_skill_cap(tmp_path):
+    """One ASA block for envs with different caps: t_max: skill_cap, max_duration: t_max."""
+    budget = ["iterations=1", "steps_per_iteration=40", "adapter.num_envs=4",
+              "stop_function.t_max=skill_cap", "detector.max_duration=t_max",
+              "env.skill_cap=12"]
+    run = prepare_run(EXAMPLES / "coin_gatherer.yaml", out=str(tmp_path / "r"), budget=budget,
+                      show_progress=False)
+    assert run.skill_cap == 12 and run.detector.params.max_duration == 12
+    budget[-1] = "stop_function.kind=fixed_duration"
+    budget[3] = "stop_function.n=5"
+    with pytest.raises(RunError, match="has no t_max"):
+        prepare_run(EXAMPLES / "coin_gatherer.yaml", out=str(tmp_path / "s"), budget=budget,
+                    show_progress=False)

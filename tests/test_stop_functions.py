@@ -194,3 +194,19 @@ def test_everything_pickles_with_its_memory():
     clone.begin(np.arange(4), np.zeros((4, 2)))
     stop.begin(np.arange(4), np.zeros((4, 2)))
     np.testing.assert_array_equal(clone.items[1].durations, stop.items[1].durations)
+
+
+def test_end_region_t_max_can_name_the_skill_cap():
+    from asa_plugin.stop_functions import EndRegionParams, StopFunctionContext, make_end_region
+
+    ends = np.zeros((2, 3))
+    normalizer = RunningNormalizer.fit(np.random.default_rng(0).normal(size=(20, 3)))
+    context = StopFunctionContext(end_observations=ends, normalizer=normalizer, skill_cap=20)
+    assert make_end_region(context, t_max="skill_cap").t_max == 20
+    assert make_end_region(context, t_max=7).t_max == 7
+    with pytest.raises(ValueError, match="skill cap is unknown"):
+        make_end_region(StopFunctionContext(ends, normalizer), t_max="skill_cap")
+    with pytest.raises(ValueError):
+        EndRegionParams(t_max=0)
+    with pytest.raises(ValueError):
+        EndRegionParams(t_max="cap")
