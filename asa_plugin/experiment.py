@@ -47,6 +47,14 @@ class Condition(BaseModel):
     spec: str = Field(description="run spec YAML, relative to the experiment file")
     reference_skill: ReferenceSkillChoice | None = Field(default=None)
     overrides: dict[str, Any] = Field(default_factory=dict, description="nested spec overrides")
+    seeds: list[int] | None = Field(
+        default=None, description="this condition's seeds (default: the experiment's seeds)"
+    )
+
+
+def condition_seeds(exp: ExperimentSpec, c: Condition) -> list[int]:
+    """The seeds condition ``c`` runs with."""
+    return list(exp.seeds if c.seeds is None else c.seeds)
 
 
 class QualityChoice(BaseModel):
@@ -206,7 +214,7 @@ def run_experiment(
 
     if aggregate_only:
         statuses = [(c.name, seed, "finished" if _is_finished(_run_dir(exp, c.name, seed))
-                     else "not run") for c in exp.conditions for seed in exp.seeds]
+                     else "not run") for c in exp.conditions for seed in condition_seeds(exp, c)]
     else:
         statuses = _schedule(exp, base_dir, workers or exp.workers)
     summary = aggregate(exp)
@@ -246,7 +254,7 @@ def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple
     statuses: list[tuple[str, int, str]] = []
     pending: list[tuple[Condition, int]] = []
     for c in exp.conditions:
-        for seed in exp.seeds:
+        for seed in condition_seeds(exp, c):
             if _is_finished(_run_dir(exp, c.name, seed)):
                 statuses.append((c.name, seed, "skipped (finished)"))
             else:
@@ -327,7 +335,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
     wall: dict[str, list[float]] = {}
     seeds_of: dict[str, list[int]] = {}  # the seeds of each condition's finished runs, in order
     for c in exp.conditions:
-        for seed in exp.seeds:
+        for seed in condition_seeds(exp, c):
             run_dir = _run_dir(exp, c.name, seed)
             if not _is_finished(run_dir):
                 continue

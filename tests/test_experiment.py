@@ -102,8 +102,8 @@ def test_parallel_workers_give_the_same_results(tmp_path):
 
 def test_bad_experiment_files_name_the_field(tmp_path):
     path = tmp_path / "e.yaml"
-    path.write_text("name: x\noutput_dir: o\nconditions:\n  - {name: a, spec: nope.yaml, seeds: 3}\n")
-    with pytest.raises(ExperimentError, match=r"conditions.0.seeds: Extra inputs"):
+    path.write_text("name: x\noutput_dir: o\nconditions:\n  - {name: a, spec: nope.yaml, sede: 3}\n")
+    with pytest.raises(ExperimentError, match=r"conditions.0.sede: Extra inputs"):
         load_experiment(path)
     path.write_text("name: x\noutput_dir: o\nconditions:\n  - {name: a, spec: nope.yaml}\n")
     with pytest.raises(ExperimentError, match=r"conditions.a.spec: file .*nope.yaml not found"):
@@ -260,3 +260,14 @@ def test_figures_plot_only_their_conditions(tmp_path, monkeypatch):
                         lambda curves, out, **kw: drawn.setdefault(Path(out).name, list(curves)))
     aggregate(exp)
     assert drawn == {"avg_return.png": ["bad", "base", "asa"], "main_avg_return.png": ["asa", "base"]}
+
+
+def test_a_condition_can_have_its_own_seeds(tmp_path):
+    spec = tmp_path / "s.yaml"
+    spec.write_text((Path(__file__).parent.parent / "examples" / "coin_gatherer_base.yaml").read_text())
+    path = tmp_path / "e.yaml"
+    path.write_text(f"name: x\noutput_dir: {tmp_path / 'out'}\nseeds: [0, 1, 2]\nconditions:\n"
+                    "  - {name: a, spec: s.yaml}\n  - {name: b, spec: s.yaml, seeds: [1]}\n")
+    summary = run_experiment(path, aggregate_only=True)
+    assert sorted((c, s) for c, s, _ in summary["statuses"]) == [
+        ("a", 0), ("a", 1), ("a", 2), ("b", 1)]
