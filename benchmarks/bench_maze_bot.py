@@ -1,6 +1,8 @@
 """Maze-bot throughput: single env vs MazeBotBatch strategies (loop, threads, rollout).
 
-Prints agent steps/s, physics steps/s and the ratio of each batch strategy to the plain loop.
+Prints agent steps/s, physics steps/s and the ratio of each batch strategy to the plain loop,
+for one agent step per call (``step``, random wheel commands) and for whole skill-length
+commands per call (``run_commands``, forward 5 / turn 3 agent steps).
 Run: ``python benchmarks/bench_maze_bot.py [--num-envs 32] [--steps 100] [--repeats 3]``.
 Numbers on a shared machine are noisy; the best of ``--repeats`` runs is reported.
 """
@@ -41,6 +43,26 @@ def bench_batch(strategy: str, num_envs: int, steps: int, seed: int, threads: in
     return rate
 
 
+def bench_commands(strategy: str, num_envs: int, calls: int, seed: int, threads: int) -> float:
+    batch = MazeBotBatch(num_envs, seed=seed, strategy=strategy, num_threads=threads)
+    rng = np.random.default_rng(seed)
+    slots = np.arange(num_envs)
+    commands = np.array([[1.0, 1.0], [-1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]])
+    lengths = np.array([5, 3, 3, 5])
+    picks = rng.integers(4, size=(calls, num_envs))
+    batch.run_commands(slots, commands[picks[0]], lengths[picks[0]])  # warm-up
+    start = time.perf_counter()
+    done = 0
+    for pick in picks:
+        steps, _, terminated = batch.run_commands(slots, commands[pick], lengths[pick])
+        done += int(steps.sum())
+        if terminated.any():
+            batch.reset_at(np.flatnonzero(terminated))
+    rate = done / (time.perf_counter() - start)
+    batch.close()
+    return rate
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--num-envs", type=int, default=32)
@@ -63,6 +85,13 @@ def main() -> None:
               f"{rates[strategy] * fs:10.0f} physics steps/s  "
               f"x{rates[strategy] / rates['loop']:.2f} vs loop, x{rates[strategy] / single:.2f} "
               "vs single")
+    for strategy in ("loop", "threads", "rollout"):
+        rate = max(
+            bench_commands(strategy, args.num_envs, max(args.steps // 4, 1), r, args.threads)
+            for r in range(args.repeats)
+        )
+        print(f"{'commands ' + strategy:>16}: {rate:9.0f} agent steps/s  {rate * fs:10.0f} "
+              f"physics steps/s  x{rate / rates['loop']:.2f} vs batch loop")
 
 
 if __name__ == "__main__":

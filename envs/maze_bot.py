@@ -64,6 +64,11 @@ LIDAR_HEIGHT = 0.1  # above the wheel axle
 WALL_HEIGHT = 0.35
 #: wheel speed (rad/s) of command 1; calibrated for ~0.2 tile per 0.2 s agent step
 MAX_WHEEL_SPEED = 8.8
+#: 20 physics substeps of 0.01 s per agent step. The skills are defined by this discretisation:
+#: the torque-limited wheel servos saturate and alternate at 100 Hz whenever a wheel spins up,
+#: so other step sizes move a skill's end pose, coarser ones (0.02 x 10, 0.04 x 5) by tens of
+#: degrees and even finer ones by ~12 degrees (99th percentile). No cheaper setting keeps the
+#: skills, so these stay (``benchmarks/bench_maze_physics.txt``).
 TIMESTEP = 0.01
 DEFAULT_FRAME_SKIP = 20
 #: velocity-actuator gain (N m per rad/s) and torque limit (N m) of each wheel
@@ -78,6 +83,10 @@ GOAL_REWARD = 1.0
 STEP_PENALTY = -0.05
 
 BatchStrategy = Literal["loop", "threads", "rollout"]
+
+
+#: mjDSBL_MIDPHASE where this MuJoCo has it (see :func:`physics_model`)
+_MIDPHASE_OFF = int(getattr(getattr(mujoco, "mjtDisableBit", None), "mjDSBL_MIDPHASE", 0))
 
 
 def _require_mujoco() -> None:
@@ -290,13 +299,17 @@ def maze_model(index: int, lidar_rays: int, timestep: float = TIMESTEP) -> Any:
 
 @cache
 def physics_model(index: int, lidar_rays: int, timestep: float = TIMESTEP) -> Any:
-    """:func:`maze_model` with sensors disabled, for the substeps between observations.
+    """:func:`maze_model` with sensors and the collision midphase disabled, for the substeps.
 
     The LIDAR is read once per agent step, so evaluating its rays in every substep would be
-    wasted work; both models have the same sizes and share every MjData.
+    wasted work; both models have the same sizes and share every MjData. The midphase (a
+    bounding-volume tree over each body's geoms) only culls geom pairs; with the world's 33
+    boxes and planes against the robot's 5 geoms it costs more than it saves, and turning it off
+    leaves every state bitwise the same and a substep ~10% cheaper
+    (``benchmarks/bench_maze_physics.py``; checked in ``tests/test_maze_bot_physics.py``).
     """
     model = copy.copy(maze_model(index, lidar_rays, timestep))
-    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_SENSOR)
+    model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_SENSOR) | _MIDPHASE_OFF
     return model
 
 

@@ -145,7 +145,8 @@ class MazeBotSuiteParams(BaseModel):
     lidar_rays: int = Field(16, ge=1, description="number of horizontal LIDAR rays")
     frame_skip: int = Field(
         20, ge=1, description="physics substeps (0.01 s each) per agent step; the skills are "
-        "calibrated for 20"
+        "calibrated for 20 (0.2 s agent steps); fewer, longer substeps would be cheaper but "
+        "change what the skills do (benchmarks/bench_maze_physics.txt)"
     )
     skill_cap: int = Field(
         20, ge=1, description="maximum primitive steps of one skill execution in the hierarchy"

@@ -3,6 +3,7 @@ give exactly the transitions of stepping them one agent step at a time."""
 
 from __future__ import annotations
 
+import copy
 import math
 
 import numpy as np
@@ -96,6 +97,26 @@ def test_nstep_and_separate_substeps_are_bitwise_the_same():
         mujoco.mj_step(m, many, nstep=20)
     for name in ("qpos", "qvel", "qacc_warmstart", "time"):
         np.testing.assert_array_equal(getattr(one, name), getattr(many, name))
+
+
+def test_midphase_off_leaves_the_physics_bitwise_the_same_also_at_walls():
+    fast = physics_model(0, 16)
+    assert fast.opt.disableflags & int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
+    plain = copy.copy(fast)
+    plain.opt.disableflags &= ~int(mujoco.mjtDisableBit.mjDSBL_MIDPHASE)
+    a, b = mujoco.MjData(fast), mujoco.MjData(plain)
+    bumper = mujoco.mj_name2id(fast, mujoco.mjtObj.mjOBJ_GEOM, "bumper")
+    touched = 0
+    # maze 0: from S turn right to face the wall tile (5, 3), drive into it, then back off
+    for command, steps in (((1, -1), 3), ((1, 1), 6), ((-1, 1), 2), ((-1, -1), 3)):
+        for _ in range(steps):
+            for d, m in ((a, fast), (b, plain)):
+                d.ctrl[:] = np.array(command) * 8.8
+                mujoco.mj_step(m, d, nstep=20)
+            touched += any(bumper in (c.geom1, c.geom2) for c in a.contact[: a.ncon])
+            for name in ("qpos", "qvel", "qacc_warmstart"):
+                np.testing.assert_array_equal(getattr(a, name), getattr(b, name))
+    assert touched >= 2
 
 
 def test_sensing_does_not_change_the_future():
