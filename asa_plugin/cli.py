@@ -178,8 +178,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("spec", metavar="SPEC.yaml", nargs="?")
     p.add_argument("--seed", type=int, help="override the spec's seed")
     p.add_argument("--out", metavar="DIR", help="run directory (default: the spec's output_dir)")
-    p.add_argument("--budget", metavar="K=V", nargs="+", action="extend", type=_key_value,
-                   help="override budget entries, e.g. --budget iterations=20")
+    p.add_argument("--set", "--budget", dest="budget", metavar="K=V", nargs="+",
+                   action="extend", type=_key_value,
+                   help="override spec entries, e.g. --set iterations=20 adapter.num_envs=8 "
+                   "(iterations / steps_per_iteration address budget; --budget is an alias)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_run)

@@ -1,5 +1,9 @@
-# Coin-gatherer base run: the same agent and budget without ASA (decision rule `never`).
-# Budgets are the paper's; for a quick look: asa run examples/coin_gatherer_base.yaml --budget iterations=20
+# Coin-gatherer base run: the agent and budget of coin_gatherer.yaml without ASA (decision
+# rule `never`; detection still runs and is logged), as the paper ran it: the original experiment's crude
+# region walkers (the suite's default skill set; 40 decisions at least for all 6 coins), TRPO
+# high level 300 x 5,000 high-level steps, horizon 50, gamma 0.99, GAE lambda 1.0 (the
+# original learner, garage's TRPO, uses none), MLP 32x32; new skill TRPO 300 x 20,000
+# low-level steps, horizon 800, MLP 64x64; skill cap 150.
 name: coin_gatherer_base
 seed: 0
 output_dir: runs/{name}/seed{seed}
@@ -10,34 +14,41 @@ adapter:
   kind: options               # state-terminated options agent, SB3 high level
   algorithm: trpo
   net_arch: [32, 32]
-  num_envs: 100               # env copies sampled in lockstep (5000 steps = 50 per copy)
+  num_envs: 100               # env copies sampled together (5000 steps = 50 per copy)
   horizon: 50                 # high-level steps per episode
   gamma: 0.99
+  gae_lambda: 1.0             # the original learner's (with 0.95 the base delivered no coin)
 budget:
   iterations: 300             # high-level training iterations
   steps_per_iteration: 5000   # high-level steps per iteration
+# ---- the ASA method of coin_gatherer.yaml (only the decision rule differs) ----
 detector:
   kind: trie
   min_length: 2
   max_length: 5
-  min_count: 20              # 0.4% of a 5000-step batch: rarer sequences give noisy f-scores
+  min_count: 20               # 0.4% of a 5000-step batch: rarer sequences give noisy f-scores
   min_f_score: 2.0
+  max_duration: t_max         # only sequences the new skill can finish within its step limit
 decision_rule:
   kind: never
 reward:
   kind: hypercube
   eps: 0.1
+skill_goal:
+  dims: all
+stop_function:
+  kind: end_region
+  eps: 0.1
+  t_max: skill_cap            # the hierarchy's cap of one skill execution (env.skill_cap)
+integrator:
+  kind: start_obs_avg
 skill_training:
   kind: sb3
   algorithm: trpo
   net_arch: [64, 64]
-  iterations: 100             # the paper trains 300; success plateaus well before 100 here
+  early_stop_plateau: 20      # stop once the success rate has not risen for 20 iterations
+  # ---- budget of the new skill: per environment, the paper's ----
+  iterations: 300
   steps_per_iteration: 20000
   horizon: 800
   num_envs: 64
-stop_function:
-  kind: end_region
-  eps: 0.1
-  t_max: 150
-integrator:
-  kind: start_obs_avg

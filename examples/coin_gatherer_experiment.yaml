@@ -1,25 +1,43 @@
-# The paper's Coin-gatherer experiments: base run vs ASA, and the skill-quality comparison
-# (ASA's skill vs an ideal and a bad skill added at the iteration ASA chose, same seed).
-# HiPPO is compared in the 25-step variant (coin_gatherer_h25_experiment.yaml), where the base
-# run does not already deliver all 6 coins.
+# The paper's Coin-gatherer experiments, as the paper ran them (original crude region walkers,
+# the paper's budgets; the ASA method block is the one of maze_bot_experiment.yaml):
+#   Fig. 2a  base vs ASA (ASA decides by itself when to add a skill);
+#   Fig. 2b  ASA triggered by hand at iterations 19, 79 and 139;
+#   Fig. 4   ASA's skill vs an ideal (crude walker to the drop-off area) and a bad (random
+#            moves) skill, each added at the iteration ASA chose on the same seed;
+#   HiPPO    from scratch at the original's settings (latent dimension 18, period U{2..23}),
+#            4 seeds.
 #   asa experiment examples/coin_gatherer_experiment.yaml
 name: coin_gatherer
 output_dir: results/coin_gatherer
-seeds: [0, 1, 2]
+seeds: [0, 1, 2, 3, 4, 5, 6, 7]
 workers: 2
-metrics: [avg_return, avg_discounted_return]
+metrics: [avg_discounted_return, avg_return]
 final_window: 10
 conditions:
+  - name: asa                 # first: ideal and bad wait for its decision iteration
+    spec: coin_gatherer.yaml
   - name: base
     spec: coin_gatherer_base.yaml
-  - name: asa
-    spec: coin_gatherer.yaml
   - name: ideal
     spec: coin_gatherer_base.yaml
     reference_skill: {name: ideal, at_iteration: asa}
   - name: bad
     spec: coin_gatherer_base.yaml
     reference_skill: {name: bad, at_iteration: asa}
+  - name: asa_at_19
+    spec: coin_gatherer.yaml
+    overrides: {decision_rule: {kind: manual, iterations: [19]}}
+  - name: asa_at_79
+    spec: coin_gatherer.yaml
+    overrides: {decision_rule: {kind: manual, iterations: [79]}}
+  - name: asa_at_139
+    spec: coin_gatherer.yaml
+    overrides: {decision_rule: {kind: manual, iterations: [139]}}
+  - name: hippo
+    spec: coin_gatherer_hippo.yaml
+    seeds: [0, 1, 2, 3]
 quality: {asa: asa, ideal: ideal, bad: bad}
 figures:                      # extra plots <name>_<metric>.png next to the all-conditions one
-  - {name: skill_quality, conditions: [ideal, asa, bad]}
+  - {name: fig2a, conditions: [base, asa, hippo]}
+  - {name: fig2b, conditions: [base, asa_at_19, asa_at_79, asa_at_139]}
+  - {name: fig4, conditions: [ideal, asa, bad]}

@@ -6,6 +6,7 @@ seed: 0
 output_dir: runs/{name}/seed{seed}
 env:
   kind: asa/CoinGatherer-v0
+  skills: shortest_path       # the shortest-path region walkers this variant was run with
   skill_cap: 150              # low-level steps per skill execution at most
 adapter:
   kind: options               # state-terminated options agent, SB3 high level
