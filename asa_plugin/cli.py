@@ -203,11 +203,25 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("asa: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # `asa plugins | head`: the reader left; not an error of ours
+        _silence_stdout()
+        return 0
     except Exception as exc:
         if not isinstance(exc, _user_errors()):
             raise
         _print_error(args.command, exc)
         return 2
+
+
+def _silence_stdout() -> None:
+    """Point stdout at /dev/null so the interpreter's final flush raises no second error."""
+    import os
+
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except Exception:  # noqa: BLE001 - stdout without a file descriptor: nothing to flush
+        pass
 
 
 def _print_error(command: str, exc: Any) -> None:

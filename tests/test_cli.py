@@ -117,3 +117,28 @@ def test_run_errors_exit_2_and_write_nothing(tmp_path, capsys):
         cli.main(["run", str(bad), "--budget", "iterations"])
     assert info.value.code == 2
     assert "you must write KEY=VALUE" in capsys.readouterr().err
+
+
+def test_output_piped_into_a_reader_that_leaves_early_is_not_an_error():
+    """``asa schema | head``: no BrokenPipeError traceback, exit status 0."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        f"{sys.executable} -m asa_plugin.cli schema | head -c 20; exit ${{PIPESTATUS[0]}}",
+        shell=True, capture_output=True, text=True, check=False, executable="/bin/bash",
+    )
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+
+
+@pytest.mark.parametrize("command", [["schema"], ["plugins"]])
+def test_a_closed_stdout_ends_listing_commands_quietly(command, monkeypatch):
+    class Closed:
+        def write(self, text):
+            raise BrokenPipeError(32, "Broken pipe")
+
+        def flush(self):
+            raise BrokenPipeError(32, "Broken pipe")
+
+    monkeypatch.setattr("sys.stdout", Closed())
+    assert cli.main(command) == 0

@@ -1,0 +1,44 @@
+"""The bundled example specs: all validate, and both environments' ASA specs share one method."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import yaml
+
+from asa_plugin.spec import load_spec
+
+EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
+RUN_SPECS = sorted(p for p in EXAMPLES.glob("*.yaml") if not p.stem.endswith(("experiment", "sweep")))
+
+#: the ASA method: every section but the env, the agent and the budgets
+METHOD_SECTIONS = ("detector", "decision_rule", "reward", "skill_goal", "stop_function",
+                   "integrator", "skill_training")
+#: per-environment budget of the new skill (the paper gives them per environment)
+SKILL_BUDGET = ("iterations", "steps_per_iteration", "horizon", "num_envs")
+
+
+def method(path: Path) -> dict:
+    raw = yaml.safe_load(path.read_text())
+    out = {key: raw.get(key) for key in METHOD_SECTIONS}
+    out["skill_training"] = {k: v for k, v in (out["skill_training"] or {}).items()
+                             if k not in SKILL_BUDGET}
+    return out
+
+
+@pytest.mark.parametrize("path", RUN_SPECS, ids=lambda p: p.name)
+def test_every_example_spec_validates(path):
+    load_spec(path)
+
+
+def test_one_asa_method_serves_both_environments():
+    """The paper: one ASA configuration for both environments, "without the need of parameter
+    change"; only budgets differ. The ASA specs carry the same method block."""
+    coin, maze = method(EXAMPLES / "coin_gatherer.yaml"), method(EXAMPLES / "maze_bot.yaml")
+    assert coin == maze
+    for base in ("coin_gatherer_base.yaml", "maze_bot_base.yaml"):
+        other = method(EXAMPLES / base)
+        assert other["decision_rule"] == {"kind": "never"}
+        assert {k: v for k, v in other.items() if k != "decision_rule"} == \
+            {k: v for k, v in coin.items() if k != "decision_rule"}
