@@ -341,11 +341,11 @@ class NumpyMLP:
     """
 
     def __init__(self, layers: list[nn.Linear], obs_dim: int | None = None):
-        weights = [
-            np.ascontiguousarray(layer.weight.detach().cpu().numpy().T, dtype=np.float32)
+        weights = [  # copies (never views of the torch storage), (in, out), C order
+            np.array(layer.weight.detach().cpu().numpy().T, dtype=np.float32, order="C")
             for layer in layers
         ]
-        biases = [layer.bias.detach().cpu().numpy().astype(np.float32) for layer in layers]
+        biases = [np.array(layer.bias.detach().cpu().numpy(), dtype=np.float32) for layer in layers]
         first = weights[0]
         self.latent = obs_dim is not None
         if self.latent:

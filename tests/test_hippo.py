@@ -429,6 +429,12 @@ def test_numpy_copies_compute_the_torch_forwards():
     with torch.no_grad():
         v = a.value_net(obs, tau, z).numpy()
     np.testing.assert_allclose(mlp(obs.numpy())[:, 0], v, rtol=0, atol=1e-6)
+    # no array of a copy is a view of a torch parameter (not even a (1, n) weight's transpose)
+    arrays = [x for net in (sampler.manager, sampler.skill, mlp)
+              for x in [net.w_obs, net.b0, *(y for pair in net.rest for y in pair)]]
+    arrays += [sampler.skill.w_tau, sampler.skill.w_z, sampler.log_std]
+    for param in a._parameters():
+        assert not any(np.shares_memory(x, param.detach().numpy()) for x in arrays)
 
 
 def test_categorical_sampler_draws_the_softmax_distribution():
