@@ -15,6 +15,10 @@ Exact semantics (``top`` is ``candidates[0]``, the candidate with the highest f-
   noisy f-scores of an untrained, near-random high level, where a single lucky batch can show
   a spurious 1.5x "jump". Also requires ``iteration >= min_iteration`` and ``n_added <
   max_skills``. Every call records its top f-score (or "none"), whether or not it adds.
+  With ``deadline`` (this project's extension, off by default) the rule also adds ``top`` at
+  the deadline if no jump has come by then: where a habit forms gradually from the first
+  iterations (Maze-bot's two skills), its f-score never jumps. A deadline below 1 is a share
+  of the run's iterations (the runner tells the rule its length), 1 or more an iteration.
 * ``threshold``: add ``top`` when ``top.f_score >= min_f_score``, ``iteration >=
   min_iteration`` and ``n_added < max_skills``.
 * ``manual``: add ``top`` at exactly the listed iterations (``None`` at a listed iteration
@@ -70,6 +74,13 @@ class FScoreJumpParams(BaseModel):
         description="Compare with the largest top f-score of this many previous iterations "
         "(1 = the previous iteration only, the paper's rule).",
     )
+    deadline: float | None = Field(
+        None,
+        gt=0.0,
+        description="If no jump has come by then, add the top candidate at this iteration "
+        "(>= 1) or at this share of the run's iterations (< 1, e.g. 0.25); None: wait for a "
+        "jump (the paper's rule)",
+    )
 
 
 class FScoreJumpRule(DecisionRule):
@@ -78,6 +89,25 @@ class FScoreJumpRule(DecisionRule):
     def __init__(self, **params: Any):
         self.params = FScoreJumpParams(**params)
         self.history: list[float | None] = []  # top f-score of the last `window` calls
+        self.run_iterations: int | None = None
+
+    def set_run_length(self, iterations: int) -> None:
+        """The run's number of iterations (what a fractional ``deadline`` refers to)."""
+        self.run_iterations = int(iterations)
+
+    @property
+    def deadline_iteration(self) -> int | None:
+        deadline = self.params.deadline
+        if deadline is None:
+            return None
+        if deadline >= 1:
+            return int(deadline)
+        if self.run_iterations is None:
+            raise ValueError(
+                "decision_rule.deadline is a share of the run's iterations, but the rule was "
+                "not told the run's length; call set_run_length(iterations) or give an iteration"
+            )
+        return int(round(deadline * self.run_iterations))
 
     @property
     def previous_f_score(self) -> float | None:
@@ -93,9 +123,12 @@ class FScoreJumpRule(DecisionRule):
             -self.params.window :
         ]
         p = self.params
-        if top is None or previous is None:
+        if top is None or iteration < p.min_iteration or n_added >= p.max_skills:
             return None
-        if iteration < p.min_iteration or n_added >= p.max_skills:
+        deadline = self.deadline_iteration
+        if deadline is not None and iteration >= deadline:
+            return top  # no jump by the deadline: the best candidate now
+        if previous is None:
             return None
         return top if top.f_score > p.factor * previous else None
 

@@ -119,6 +119,9 @@ class Run:
             self.suite, "skill_cap", None)
         self.detector = build("detector", self._resolve_max_duration(spec.detector))
         self.decision_rule = build("decision_rule", spec.decision_rule)
+        set_run_length = getattr(self.decision_rule, "set_run_length", None)
+        if callable(set_run_length):
+            set_run_length(spec.budget.iterations)
         self.integrator = build("integrator", spec.integrator)
         self.skill_factory = build("skill_factory", spec.skill_training)
         self.state = RunnerState(added_skills=[], timings={})

@@ -76,6 +76,28 @@ def test_f_score_jump_window_compares_with_the_recent_maximum():
     assert run(one, tops)[:3] == [None, None, 3.5]  # the paper's window of one is fooled
 
 
+def test_f_score_jump_deadline_adds_the_top_candidate_when_no_jump_came():
+    # a habit that forms gradually: 2.0 -> 3.3 over many iterations never jumps 1.5x
+    tops = [None, 2.0, 2.2, 2.4, 2.6, 2.8, 3.0, 3.1, 3.2, 3.3]
+    assert run(FScoreJumpRule(factor=1.5), tops) == [None] * 10
+    assert run(FScoreJumpRule(factor=1.5, deadline=6), tops, lambda i: int(i > 6)) == \
+        [None] * 6 + [3.0, None, None, None]
+    # a share of the run's iterations: 0.25 of 20 iterations is iteration 5
+    rule = FScoreJumpRule(factor=1.5, deadline=0.25)
+    rule.set_run_length(20)
+    assert rule.deadline_iteration == 5
+    assert run(rule, tops)[5] == 2.8
+    # a jump before the deadline still decides, and only once (max_skills)
+    early = [None, 2.0, 4.0, 2.0, 2.0, 2.0, 2.0]
+    assert run(FScoreJumpRule(factor=1.5, deadline=5), early, lambda i: int(i > 2)) == \
+        [None, None, 4.0, None, None, None, None]
+    # no candidates at the deadline: decide at the first iteration that has some
+    late = [None, 2.0, 2.0, 2.0, None, None, 2.1]
+    assert run(FScoreJumpRule(factor=1.5, deadline=4), late)[4:] == [None, None, 2.1]
+    with pytest.raises(ValueError, match="run's length"):
+        FScoreJumpRule(deadline=0.5).decide(3, [cand(2.0)], 0)
+
+
 def test_f_score_jump_state_dict_round_trip_resumes_identically():
     tops = [2.0, 3.5, 3.0, 5.0, 4.0, 9.0]
     uninterrupted = run(FScoreJumpRule(max_skills=9, min_iteration=0), tops)
@@ -146,6 +168,7 @@ def test_param_models_defaults_and_validation():
         "max_skills": 1,
         "min_iteration": 1,
         "window": 1,
+        "deadline": None,
     }
     assert ThresholdParams().model_dump() == {
         "min_f_score": 5.0,
