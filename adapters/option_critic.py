@@ -482,6 +482,7 @@ class OptionCriticAdapter:
             "avg_discounted_return": mean(stats, "discounted_return"),
             "avg_return": mean(stats, "return"),
             "avg_episode_length": mean(stats, "length"),
+            "termination_rate": mean(stats, "terminated"),
             "low_level_steps": float(low_level),
             "n_skills": float(self._batch_n_skills),
             "n_episodes": float(len(stats)),

@@ -309,6 +309,7 @@ class OptionsAdapter:
             "avg_discounted_return": mean("discounted_return"),
             "avg_return": mean("return"),
             "avg_episode_length": mean("length"),
+            "termination_rate": mean("terminated"),
             "low_level_steps": float(low_level),
             "n_skills": float(self._batch_n_skills),
             "n_episodes": float(len(stats)),

@@ -52,9 +52,16 @@ class Condition(BaseModel):
     )
 
 
-def condition_seeds(exp: ExperimentSpec, c: Condition) -> list[int]:
+def condition_seeds(exp: Any, c: Condition) -> list[int]:
     """The seeds condition ``c`` runs with."""
     return list(exp.seeds if c.seeds is None else c.seeds)
+
+
+def condition_seeds_by_name(exp: Any, name: str) -> list[int]:
+    for c in exp.conditions:
+        if c.name == name:
+            return condition_seeds(exp, c)
+    return list(exp.seeds)
 
 
 class QualityChoice(BaseModel):
@@ -85,7 +92,16 @@ class ExperimentSpec(BaseModel):
     final_window: int = Field(default=10, ge=1, description="last iterations averaged for finals")
     overrides: dict[str, Any] = Field(default_factory=dict, description="applied to every condition")
     conditions: list[Condition]
-    quality: QualityChoice | None = None
+    quality: QualityChoice | list[QualityChoice] | None = Field(
+        default=None,
+        description="skill quality (asa - bad) / (ideal - bad) of one trio of conditions, or of "
+        "several (e.g. one per task variant)",
+    )
+    band: tuple[float, float] = Field(
+        default=(25.0, 75.0),
+        description="percentile band drawn around the mean in the plots (the paper: 25-75 for "
+        "Coin-gatherer, 5-95 for Maze-bot)",
+    )
     figures: list[Figure] = Field(
         default_factory=list,
         description="extra plots of a subset of the conditions (the all-conditions plot "
@@ -124,10 +140,10 @@ def load_experiment(path: Path) -> ExperimentSpec:
             if c.reference_skill is not None and isinstance(c.reference_skill.at_iteration, str)]
     used += [(["figures", i, "conditions", j], n)
              for i, f in enumerate(exp.figures) for j, n in enumerate(f.conditions)]
-    if exp.quality is not None:
-        q = exp.quality
-        used += [(["quality", k], getattr(q, k)) for k in ("asa", "ideal", "bad")]
-        used += [(["quality", "also", j], n) for j, n in enumerate(q.also)]
+    for j, q in enumerate(quality_trios(exp)):
+        where = ["quality"] if not isinstance(exp.quality, list) else ["quality", j]
+        used += [([*where, k], getattr(q, k)) for k in ("asa", "ideal", "bad")]
+        used += [([*where, "also", i], n) for i, n in enumerate(q.also)]
     for where, name in used:
         if name not in names:
             close = difflib.get_close_matches(name, names, n=1)
@@ -143,6 +159,13 @@ def load_experiment(path: Path) -> ExperimentSpec:
 
 class ExperimentError(RuntimeError):
     pass
+
+
+def quality_trios(exp: ExperimentSpec) -> list[QualityChoice]:
+    """The experiment's (asa, ideal, bad) trios, in order."""
+    if exp.quality is None:
+        return []
+    return list(exp.quality) if isinstance(exp.quality, list) else [exp.quality]
 
 
 def _merge(base: dict, extra: dict) -> dict:
@@ -369,23 +392,30 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                 }
     for name, w in wall.items():
         summary["conditions"].setdefault(name, {})["wall_time_s_median"] = float(np.median(w))
-    if exp.quality is not None:
-        q = exp.quality
-        by_condition: dict[str, dict[str, float | None]] = {}
+    by_condition: dict[str, dict[str, Any]] = {}
+    for q in quality_trios(exp):
         for name in [q.asa, *q.also]:
             by_condition[name] = {}
             # only seeds all three have (an ideal/bad run is missing where ASA added no skill)
             trio = (name, q.ideal, q.bad)
-            common = [s for s in exp.seeds if all(s in seeds_of.get(k, []) for k in trio)]
+            common = [s for s in condition_seeds_by_name(exp, name)
+                      if all(s in seeds_of.get(k, []) for k in trio)]
             if not common:
                 continue
             by_condition[name]["seeds"] = common
+            by_condition[name]["ideal"], by_condition[name]["bad"] = q.ideal, q.bad
             for m in exp.metrics:
                 a, i, b = (float(np.mean([finals[m][k][seeds_of[k].index(s)] for s in common]))
                            for k in trio)
                 by_condition[name][m] = (a - b) / (i - b) if i != b else None
-        summary["skill_quality"] = by_condition[q.asa]
-        if q.also:
+                # the denominator, and how it compares with the spread between seeds
+                spread = float(np.mean([np.std([finals[m][k][seeds_of[k].index(s)]
+                                                for s in common]) for k in trio]))
+                by_condition[name][f"{m}_gap"] = {"ideal_minus_bad": i - b, "seed_spread": spread}
+    if by_condition:
+        first = quality_trios(exp)[0].asa
+        summary["skill_quality"] = by_condition.get(first, {})
+        if len(by_condition) > 1:
             summary["skill_quality_by_condition"] = by_condition
     for m in exp.metrics:
         stacked = {}
@@ -393,12 +423,13 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             length = min(len(r) for r in runs)
             stacked[name] = np.stack([r[:length] for r in runs])
         if stacked:
-            plot_conditions(stacked, out / f"{m}.png", ylabel=m.replace("_", " "), title=exp.name)
+            plot_conditions(stacked, out / f"{m}.png", ylabel=m.replace("_", " "), title=exp.name,
+                            band=tuple(exp.band))
         for fig in exp.figures:
             subset = {name: stacked[name] for name in fig.conditions if name in stacked}
             if subset:
                 plot_conditions(subset, out / f"{fig.name}_{m}.png", ylabel=m.replace("_", " "),
-                                title=f"{exp.name}: {', '.join(subset)}")
+                                title=f"{exp.name}: {', '.join(subset)}", band=tuple(exp.band))
     tmp = out / "summary.json.tmp"
     tmp.write_text(json.dumps(summary, indent=2))
     os.replace(tmp, out / "summary.json")
@@ -429,10 +460,22 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
     )
     for name, quality in by_condition.items():
         if quality:
-            scores = {m: q for m, q in quality.items() if m != "seeds" and q is not None}
+            scores = {m: q for m, q in quality.items() if m in metrics and q is not None}
             seeds = ", ".join(str(s) for s in quality.get("seeds", []))
-            lines += ["", f"Skill quality ({name} - bad) / (ideal - bad), seeds {seeds}: "
-                      + ", ".join(f"{m} {100 * q:.1f}%" for m, q in scores.items())]
+            ideal, bad = quality.get("ideal", "ideal"), quality.get("bad", "bad")
+            parts = []
+            for m, q in scores.items():
+                gap = quality.get(f"{m}_gap", {})
+                note = ""
+                if gap:
+                    note = (f" (ideal - bad = {gap['ideal_minus_bad']:.3f}, seed spread "
+                            f"{gap['seed_spread']:.3f}"
+                            + ("; the gap is below the seed spread, so this quality is not "
+                               "meaningful" if abs(gap["ideal_minus_bad"]) < gap["seed_spread"]
+                               else "") + ")")
+                parts.append(f"{m} {100 * q:.1f}%{note}")
+            lines += ["", f"Skill quality ({name} - {bad}) / ({ideal} - {bad}), seeds {seeds}: "
+                      + ", ".join(parts)]
     return "\n".join(lines) + "\n"
 
 

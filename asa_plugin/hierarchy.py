@@ -503,12 +503,13 @@ class HierarchySampler:
         stats: list[dict] = []
         ended = slots[dones]
         if ended.size:
-            for i in ended:
+            for i, term in zip(ended, terminated[dones].tolist()):
                 record = {
                     "return": float(self._ep_return[i]),
                     "discounted_return": float(self._ep_discounted[i]),
                     "length": int(self._ep_len[i]),
                     "low_level_steps": int(self._ep_low_level[i]),
+                    "terminated": bool(term),
                 }
                 stats.append(record)
                 self._episode_stats.append(record)
@@ -620,8 +621,9 @@ class HierarchySampler:
         return out
 
     def pop_episode_stats(self) -> list[dict]:
-        """Stats of episodes finished since the last call:
-        ``{"return", "discounted_return", "length", "low_level_steps"}``."""
+        """Stats of episodes finished since the last call: ``{"return", "discounted_return",
+        "length", "low_level_steps", "terminated"}`` (terminated: the task ended it, e.g. the
+        goal was reached; otherwise the horizon cut it)."""
         out = self._episode_stats
         self._episode_stats = []
         return out

@@ -35,6 +35,7 @@ METRIC_FIELDS = [
     "avg_discounted_return",
     "avg_return",
     "avg_episode_length",
+    "termination_rate",
     "n_episodes",
     "n_skills",
     "low_level_steps",

@@ -64,7 +64,9 @@ def test_grid_runs_dependencies_aggregates_and_skips_finished_runs(tmp_path):
         rows = list(csv.DictReader(f))
     assert {r["condition"] for r in rows} == {"bad", "base", "asa", "ideal"} and len(rows) == 8
     result = json.loads((out / "summary.json").read_text())
-    assert set(result["skill_quality"]) == {"avg_return", "avg_discounted_return", "seeds"}
+    assert set(result["skill_quality"]) == {"avg_return", "avg_discounted_return", "seeds",
+                                            "ideal", "bad", "avg_return_gap",
+                                            "avg_discounted_return_gap"}
     assert result["skill_quality"]["seeds"] == [0]
     assert result["skill_quality_by_condition"]["asa"] == result["skill_quality"]
     finals = {c: result["conditions"][c]["avg_discounted_return"]["mean"] for c in ("base", "ideal", "bad")}
@@ -170,8 +172,32 @@ def test_skill_quality_uses_only_seeds_with_all_three_runs(tmp_path):
         (run / "DONE").write_text("finished\n")
     summary = aggregate(exp)
     assert summary["conditions"]["asa"]["avg_return"]["seeds"] == [0, 1]
-    assert summary["skill_quality"] == {"seeds": [0], "avg_return": pytest.approx(0.5)}
-    assert "seeds 0: avg_return 50.0%" in (tmp_path / "out" / "summary.md").read_text()
+    quality = summary["skill_quality"]
+    assert quality["seeds"] == [0] and quality["avg_return"] == pytest.approx(0.5)
+    assert quality["avg_return_gap"] == {"ideal_minus_bad": 4.0, "seed_spread": 0.0}
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert "seeds 0: avg_return 50.0% (ideal - bad = 4.000, seed spread 0.000)" in text
+
+
+def test_several_quality_trios_and_a_gap_below_the_seed_spread(tmp_path):
+    exp = load_experiment(_experiment(tmp_path))
+    exp.seeds, exp.metrics = [0, 1], ["avg_return"]
+    from asa_plugin.experiment import QualityChoice
+
+    exp.quality = [QualityChoice(asa="asa", ideal="ideal", bad="bad"),
+                   QualityChoice(asa="base", ideal="ideal", bad="bad")]
+    finals = {("asa", 0): 3.0, ("asa", 1): 4.0, ("ideal", 0): 5.0, ("ideal", 1): 1.0,
+              ("bad", 0): 1.0, ("bad", 1): 4.0, ("base", 0): 2.0, ("base", 1): 2.0}
+    for (condition, seed), value in finals.items():
+        run = tmp_path / "out" / "runs" / condition / f"seed{seed}"
+        run.mkdir(parents=True)
+        (run / "metrics.csv").write_text(f"iteration,avg_return,wall_time\n0,{value},1.0\n")
+        (run / "DONE").write_text("finished\n")
+    summary = aggregate(exp)
+    assert set(summary["skill_quality_by_condition"]) == {"asa", "base"}
+    # ideal 3.0 vs bad 2.5 on average: a gap of 0.5 below the seed spread (2.0 / 1.5 / 0.5)
+    assert summary["skill_quality"]["avg_return"] == pytest.approx((3.5 - 2.5) / 0.5)
+    assert "not meaningful" in (tmp_path / "out" / "summary.md").read_text()
 
 
 def test_pool_gets_a_run_only_when_a_worker_is_free(tmp_path, monkeypatch):

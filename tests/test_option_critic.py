@@ -332,7 +332,7 @@ def test_runs_on_maze_bot():
                                   num_envs=2, horizon=3, n_steps=3,
                                   option_policy="epsilon_greedy")
     metrics = adapter.train_iteration()
-    assert metrics["n_skills"] == 3 and metrics["n_episodes"] == 2
+    assert metrics["n_skills"] == 2 and metrics["n_episodes"] == 2  # forward, turn_left
     assert adapter.collect_batch().n_steps == 6
 
 

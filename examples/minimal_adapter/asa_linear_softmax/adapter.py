@@ -102,6 +102,7 @@ class LinearSoftmaxAdapter:
         low_level_steps = sum(s.low_level_steps for t in trajectories for s in t.steps)
         return {"avg_discounted_return": mean("discounted_return"), "avg_return": mean("return"),
                 "avg_episode_length": mean("length"), "n_episodes": float(len(stats)),
+                "termination_rate": mean("terminated"),
                 "low_level_steps": float(low_level_steps),
                 "n_skills": float(n_skills), "loss": float(loss.detach())}
 
