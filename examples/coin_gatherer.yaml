@@ -33,8 +33,9 @@ detector:
   max_duration: t_max         # only sequences the new skill can finish within its step limit
 decision_rule:
   kind: f_score_jump
-  factor: 1.5
+  factor: 1.5                 # the paper's rule: add when the top f-score jumps 1.5x ...
   max_skills: 1
+  deadline: 0.25              # ... or, if it never jumps, at a quarter of the run (extension)
 reward:
   kind: hypercube
   eps: 0.1
@@ -51,6 +52,9 @@ skill_training:
   algorithm: trpo
   net_arch: [64, 64]
   early_stop_plateau: 20      # stop once the success rate has not risen for 20 iterations
+  warm_start: replay          # fit the policy to the candidate's own skills replayed from its starts
+  time_feature: true          # the policy also sees steps / horizon (LIDAR alone cannot time a motion)
+  keep_best: true             # RL may drift a warm-started policy: end with its best iteration
   # ---- budget of the new skill: per environment, the paper's ----
   iterations: 300
   steps_per_iteration: 20000

@@ -47,6 +47,9 @@ skill_training:
   algorithm: trpo
   net_arch: [64, 64]
   early_stop_plateau: 20      # stop once the success rate has not risen for 20 iterations
+  warm_start: replay          # fit the policy to the candidate's own skills replayed from its starts
+  time_feature: true          # the policy also sees steps / horizon (LIDAR alone cannot time a motion)
+  keep_best: true             # RL may drift a warm-started policy: end with its best iteration
   # ---- budget of the new skill: per environment, the paper's ----
   iterations: 300
   steps_per_iteration: 20000
