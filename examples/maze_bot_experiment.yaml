@@ -1,16 +1,23 @@
-# The paper's Maze-bot experiments: on the options agent (TRPO) base run vs ASA and the
-# skill-quality comparison (ASA's skill vs the ideal turn-right and a bad random skill, added
-# at the iteration ASA chose in the same seed); on the fixed-duration option-critic agent, the
-# same agent with and without ASA (oc_base, oc_asa); HiPPO alone and with ASA (hippo,
-# hippo_asa).
+# The paper's Maze-bot experiments with the original hierarchy (forward + turn left; the right
+# turn is missing) and the ASA method block of coin_gatherer_experiment.yaml:
+#   1. as the paper ran it: -0.05 per low-level step (paper_*), 5 seeds: base, ASA, ideal
+#      (turn right), bad (random commands), and base + a one-step stall added at ASA's
+#      iteration (does a cheap stall alone give the paper's gain?);
+#   2. well-posed: -0.05 per decision, so that walking to the goal pays, 8 seeds: base, ASA,
+#      ideal, bad; ASA triggered by hand at iterations 10 and 40 on 4 seeds (Fig. 3b);
+#   3. the fixed-duration option-critic agent with and without ASA, well-posed, 8 seeds;
+#   4. HiPPO at the original's settings (latent dimension 3, period U{3..5}), 4 seeds, alone
+#      and with ASA.
 #   asa experiment examples/maze_bot_experiment.yaml
 name: maze_bot
 output_dir: results/maze_bot
-seeds: [0, 1, 2, 3, 4]              # results/ has seeds 3 and 4 for asa, base, ideal and bad only
+seeds: [0, 1, 2, 3, 4, 5, 6, 7]
 workers: 2
-metrics: [avg_discounted_return, avg_return]
+metrics: [avg_discounted_return, avg_return, avg_episode_length, termination_rate]
 final_window: 5
+band: [5, 95]                 # the paper's Maze-bot plots
 conditions:
+  # -- 2. well-posed (penalty per decision)
   - name: asa                 # listed first: ideal and bad wait for its decision iteration
     spec: maze_bot.yaml
   - name: base
@@ -21,62 +28,59 @@ conditions:
   - name: bad
     spec: maze_bot_base.yaml
     reference_skill: {name: bad, at_iteration: asa}
+  # -- 1. as the paper ran it (penalty per low-level step)
+  - name: paper_asa
+    spec: maze_bot.yaml
+    overrides: {env: {penalty_per: low_level_step}}
+    seeds: [0, 1, 2, 3, 4]
+  - name: paper_base
+    spec: maze_bot_base.yaml
+    overrides: {env: {penalty_per: low_level_step}}
+    seeds: [0, 1, 2, 3, 4]
+  - name: paper_ideal
+    spec: maze_bot_base.yaml
+    overrides: {env: {penalty_per: low_level_step}}
+    reference_skill: {name: ideal, at_iteration: paper_asa}
+    seeds: [0, 1, 2, 3, 4]
+  - name: paper_bad
+    spec: maze_bot_base.yaml
+    overrides: {env: {penalty_per: low_level_step}}
+    reference_skill: {name: bad, at_iteration: paper_asa}
+    seeds: [0, 1, 2, 3, 4]
+  - name: paper_stall
+    spec: maze_bot_base.yaml
+    overrides: {env: {penalty_per: low_level_step}}
+    reference_skill: {name: stall, at_iteration: paper_asa}
+    seeds: [0, 1, 2, 3, 4]
+  # -- 2. (cont.) ASA added by hand
+  - name: asa_at_10
+    spec: maze_bot.yaml
+    overrides: {decision_rule: {kind: manual, iterations: [10]}}
+    seeds: [0, 1, 2, 3]
+  - name: asa_at_40
+    spec: maze_bot.yaml
+    overrides: {decision_rule: {kind: manual, iterations: [40]}}
+    seeds: [0, 1, 2, 3]
+  # -- 3. option-critic, well-posed
   - name: oc_asa
     spec: maze_bot_option_critic.yaml
   - name: oc_base
     spec: maze_bot_option_critic.yaml
     overrides: {decision_rule: {kind: never}}
-  # ASA as first run here: continuous wheel commands, no duration limit in the detector, the
-  # new skill learned by RL alone from LIDAR (see results/maze_bot/README.md)
-  - name: asa_rl
-    spec: maze_bot.yaml
-    overrides:
-      env: {discrete_actions: false}
-      detector: {max_duration: null}
-      skill_training: {time_feature: false, warm_start: none, keep_best: false}
-  - name: asa_rl_eps05        # the same with a 5x larger end region (reward and stop eps 0.5)
-    spec: maze_bot.yaml
-    overrides:
-      env: {discrete_actions: false}
-      detector: {max_duration: null}
-      skill_training: {time_feature: false, warm_start: none, keep_best: false}
-      reward: {eps: 0.5}
-      stop_function: {eps: 0.5}
-  - name: ideal_rl
-    spec: maze_bot_base.yaml
-    overrides: {env: {discrete_actions: false}}
-    reference_skill: {name: ideal, at_iteration: asa_rl}
-  - name: bad_rl
-    spec: maze_bot_base.yaml
-    overrides: {env: {discrete_actions: false}}
-    reference_skill: {name: bad, at_iteration: asa_rl}
-  # the option-critic agent with the adapter's default A2C settings (the first round here)
-  - name: oc_asa_a2c_default
-    spec: maze_bot_option_critic.yaml
-    overrides:
-      adapter: {lr: 0.001, advantage: q_minus_v, entropy_coef: 0.01}
-  - name: oc_base_a2c_default
-    spec: maze_bot_option_critic.yaml
-    overrides:
-      adapter: {lr: 0.001, advantage: q_minus_v, entropy_coef: 0.01}
-      decision_rule: {kind: never}
-  - name: oc_asa_rl           # and with ASA's first-round skill settings
-    spec: maze_bot_option_critic.yaml
-    overrides:
-      adapter: {lr: 0.001, advantage: q_minus_v, entropy_coef: 0.01}
-      env: {discrete_actions: false}
-      detector: {max_duration: null}
-      skill_training: {time_feature: false, warm_start: none, keep_best: false}
-  - name: hippo               # HiPPO from scratch (the paper's state-of-the-art comparison)
+  # -- 4. HiPPO, well-posed
+  - name: hippo
     spec: maze_bot_hippo.yaml
-  - name: hippo_asa           # ASA on top of HiPPO
+    seeds: [0, 1, 2, 3]
+  - name: hippo_asa
     spec: maze_bot_hippo_asa.yaml
-quality: {asa: asa, ideal: ideal, bad: bad}
+    seeds: [0, 1, 2, 3]
+quality:
+  - {asa: asa, ideal: ideal, bad: bad}
+  - {asa: paper_asa, ideal: paper_ideal, bad: paper_bad, also: [paper_stall]}
 figures:                      # extra plots <name>_<metric>.png next to the all-conditions one
-  - {name: overall, conditions: [base, asa, hippo]}          # the paper's Fig. 3a set
-  - {name: skill_quality, conditions: [ideal, asa, bad]}
-  - {name: skill_quality_rl, conditions: [ideal_rl, asa_rl, asa_rl_eps05, bad_rl]}
+  - {name: fig3a, conditions: [base, asa, hippo]}
+  - {name: fig3b, conditions: [base, asa_at_10, asa_at_40, asa]}
+  - {name: fig4, conditions: [ideal, asa, bad]}
+  - {name: paper_setting, conditions: [paper_base, paper_asa, paper_ideal, paper_bad, paper_stall]}
   - {name: option_critic, conditions: [oc_base, oc_asa]}
-  - {name: option_critic_a2c_default, conditions: [oc_base_a2c_default, oc_asa_a2c_default, oc_asa_rl]}
-  - {name: asa_vs_rl_only, conditions: [base, asa, asa_rl]}
-  - {name: hippo_asa, conditions: [hippo, hippo_asa]}
+  - {name: hippo, conditions: [hippo, hippo_asa]}

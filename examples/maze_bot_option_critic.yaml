@@ -1,23 +1,23 @@
-# Maze-bot with the fixed-duration option-critic high level and the full ASA stack.
-# Options are the suite's forward / backward / turn_left skills (there is no turn-right);
-# ASA detects a frequent skill sequence, trains it as a new skill and adds it as an option that
-# ends in the sequence's end region (end_region) instead of after a fixed duration.
-# Budgets and ASA settings are those of maze_bot.yaml; for a quick look:
-#   asa run examples/maze_bot_option_critic.yaml --budget iterations=10
+# Maze-bot with the fixed-duration option-critic high level and the full ASA stack, on the
+# well-posed variant (penalty per decision) of maze_bot.yaml: options are the original two
+# skills (forward, turn left; no right turn); ASA adds its new skill as an option that ends in
+# the sequence's end region. Env, budget and the ASA method block are maze_bot.yaml's.
+# For a quick look: asa run examples/maze_bot_option_critic.yaml --out runs/quick_oc --set iterations=6
 name: maze_bot_option_critic
 seed: 0
 output_dir: runs/{name}/seed{seed}
 env:
   kind: asa/MazeBot-v0
-  skill_cap: 20               # low-level steps per skill execution at most
-  penalty_per: decision       # -0.05 per high-level step (see MazeBotSuite; agent_step: per agent step)
-  discrete_actions: true      # wheel commands in {-1, 0, 1} as in the original; skills are unchanged
+  skill_cap: 20               # low-level steps per skill execution at most (the paper's cap)
+  skills: [forward, turn_left]  # the original hierarchy (backward: a named option)
+  penalty_per: decision       # -0.05 per high-level step; low_level_step: per agent step
+  discrete_actions: true      # wheel commands in {-1, 0, 1} as in the original
 adapter:
   kind: option_critic         # Q(s, w) critic + softmax policy over options, A2C over SMDP steps
   num_envs: 50
   horizon: 100                # high-level steps per episode (as maze_bot.yaml)
   gamma: 0.9                  # discount per high-level step (as maze_bot.yaml)
-  gae_lambda: 0.95
+  gae_lambda: 0.95            # A2C's own (its sweep's); the options agent's TRPO uses 1.0
   n_steps: 10                 # high-level steps per env copy between two updates
   net_arch: [32, 32]          # shared torso under the Q and pi heads
   # lr / advantage / entropy_coef: with the adapter's defaults (1e-3, q_minus_v, 0.01) the
@@ -33,35 +33,40 @@ adapter:
 budget:
   iterations: 80              # high-level training iterations
   steps_per_iteration: 5000   # high-level steps per iteration
+# ---- the ASA method: this block is the same in examples/coin_gatherer.yaml (tests check it) ----
 detector:
   kind: trie
   min_length: 2
   max_length: 5
-  min_count: 20
+  min_count: 20               # 0.4% of a 5000-step batch: rarer sequences give noisy f-scores
   min_f_score: 2.0
-  max_duration: 20            # = stop_function.t_max: only sequences a new skill can finish in time
+  max_duration: t_max         # only sequences the new skill can finish within its step limit
 decision_rule:
   kind: f_score_jump
-  factor: 1.5
+  factor: 1.5                 # the paper's rule: add when the top f-score jumps 1.5x ...
   max_skills: 1
+  deadline: 0.25              # ... or, if it never jumps, at a quarter of the run (extension)
 reward:
   kind: hypercube
   eps: 0.1
+skill_goal:
+  dims: all
+stop_function:
+  kind: end_region
+  eps: 0.1
+  t_max: skill_cap            # the hierarchy's cap of one skill execution (env.skill_cap)
+integrator:
+  kind: start_obs_avg
 skill_training:
   kind: sb3
   algorithm: trpo
   net_arch: [64, 64]
+  early_stop_plateau: 20      # stop once the success rate has not risen for 20 iterations
+  warm_start: replay          # fit the policy to the candidate's own skills replayed from its starts
+  time_feature: true          # the policy also sees steps / horizon (LIDAR alone cannot time a motion)
+  keep_best: true             # RL may drift a warm-started policy: end with its best iteration
+  # ---- budget of the new skill: per environment, the paper's ----
   iterations: 500
   steps_per_iteration: 2500
   horizon: 50
   num_envs: 16
-  early_stop_success_rate: 0.95
-  time_feature: true          # the policy also sees steps / horizon (LIDAR alone cannot time a motion)
-  warm_start: replay          # fit the policy to the candidate's own skills replayed from its starts
-  keep_best: true             # RL may drift a warm-started policy: end with its best iteration
-stop_function:
-  kind: end_region
-  eps: 0.1
-  t_max: 20
-integrator:
-  kind: start_obs_avg

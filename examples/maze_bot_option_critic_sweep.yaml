@@ -1,5 +1,6 @@
 # The short sweep behind the A2C settings of maze_bot_option_critic.yaml: the option-critic
-# agent without ASA, seed 0, 30 iterations, one adapter setting changed per condition.
+# agent without ASA, seed 0, 30 iterations, one adapter setting changed per condition. It was
+# run on the earlier three-skill set (forward, backward, turn left) and the lockstep sampler.
 #   asa experiment examples/maze_bot_option_critic_sweep.yaml
 name: maze_bot_option_critic_sweep
 output_dir: results/maze_bot_option_critic_sweep
@@ -10,6 +11,7 @@ final_window: 5
 overrides:
   budget: {iterations: 30}
   decision_rule: {kind: never}
+  env: {skills: [forward, backward, turn_left]}   # the skill set the sweep was run with
 conditions:
   - name: defaults            # the adapter's defaults: lr 1e-3, Q - V advantages, entropy 0.01
     spec: maze_bot_option_critic.yaml
