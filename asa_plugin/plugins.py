@@ -1,7 +1,9 @@
 """Plugin manager and strategy registry.
 
-The plugin manager (pluggy) holds the built-in plugin (:mod:`asa_plugin.builtins`) and every
-plugin installed through the ``asa_plugin`` entry-point group. The :class:`Registry` asks each
+The plugin manager (pluggy) holds every plugin installed through the ``asa_plugin``
+entry-point group: this distribution's own three (the core strategies of
+:mod:`asa_plugin.builtins`, the bundled adapters and the bundled env suites) first, then the
+third parties'. The :class:`Registry` asks each
 plugin's registration hooks for its strategies and keeps, per role, one :class:`Registration`
 per name (the ``kind`` of a YAML spec). The spec models of :mod:`asa_plugin.spec` and
 :meth:`Registry.build` are both derived from it, so third-party strategies validate and build
@@ -96,10 +98,10 @@ _registry: Registry | None = None
 _registry_key: tuple[int, ...] | None = None
 
 
-def _builtin_version() -> str:
-    from asa_plugin import __version__
-
-    return __version__
+def _distributions_in_order() -> list[Any]:
+    """Installed distributions, this one first (its plugins register before third parties')."""
+    dists = list(importlib.metadata.distributions())
+    return sorted(dists, key=lambda d: (d.metadata["name"] or "") != BUILTIN_DISTRIBUTION)
 
 
 def _load_entry_points(pm: pluggy.PluginManager) -> None:
@@ -110,7 +112,7 @@ def _load_entry_points(pm: pluggy.PluginManager) -> None:
     raises :class:`PluginError` naming the entry point and its distribution.
     """
     seen: set[str] = set()
-    for dist in importlib.metadata.distributions():
+    for dist in _distributions_in_order():
         dist_name = dist.metadata["name"] or "?"
         if dist_name in seen:  # the same distribution found twice on sys.path
             continue
@@ -136,19 +138,21 @@ def _load_entry_points(pm: pluggy.PluginManager) -> None:
 def get_plugin_manager() -> pluggy.PluginManager:
     """The process-wide plugin manager (created on first use).
 
-    Registers :mod:`asa_plugin.builtins` first, then every ``asa_plugin`` entry point.
-    Lifecycle hooks are called through it, e.g.
-    ``get_plugin_manager().hook.asa_iteration_end(iteration=i, metrics=m)``.
+    Registers every ``asa_plugin`` entry point, this distribution's first. Lifecycle hooks are
+    called through it, e.g. ``get_plugin_manager().hook.asa_iteration_end(iteration=i,
+    metrics=m)``.
     """
     global _plugin_manager
     if _plugin_manager is None:
         pm = pluggy.PluginManager(hookspecs.PROJECT_NAME)
         pm.add_hookspecs(hookspecs)
-        from asa_plugin import builtins
-
-        pm.register(builtins, name=BUILTIN_PLUGIN_NAME)
-        _distributions[BUILTIN_PLUGIN_NAME] = (BUILTIN_DISTRIBUTION, _builtin_version())
         _load_entry_points(pm)
+        if pm.get_plugin(BUILTIN_PLUGIN_NAME) is None:
+            logger.warning(
+                "asa-plugin: the %r entry points were not found (is the package installed? "
+                "`pip install -e .` in a checkout); no built-in strategy is registered",
+                ENTRY_POINT_GROUP,
+            )
         _plugin_manager = pm
     return _plugin_manager
 

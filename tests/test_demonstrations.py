@@ -149,7 +149,8 @@ def test_factory_warm_start_gives_a_skill_that_runs_the_sequence_with_steps():
                               warm_start_epochs=300)
     trained = factory(there_and_back(), make_context(skills=[OneMove(RIGHT), OneMove(LEFT)]))
     assert factory.last_demonstrations.success_rate == 1.0
-    assert trained.info == {"replay_success_rate": 1.0, "replay_median_steps": 3.0}
+    assert trained.info == {"replay_success_rate": 1.0, "replay_median_steps": 3.0,
+                            "iterations": 1}
     skill = trained.skill
     assert skill.time_horizon == HORIZON
     # executing it from (1, y) with the step count walks right, left, left

@@ -388,8 +388,9 @@ def test_keep_best_ends_with_the_policy_of_the_best_iteration_when_training_got_
     assert rates == [c["success_rate"] for c in plain.curve]
     assert rates[-1] == 0.0 and max(rates[:6]) > 0.0
     best = max(i for i in range(6) if rates[i] == max(rates))  # latest of ties
-    assert kept.info == {"restored_iteration": best, "restored_success_rate": rates[best]}
-    assert plain.info == {}
+    assert kept.info == {"restored_iteration": best, "restored_success_rate": rates[best],
+                         "iterations": 8}
+    assert plain.info == {"iterations": 8}
     # the restored weights are those after `best` updates: a run that stops there has them
     reference = run(False, iterations=best) if best else None
     for name, value in kept.skill.policy.state_dict().items():
