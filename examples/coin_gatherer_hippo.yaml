@@ -2,7 +2,7 @@
 # no ASA (decision rule `never`). The paper's HiPPO comparison, at the original experiment's
 # Coin-gatherer settings: latent dimension 18, period uniform in 2..23, horizon 50 decisions,
 # 300 iterations of 5,000 high-level steps, gamma 0.99.
-# Run time measured in benchmarks/bench_hippo.txt;
+# The whole run took 7.6 min on 2 shared CPU cores (load 1.3-2.7; benchmarks/bench_hippo.txt);
 # for a quick look: asa run examples/coin_gatherer_hippo.yaml --budget iterations=20
 name: coin_gatherer_hippo
 seed: 0
