@@ -7,6 +7,15 @@ ASA itself is agent-agnostic. An *adapter* connects it to one HRL agent by suppl
 * an :class:`Integrator` (usually a built-in one): grows the high-level policy head by one skill;
 * a :class:`StopFunction` per skill: decides when a skill execution ends.
 
+The strategies ASA itself is made of have contracts here too: a :class:`Detector` finds
+candidates in a batch, a :class:`DecisionRule` says when to add one, a :class:`SkillReward`
+scores the new skill's training transitions (with :class:`StopFunctionContext`,
+:class:`SkillTrainingContext` and :class:`IntegrationContext`, the contexts the host hands to
+stop-function factories, skill factories and integrators). Optional members (what a suite or
+an adapter *may* offer) are listed with their defaults in :data:`OPTIONAL_MEMBERS`; the host
+reads them with :func:`optional_member`. :mod:`asa_plugin.checks` tests an implementation
+against these contracts.
+
 Environments that ASA trains new skills in must be a :class:`StatefulEnv` (the start states of
 a candidate are *restored*, not guessed from observations), and for fast sampling a
 :class:`BatchedEnv` that steps many copies in one call. Skills act on batches too (:class:`Skill`).
@@ -140,6 +149,83 @@ class Skill(Protocol):
         ...
 
 
+@runtime_checkable
+class Detector(Protocol):
+    """Finds candidate skill sequences in a batch (the ``detector:`` of a spec)."""
+
+    def detect(self, batch: Batch) -> list[Candidate]:
+        """Candidates of ``batch``, best first (the host adds ``candidates[0]``); may be empty.
+
+        Every candidate carries its occurrences' start/end observations and, when the batch
+        recorded them, restorable start/end states.
+        """
+        ...
+
+
+@runtime_checkable
+class DecisionRule(Protocol):
+    """Decides after each iteration whether to add a skill now (the ``decision_rule:``).
+
+    Optional member: ``set_run_length(iterations)``, called once before the first iteration
+    with the run's budget (for rules that refer to a share of the run).
+    """
+
+    def decide(self, iteration: int, candidates: list[Candidate], n_added: int) -> Candidate | None:
+        """The candidate to add after ``iteration``, or None.
+
+        ``candidates`` are the detector's, best first, and may be empty; ``n_added`` is the
+        number of skills already added in this run (by ASA or as reference skills). The
+        answer must be one of ``candidates`` (usually the first) or None.
+        """
+        ...
+
+    def state_dict(self) -> dict[str, Any]:
+        """JSON-serialisable memory of earlier calls (``{}`` for a stateless rule), so that a
+        resumed run decides exactly as an uninterrupted one."""
+        ...
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore what :meth:`state_dict` returned."""
+        ...
+
+
+@runtime_checkable
+class SkillReward(Protocol):
+    """Scores the new skill's training transitions (the ``reward:`` of a spec).
+
+    ``eps`` (optional attribute): the end-region size the reward tests against; the replay
+    warm start reports success with it (0.1 if absent).
+    """
+
+    def __call__(self, prev_observations: np.ndarray, observations: np.ndarray,
+                 targets: np.ndarray, normalizer: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Rewards of the transitions ``prev_observations -> observations`` (all ``(k, d)``).
+
+        Returns ``(rewards float32 (k,), success bool (k,))``; ``success[i]`` means slot ``i``
+        reached the end region of ``targets[i]`` (its episode ends there).
+        """
+        ...
+
+
+@dataclass
+class StopFunctionContext:
+    """What a stop-function factory is called with (``factory(context=..., **params)``).
+
+    Attributes:
+        end_observations: the candidate's end observations, shape ``(count, d)``.
+        normalizer: phi, fitted on the batch the candidate was detected in.
+        predicates: named functions ``fn(observations (k, d)) -> bool (k,)`` that ``predicate``
+            specs refer to by name (the suite's optional ``predicates``).
+        skill_cap: the hierarchy's primitive-step cap of one skill execution, when known (what
+            ``t_max: skill_cap`` refers to).
+    """
+
+    end_observations: np.ndarray
+    normalizer: Any
+    predicates: dict[str, Callable[[np.ndarray], np.ndarray]] = field(default_factory=dict)
+    skill_cap: int | None = None
+
+
 @dataclass
 class TrainedSkill:
     """What a :class:`SkillFactory` returns.
@@ -243,12 +329,16 @@ class Integrator(Protocol):
 
 @runtime_checkable
 class EnvSuite(Protocol):
-    """An environment together with its pre-trained skill set (what ``env:`` in a spec names)."""
+    """An environment together with its pre-trained skill set (what ``env:`` in a spec names).
+
+    Optional members (defaults in :data:`OPTIONAL_MEMBERS`): ``skill_cap`` (primitive-step cap
+    of one skill execution), ``decision_reward`` (a reward added to every high-level step that
+    does not terminate the episode: a per-decision time penalty), ``predicates`` (named
+    observation predicates for ``predicate`` stop functions) and ``plot_batch(batch, path,
+    title)`` (a picture of a batch, written as ``visitation.png`` at the end of a run).
+    """
 
     env_id: str  #: gymnasium id, e.g. ``asa/CoinGatherer-v0``
-    # Optional attribute ``decision_reward: float``: a reward the hierarchy adds to every
-    # high-level step that does not terminate the episode (a per-decision time penalty).
-    # Read it with :func:`decision_reward`; suites without it get 0.
 
     def make_env(self) -> Any:
         """A single gymnasium env (a :class:`StatefulEnv`)."""
@@ -269,23 +359,29 @@ class EnvSuite(Protocol):
 
 def decision_reward(suite: Any) -> float:
     """The suite's optional per-decision reward (``suite.decision_reward``), 0 if it has none."""
-    return float(getattr(suite, "decision_reward", 0.0))
+    return float(optional_member(suite, "decision_reward"))
 
 
 @runtime_checkable
 class HRLAdapter(Protocol):
     """A whole HRL agent as the ``asa run`` loop drives it.
 
-    One call of :meth:`train_iteration` samples one batch with the current high-level policy
-    and updates it; :meth:`collect_batch` (the :class:`SequenceSource`) then returns that
-    batch's trajectories. :meth:`add_skill` integrates a new skill without rebuilding the agent.
+    Built as ``factory(suite=EnvSuite, seed=int, steps_per_iteration=int, **params)``. One call
+    of :meth:`train_iteration` samples one batch with the current high-level policy and updates
+    it; :meth:`collect_batch` (the :class:`SequenceSource`) then returns that batch's
+    trajectories. :meth:`add_skill` integrates a new skill without rebuilding the agent.
+
+    Optional members (defaults in :data:`OPTIONAL_MEMBERS`): ``skills`` (the executable skills
+    in high-level action order, added ones last: lets the replay warm start replay a
+    candidate) and ``skill_cap`` (the primitive-step cap of one execution, else the suite's).
     """
 
     n_skills: int
 
     def train_iteration(self) -> dict[str, float]:
-        """Sample + update once. Returns at least ``avg_discounted_return``, ``avg_return``,
-        ``avg_episode_length`` (high-level steps), ``low_level_steps``."""
+        """Sample + update once. Returns at least :data:`REQUIRED_METRICS`; may add
+        ``termination_rate``, ``time_sampling`` / ``time_update`` (seconds; the run's time
+        report uses them) and its own diagnostics (logged to TensorBoard)."""
         ...
 
     def collect_batch(self) -> Batch:
@@ -303,3 +399,31 @@ class HRLAdapter(Protocol):
     def load(self, directory: Path) -> None:
         """Restore what :meth:`save` wrote."""
         ...
+
+
+#: what :meth:`HRLAdapter.train_iteration` must return (NaN averages when no episode ended)
+REQUIRED_METRICS = ("avg_discounted_return", "avg_return", "avg_episode_length",
+                    "low_level_steps", "n_episodes")
+
+#: The optional members of each contract and what the host uses when an object has none.
+OPTIONAL_MEMBERS: dict[str, dict[str, Any]] = {
+    "EnvSuite": {"skill_cap": None, "decision_reward": 0.0, "predicates": {}, "plot_batch": None},
+    "HRLAdapter": {"skills": None, "skill_cap": None},
+    "DecisionRule": {"set_run_length": None},
+    "SkillReward": {"eps": 0.1},
+}
+
+
+def optional_member(obj: Any, name: str, contract: str | None = None) -> Any:
+    """``obj.name`` if ``obj`` has it (and it is not None), else the contract's default.
+
+    ``contract`` names the table of :data:`OPTIONAL_MEMBERS` (found by ``name`` when omitted;
+    a name listed by several contracts has the same default in each).
+    """
+    tables = [OPTIONAL_MEMBERS[contract]] if contract else [
+        t for t in OPTIONAL_MEMBERS.values() if name in t]
+    if not tables or name not in tables[0]:
+        raise KeyError(f"{name!r} is not an optional member of "
+                       f"{contract or 'any contract'} (see asa_plugin.protocols.OPTIONAL_MEMBERS)")
+    value = getattr(obj, name, None)
+    return tables[0][name] if value is None else value

@@ -15,11 +15,10 @@ episode on success.
 
 from __future__ import annotations
 
-from abc import ABC, abstractmethod
-
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field
 
+from asa_plugin import protocols
 from asa_plugin.normalization import (
     RunningNormalizer,
     _as_rows,
@@ -28,27 +27,7 @@ from asa_plugin.normalization import (
 )
 
 
-class SkillReward(ABC):
-    """Reward of one transition per slot for training a new skill.
-
-    Subclasses implement :meth:`__call__`; ``eps`` is the end-region size they test against.
-    """
-
-    eps: float
-
-    @abstractmethod
-    def __call__(
-        self,
-        prev_observations: np.ndarray,
-        observations: np.ndarray,
-        targets: np.ndarray,
-        normalizer: RunningNormalizer,
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Rewards for the transitions ``prev_observations -> observations`` (all ``(k, d)``).
-
-        Returns ``(rewards float32 (k,), success bool (k,))``; ``success[i]`` means slot ``i``
-        reached the end region of ``targets[i]``.
-        """
+SkillReward = protocols.SkillReward  # the contract every reward here implements
 
 
 def _check_pairs(prev_observations, observations, targets) -> tuple[np.ndarray, ...]:
@@ -83,7 +62,7 @@ class HypercubeParams(BaseModel):
     )
 
 
-class HypercubeReward(SkillReward):
+class HypercubeReward:
     """1 when ``max_d |phi(s)_d - phi(s_e)_d| < eps``, else 0; success is the same test.
 
     Constant dimensions of phi must match exactly (see :mod:`asa_plugin.normalization`).
@@ -114,7 +93,7 @@ class L2ThresholdParams(BaseModel):
     )
 
 
-class L2ThresholdReward(SkillReward):
+class L2ThresholdReward:
     """1 when ``||s - s_e||_2 < eps`` on raw states (the normaliser is not used)."""
 
     def __init__(self, eps: float = 1.0):
@@ -155,7 +134,7 @@ class ShapedParams(BaseModel):
     )
 
 
-class ShapedHypercubeReward(SkillReward):
+class ShapedHypercubeReward:
     """Sparse hypercube success plus potential-based shaping towards the target.
 
     ``r = [success] + F`` with ``F = gamma * Phi(s') - Phi(s)`` and the potential

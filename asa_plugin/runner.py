@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from asa_plugin.protocols import optional_member
+
 METRIC_FIELDS = [
     "iteration",
     "avg_discounted_return",
@@ -116,12 +118,12 @@ class Run:
             seed=spec.seed,
             steps_per_iteration=spec.budget.steps_per_iteration,
         )
-        self.skill_cap = getattr(self.adapter, "skill_cap", None) or getattr(
-            self.suite, "skill_cap", None)
+        self.skill_cap = optional_member(self.adapter, "skill_cap", "HRLAdapter") or \
+            optional_member(self.suite, "skill_cap", "EnvSuite")
         self.detector = build("detector", self._resolve_max_duration(spec.detector))
         self.decision_rule = build("decision_rule", spec.decision_rule)
-        set_run_length = getattr(self.decision_rule, "set_run_length", None)
-        if callable(set_run_length):
+        set_run_length = optional_member(self.decision_rule, "set_run_length", "DecisionRule")
+        if set_run_length is not None:
             set_run_length(spec.budget.iterations)
         self.integrator = build("integrator", spec.integrator)
         self.skill_factory = build("skill_factory", spec.skill_training)
@@ -237,7 +239,7 @@ class Run:
         stop_context = StopFunctionContext(
             end_observations=chosen.end_observations,
             normalizer=normalizer,
-            predicates=getattr(self.suite, "predicates", {}) or {},
+            predicates=optional_member(self.suite, "predicates", "EnvSuite"),
             skill_cap=self.skill_cap,
         )
         stop_function = self.registry.build("stop_function", self.spec.stop_function, context=stop_context)
@@ -250,9 +252,8 @@ class Run:
 
         def progress(i: int, metrics: dict[str, float]) -> None:
             curve.append({"iteration": i, **metrics})
-            if hasattr(bar, "update"):
-                bar.update(1)
-                bar.set_postfix(success=f"{metrics.get('success_rate', float('nan')):.3f}")
+            bar.update(1)
+            bar.set_postfix(success=f"{metrics.get('success_rate', float('nan')):.3f}")
 
         context = SkillTrainingContext(
             make_batched_env=self.suite.make_batched,
@@ -269,8 +270,7 @@ class Run:
         try:
             trained = self.skill_factory(chosen, context)
         finally:
-            if hasattr(bar, "close"):
-                bar.close()
+            bar.close()
         self._hook("asa_skill_trained", iteration=iteration, trained=trained)
         self.adapter.add_skill(trained, self.integrator, chosen)
         skill_index = self.adapter.n_skills - 1
@@ -279,7 +279,7 @@ class Run:
         self.state.added_skills.append(
             {"iteration": iteration, "name": name, **chosen.summary()}
         )
-        info = dict(getattr(trained, "info", {}) or {})
+        info = dict(trained.info or {})
         final = (trained.curve or curve)[-1] if (trained.curve or curve) else {}
         self._log(
             f"iteration {iteration}: added skill {name} (high-level action {skill_index}) for "
@@ -297,7 +297,7 @@ class Run:
             training_seconds=time.perf_counter() - started,
             ignored_dims=ignored_dims,
             curve=trained.curve or curve,
-            training_info=dict(getattr(trained, "info", {}) or {}),
+            training_info=info,
             **chosen.summary(),
         )
 
@@ -391,8 +391,7 @@ class Run:
                 self._metrics_row(row)
                 self._hook("asa_iteration_end", iteration=iteration, metrics=row)
                 self.state.next_iteration = iteration + 1
-                if hasattr(bar, "set_postfix"):
-                    bar.set_postfix(
+                bar.set_postfix(
                         ret=f"{row.get('avg_return', float('nan')):.2f}",
                         disc=f"{row.get('avg_discounted_return', float('nan')):.3f}",
                         skills=row["n_skills"],
@@ -407,28 +406,46 @@ class Run:
         self._log("where the time went:\n" + format_timings(timings))
         from asa_plugin.plotting import plot_run_curve
 
-        if batch is not None and hasattr(self.suite, "plot_batch"):
-            self.suite.plot_batch(batch, self.out_dir / "visitation.png",
-                                  title=f"{spec.name}: high-level steps of the last iteration")
+        plot_batch = optional_member(self.suite, "plot_batch", "EnvSuite")
+        if batch is not None and plot_batch is not None:
+            plot_batch(batch, self.out_dir / "visitation.png",
+                       title=f"{spec.name}: high-level steps of the last iteration")
         plot_run_curve(self.out_dir / "metrics.csv", self.out_dir / "curve.png", events=self.out_dir / "events.jsonl")
         return self.out_dir
+
+
+class _NoBar:
+    """What ``_progress_bar`` gives when progress is off: iterates, ignores the rest."""
+
+    def __init__(self, iterable: Any):
+        self.iterable = iterable
+
+    def __iter__(self):
+        return iter(self.iterable)
+
+    def update(self, n: int = 1) -> None:
+        pass
+
+    def set_postfix(self, **kwargs: Any) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
 
 
 def _progress_bar(iterable, total: int | None, initial: int, enabled: bool, desc: str = "asa run",
                   unit: str = "it", leave: bool = True):
     if not enabled:
-        return iterable
-    try:
-        from tqdm.auto import tqdm
-    except ImportError:
-        return iterable
+        return _NoBar(iterable if iterable is not None else ())
+    from tqdm.auto import tqdm
+
     return tqdm(iterable, total=total, initial=initial, desc=desc, unit=unit,
                 dynamic_ncols=True, leave=leave)
 
 
 def _adapter_skills(adapter: Any) -> list[Any] | None:
     """The adapter's executable skills in high-level action order (its ``skills``), or None."""
-    skills = getattr(adapter, "skills", None)
+    skills = optional_member(adapter, "skills", "HRLAdapter")
     return None if skills is None else list(skills)
 
 

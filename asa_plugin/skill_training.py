@@ -28,7 +28,12 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 
 from asa_plugin.demonstrations import Demonstrations, fit_policy, replay_candidate
-from asa_plugin.protocols import SkillTrainingContext, StopFunction, TrainedSkill
+from asa_plugin.protocols import (
+    SkillTrainingContext,
+    StopFunction,
+    TrainedSkill,
+    optional_member,
+)
 from asa_plugin.records import Candidate
 from asa_plugin.skill_env import SkillLearningVecEnv, policy_observations
 from asa_plugin.threads import torch_threads
@@ -456,7 +461,7 @@ class SB3SkillFactory:
                 "a `skills` attribute listing its executable skills in high-level action order"
             )
         skill_cap = context.skill_cap if context.skill_cap is not None else p.horizon
-        eps = float(getattr(context.reward, "eps", 0.1))
+        eps = float(optional_member(context.reward, "eps", "SkillReward"))
 
         def policy_obs(raw: np.ndarray, steps: np.ndarray) -> np.ndarray:
             """What the policy sees in the skill-learning env (steps since the start)."""

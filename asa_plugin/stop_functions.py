@@ -20,32 +20,13 @@ module-level function for that.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
 from typing import Any, Literal
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from asa_plugin.normalization import RunningNormalizer, matches_any
-
-
-@dataclass
-class StopFunctionContext:
-    """What a stop-function factory may use.
-
-    Attributes:
-        end_observations: the candidate's end observations, shape ``(count, d)``.
-        normalizer: phi, fitted on the batch the candidate was detected in.
-        predicates: named functions ``fn(observations (k, d)) -> bool (k,)`` that ``predicate``
-            specs refer to by name.
-        skill_cap: the hierarchy's primitive-step cap of one skill execution, when known (what
-            ``t_max: skill_cap`` refers to).
-    """
-
-    end_observations: np.ndarray
-    normalizer: RunningNormalizer
-    predicates: dict[str, Callable[[np.ndarray], np.ndarray]] = field(default_factory=dict)
-    skill_cap: int | None = None
+from asa_plugin.protocols import StopFunctionContext  # noqa: F401  (the factories' context)
 
 
 class StopFunctionBase:
