@@ -23,7 +23,7 @@ import os
 import signal
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import yaml
@@ -96,6 +96,12 @@ class ExperimentSpec(BaseModel):
         default=None,
         description="skill quality (asa - bad) / (ideal - bad) of one trio of conditions, or of "
         "several (e.g. one per task variant)",
+    )
+    order: Literal["condition", "seed"] = Field(
+        default="condition",
+        description="the order runs start in: every seed of a condition before the next "
+        "condition, or every condition of a seed before the next seed (complete comparisons "
+        "land early, and a grid stopped half-way has whole seeds)",
     )
     band: tuple[float, float] = Field(
         default=(25.0, 75.0),
@@ -282,6 +288,10 @@ def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple
                 statuses.append((c.name, seed, "skipped (finished)"))
             else:
                 pending.append((c, seed))
+    if exp.order == "seed":  # stable: conditions keep the file's order within a seed
+        seed_rank = {seed: i for i, seed in enumerate(dict.fromkeys(
+            s for c in exp.conditions for s in condition_seeds(exp, c)))}
+        pending.sort(key=lambda item: seed_rank[item[1]])
 
     def ready(c: Condition, seed: int) -> bool | None:
         """True: can start; False: wait; None: its dependency failed."""

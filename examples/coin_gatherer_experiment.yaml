@@ -11,6 +11,7 @@ name: coin_gatherer
 output_dir: results/coin_gatherer
 seeds: [0, 1, 2, 3, 4, 5, 6, 7]
 workers: 2
+order: seed                   # every condition of seed 0, then of seed 1, ...: whole seeds land
 metrics: [avg_discounted_return, avg_return]
 final_window: 10
 conditions:

@@ -13,6 +13,7 @@ name: maze_bot
 output_dir: results/maze_bot
 seeds: [0, 1, 2, 3, 4, 5, 6, 7]
 workers: 2
+order: seed                   # every condition of seed 0, then of seed 1, ...: whole seeds land
 metrics: [avg_discounted_return, avg_return, avg_episode_length, termination_rate]
 final_window: 5
 band: [5, 95]                 # the paper's Maze-bot plots
@@ -52,6 +53,12 @@ conditions:
     overrides: {env: {penalty_per: low_level_step}}
     reference_skill: {name: stall, at_iteration: paper_asa}
     seeds: [0, 1, 2, 3, 4]
+  # -- 3. option-critic, well-posed
+  - name: oc_asa
+    spec: maze_bot_option_critic.yaml
+  - name: oc_base
+    spec: maze_bot_option_critic.yaml
+    overrides: {decision_rule: {kind: never}}
   # -- 2. (cont.) ASA added by hand
   - name: asa_at_10
     spec: maze_bot.yaml
@@ -61,12 +68,6 @@ conditions:
     spec: maze_bot.yaml
     overrides: {decision_rule: {kind: manual, iterations: [40]}}
     seeds: [0, 1, 2, 3]
-  # -- 3. option-critic, well-posed
-  - name: oc_asa
-    spec: maze_bot_option_critic.yaml
-  - name: oc_base
-    spec: maze_bot_option_critic.yaml
-    overrides: {decision_rule: {kind: never}}
   # -- 4. HiPPO, well-posed
   - name: hippo
     spec: maze_bot_hippo.yaml

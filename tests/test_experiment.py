@@ -297,3 +297,18 @@ def test_a_condition_can_have_its_own_seeds(tmp_path):
     summary = run_experiment(path, aggregate_only=True)
     assert sorted((c, s) for c, s, _ in summary["statuses"]) == [
         ("a", 0), ("a", 1), ("a", 2), ("b", 1)]
+
+
+def test_seed_order_starts_every_condition_of_a_seed_first(tmp_path, monkeypatch):
+    from asa_plugin import experiment
+
+    spec = tmp_path / "s.yaml"
+    spec.write_text((Path(__file__).parent.parent / "examples" / "coin_gatherer_base.yaml").read_text())
+    path = tmp_path / "e.yaml"
+    path.write_text(f"name: x\noutput_dir: {tmp_path / 'out'}\nseeds: [0, 1]\norder: seed\n"
+                    "conditions:\n  - {name: a, spec: s.yaml}\n  - {name: b, spec: s.yaml}\n")
+    started = []
+    monkeypatch.setattr(experiment, "_job", lambda args: (started.append((args[3], args[4])),
+                                                          (args[3], args[4], "done"))[1])
+    experiment._schedule(load_experiment(path), tmp_path, n_workers=1)
+    assert started == [("a", 0), ("b", 0), ("a", 1), ("b", 1)]
