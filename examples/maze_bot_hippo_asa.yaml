@@ -25,31 +25,41 @@ adapter:
 budget:
   iterations: 80
   steps_per_iteration: 5000   # high-level steps per iteration (-> low-level via mean period)
+# ---- the ASA method of maze_bot.yaml, but for the warm start: HiPPO's latents are no skill
+# ---- objects a candidate could be replayed with, so the new skill is learned by RL alone ----
 detector:
   kind: trie
   min_length: 2
   max_length: 5
-  min_count: 20
+  min_count: 20               # 0.4% of a 5000-step batch: rarer sequences give noisy f-scores
   min_f_score: 2.0
+  max_duration: t_max         # only sequences the new skill can finish within its step limit
 decision_rule:
   kind: f_score_jump
-  factor: 1.5
+  factor: 1.5                 # the paper's rule: add when the top f-score jumps 1.5x ...
   max_skills: 1
+  deadline: 0.25              # ... or, if it never jumps, at a quarter of the run (extension)
 reward:
   kind: hypercube
   eps: 0.1
-skill_training:               # as maze_bot.yaml
+skill_goal:
+  dims: all
+stop_function:
+  kind: end_region
+  eps: 0.1
+  t_max: skill_cap            # the hierarchy's cap of one skill execution (env.skill_cap)
+integrator:
+  kind: start_obs_avg
+skill_training:
   kind: sb3
   algorithm: trpo
   net_arch: [64, 64]
+  early_stop_plateau: 20      # stop once the success rate has not risen for 20 iterations
+  warm_start: none            # (maze_bot.yaml: replay; HiPPO exposes no replayable skills)
+  time_feature: true          # the policy also sees steps / horizon (LIDAR alone cannot time a motion)
+  keep_best: true             # RL may drift a warm-started policy: end with its best iteration
+  # ---- budget of the new skill: per environment, the paper's ----
   iterations: 500
   steps_per_iteration: 2500
   horizon: 50
   num_envs: 16
-  early_stop_success_rate: 0.95
-stop_function:
-  kind: end_region
-  eps: 0.1
-  t_max: 20
-integrator:
-  kind: start_obs_avg

@@ -42,3 +42,14 @@ def test_one_asa_method_serves_both_environments():
         assert other["decision_rule"] == {"kind": "never"}
         assert {k: v for k, v in other.items() if k != "decision_rule"} == \
             {k: v for k, v in coin.items() if k != "decision_rule"}
+
+
+def test_the_other_asa_specs_use_the_same_method():
+    """The option-critic and HiPPO ASA specs carry maze_bot.yaml's method block (HiPPO with
+    the warm start off: its latents cannot be replayed)."""
+    maze = method(EXAMPLES / "maze_bot.yaml")
+    assert method(EXAMPLES / "maze_bot_option_critic.yaml") == maze
+    hippo = method(EXAMPLES / "maze_bot_hippo_asa.yaml")
+    assert hippo["skill_training"].pop("warm_start") == "none"
+    maze["skill_training"].pop("warm_start")
+    assert hippo == maze
