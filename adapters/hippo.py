@@ -19,7 +19,7 @@ the batch) makes the two terms the per-step average of the paper's sum over one 
 ``V(s, z, tau)`` for the skill term and its manager expectation ``sum_z pi(z|s) V(s, z, tau)``
 for the manager term (both unbiased). Advantages are GAE over low-level steps.
 
-Sampling runs ``num_envs`` copies of a :class:`~asa_plugin.protocols.BatchedEnv` in lockstep:
+Sampling runs ``num_envs`` copies of a :class:`~asa_plugin.protocols.VectorEnv` in lockstep:
 per low-level tick one manager forward for the copies whose period ended, one skill-network
 forward for every copy executing a latent and one ``env.step``. The forwards run in numpy on
 float32 copies of the weights taken at the start of every rollout (``sampler: numpy``; the
@@ -667,7 +667,7 @@ class HippoAdapter:
     """HiPPO as an :class:`~asa_plugin.protocols.HRLAdapter` (see the module docstring).
 
     Args:
-        suite: the env suite (:class:`~asa_plugin.protocols.EnvSuite`); only ``make_batched``,
+        suite: the env suite (:class:`~asa_plugin.protocols.EnvSuite`); only ``make_vector_env``,
             ``skill_cap`` and the number of its skills are used (HiPPO learns its skills from
             scratch).
         seed: seeds the networks, the samplers, the periods and the env copies.
@@ -682,7 +682,7 @@ class HippoAdapter:
         self.seed = int(seed)
         self.steps_per_iteration = int(steps_per_iteration)
         self._resolve(suite)
-        self.env = suite.make_batched(self.num_envs, self.seed)
+        self.env = suite.make_vector_env(self.num_envs, self.seed)
         self.decision_penalty = decision_reward(suite)
         self.action_dist = ActionDistribution(self.env.action_space)
         self.scaler = ObservationScaler(self.env.observation_space)
@@ -980,7 +980,7 @@ class HippoAdapter:
             slots = np.flatnonzero(self.z == self.latent_dim + k)
             if len(slots):
                 stop = np.asarray(
-                    skill.stop_function.batch(next_obs[slots], self.count[slots], slots), dtype=bool
+                    skill.stop_function.should_stop(next_obs[slots], self.count[slots], slots), dtype=bool
                 )
                 end[slots] = stop.reshape(-1) | (self.count[slots] >= self.skill_cap)
         return end

@@ -179,7 +179,7 @@ class OptionsAdapter:
     def _make_vec_env(self, skills: list[Any]) -> HierarchicalVecEnv:
         p = self.params
         env = HierarchicalVecEnv(
-            self.suite.make_batched(p.num_envs, self.seed),
+            self.suite.make_vector_env(p.num_envs, self.seed),
             skills,
             horizon=p.horizon,
             skill_cap=self.skill_cap,

@@ -11,7 +11,7 @@ RL then keeps what reaches the end region and may shorten it.
 The module reads in the order the factory uses it:
 
 1. :func:`replay_candidate` executes the candidate's skills one after another in a
-   :class:`~asa_plugin.protocols.BatchedEnv`, from every recorded start state, with the core
+   :class:`~asa_plugin.protocols.VectorEnv`, from every recorded start state, with the core
    :class:`~asa_plugin.hierarchy.SkillRunner` (the same skill execution the hierarchy uses,
    ticked so that every primitive action is seen), and records the policy's observation (the
    same transformation the skill-learning env applies) and the primitive action of every
@@ -59,7 +59,7 @@ class Demonstrations:
 def replay_candidate(
     candidate: Candidate,
     skills: Sequence[Any],
-    make_batched_env: Callable[[int, int | None], Any],
+    make_vector_env: Callable[[int, int | None], Any],
     policy_obs: Callable[[np.ndarray, np.ndarray], np.ndarray],
     normalizer: Any,
     eps: float,
@@ -74,7 +74,7 @@ def replay_candidate(
         candidate: the detected candidate (its ``start_states`` are restored).
         skills: the agent's skill set the candidate's indices refer to; each skill is deep-copied
             first, so the agent's own skills (and their per-slot memory) are not touched.
-        make_batched_env: ``make_batched_env(num_envs, seed)`` of the task.
+        make_vector_env: ``make_vector_env(num_envs, seed)`` of the task.
         policy_obs: ``policy_obs(raw_obs (k, d), steps (k,))`` -> what the skill policy sees
             (normalised, clipped, with the time feature when the factory uses it).
         normalizer, eps: the end region (``max_d |phi(s)_d - phi(s_e)_d| < eps``), to report
@@ -103,7 +103,7 @@ def replay_candidate(
     reached: list[bool] = []
     count = len(candidate.start_states)
     targets = np.asarray(candidate.end_observations, dtype=np.float64)
-    batched = make_batched_env(min(num_envs, count), seed)
+    batched = make_vector_env(min(num_envs, count), seed)
     try:
         n = int(batched.num_envs)
         runner = SkillRunner(batched, sequence, skill_cap, seed=seed, compiled=False)

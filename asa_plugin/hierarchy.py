@@ -1,4 +1,4 @@
-"""Executing skills over a :class:`~asa_plugin.protocols.BatchedEnv`: the sampler every adapter shares.
+"""Executing skills over a :class:`~asa_plugin.protocols.VectorEnv`: the sampler every adapter shares.
 
 A hierarchical agent's high level chooses a skill; the skill then takes primitive actions until
 its stop function fires, the episode terminates, or ``skill_cap`` primitive steps were taken.
@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from asa_plugin.protocols import BatchedEnv, Skill
+from asa_plugin.protocols import VectorEnv, Skill
 from asa_plugin.records import HighLevelStep, Trajectory
 
 _RNG_ATTRIBUTES = ("rng", "_rng", "np_random", "_np_random")
@@ -65,7 +65,7 @@ def find_generator(obj: Any) -> tuple[str, np.random.Generator] | None:
     return None
 
 
-def get_states(env: BatchedEnv, indices: np.ndarray) -> list[Any]:
+def get_states(env: VectorEnv, indices: np.ndarray) -> list[Any]:
     """Restorable states of copies ``indices``: the env's batched ``get_states`` when it has one."""
     batched = getattr(env, "get_states", None)
     if callable(batched):
@@ -96,7 +96,7 @@ class SkillRunner:
 
     def __init__(
         self,
-        batched_env: BatchedEnv,
+        batched_env: VectorEnv,
         skills: Sequence[Skill],
         skill_cap: int,
         seed: int | None = None,
@@ -252,7 +252,7 @@ class SkillRunner:
             rest = live[~ended]
             if rest.size:
                 fired = np.asarray(
-                    self.skills[k].stop_function.batch(self.obs[rest], self.steps[rest], rest),
+                    self.skills[k].stop_function.should_stop(self.obs[rest], self.steps[rest], rest),
                     dtype=bool,
                 ).reshape(-1)
                 stopped = np.concatenate([live[ended], rest[fired]]) if fired.any() else live[ended]
@@ -344,7 +344,7 @@ class HierarchySampler:
 
     def __init__(
         self,
-        batched_env: BatchedEnv,
+        batched_env: VectorEnv,
         skills: Sequence[Skill],
         horizon: int,
         skill_cap: int,

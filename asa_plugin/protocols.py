@@ -18,7 +18,7 @@ against these contracts.
 
 Environments that ASA trains new skills in must be a :class:`StatefulEnv` (the start states of
 a candidate are *restored*, not guessed from observations), and for fast sampling a
-:class:`BatchedEnv` that steps many copies in one call. Skills act on batches too (:class:`Skill`).
+:class:`VectorEnv` that steps many copies in one call. Skills act on batches too (:class:`Skill`).
 An :class:`EnvSuite` bundles an environment with its pre-trained skill set, and an
 :class:`HRLAdapter` is the whole agent as the ``asa run`` loop drives it.
 
@@ -55,12 +55,16 @@ class StatefulEnv(Protocol):
 
 
 @runtime_checkable
-class BatchedEnv(Protocol):
+class VectorEnv(Protocol):
     """``num_envs`` copies of one env stepped together in array operations.
 
-    Copies are independent; ``step`` advances only the copies selected by ``mask`` so that a
-    hierarchical sampler can keep running skills in some copies while others wait.
-    Episodes do not auto-reset: the caller resets finished copies with :meth:`reset_at`.
+    Unlike gymnasium's ``VectorEnv``, ``step`` advances only the copies selected by ``mask``
+    (so a hierarchical sampler can keep running skills in some copies while others are being
+    decided), and episodes do not auto-reset: the caller resets finished copies with
+    :meth:`reset_at`. Copies are independent.
+
+    Optional: ``get_states(indices) -> list`` (snapshots of several copies in one call; the
+    samplers use it when present, else ``get_state`` per copy).
     """
 
     num_envs: int
@@ -116,7 +120,7 @@ class StopFunction(Protocol):
         """Executions start in ``slots`` from ``start_observations`` (shape ``(len(slots), d)``)."""
         ...
 
-    def batch(self, observations: np.ndarray, steps: np.ndarray, slots: np.ndarray) -> np.ndarray:
+    def should_stop(self, observations: np.ndarray, steps: np.ndarray, slots: np.ndarray) -> np.ndarray:
         """After a tick: should the executions in ``slots`` stop?
 
         ``observations`` (k, d) are the current observations, ``steps`` (k,) how many primitive
@@ -249,7 +253,7 @@ class SkillTrainingContext:
     """Everything a :class:`SkillFactory` needs besides the candidate.
 
     Attributes:
-        make_batched_env: ``make_batched_env(num_envs, seed)`` -> a :class:`BatchedEnv` of the task.
+        make_vector_env: ``make_vector_env(num_envs, seed)`` -> a :class:`VectorEnv` of the task.
         reward: the skill-training reward (``asa_plugin.rewards``), already fitted to the batch.
         normalizer: phi, fitted on the batch's observations.
         stop_function: the stop function to attach to the trained skill in the hierarchy.
@@ -265,7 +269,7 @@ class SkillTrainingContext:
     The training budget (iterations, steps, horizon) is a parameter of the skill factory.
     """
 
-    make_batched_env: Callable[[int, int | None], BatchedEnv]
+    make_vector_env: Callable[[int, int | None], VectorEnv]
     reward: Any
     normalizer: Any
     stop_function: StopFunction
@@ -344,8 +348,8 @@ class EnvSuite(Protocol):
         """A single gymnasium env (a :class:`StatefulEnv`)."""
         ...
 
-    def make_batched(self, num_envs: int, seed: int | None = None) -> BatchedEnv:
-        """A :class:`BatchedEnv` of ``num_envs`` copies."""
+    def make_vector_env(self, num_envs: int, seed: int | None = None) -> VectorEnv:
+        """A :class:`VectorEnv` of ``num_envs`` copies."""
         ...
 
     def skills(self) -> list[Skill]:

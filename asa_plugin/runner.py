@@ -256,7 +256,7 @@ class Run:
             bar.set_postfix(success=f"{metrics.get('success_rate', float('nan')):.3f}")
 
         context = SkillTrainingContext(
-            make_batched_env=self.suite.make_batched,
+            make_vector_env=self.suite.make_vector_env,
             reward=reward,
             normalizer=normalizer,
             stop_function=stop_function,

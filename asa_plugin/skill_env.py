@@ -9,7 +9,7 @@ the episode terminates on success (or when the task itself terminates) and is tr
 Two implementations of the same MDP:
 
 * :class:`SkillLearningEnv`, a ``gymnasium.Wrapper`` around one :class:`StatefulEnv`;
-* :class:`SkillLearningVecEnv`, an SB3 ``VecEnv`` over a :class:`BatchedEnv` that steps all
+* :class:`SkillLearningVecEnv`, an SB3 ``VecEnv`` over a :class:`VectorEnv` that steps all
   copies in one array call and auto-resets finished copies (what the skill factory trains on).
 
 Both hand the policy ``phi(obs)`` clipped to ``[-OBS_CLIP, OBS_CLIP]`` as float32 (see
@@ -31,8 +31,8 @@ import numpy as np
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
-from asa_plugin.protocols import BatchedEnv, StatefulEnv
-from asa_plugin.vec_env import BatchedVecEnv
+from asa_plugin.protocols import VectorEnv, StatefulEnv
+from asa_plugin.vec_env import VectorEnvShell
 
 #: normalised observations are clipped to [-OBS_CLIP, OBS_CLIP] before the policy sees them
 OBS_CLIP = 10.0
@@ -218,11 +218,11 @@ class SkillLearningEnv(gym.Wrapper):
         return self._policy_obs(obs), float(rewards[0]), terminated, truncated, info
 
 
-class SkillLearningVecEnv(BatchedVecEnv):
-    """Skill-training MDP over a :class:`BatchedEnv`: all copies step in one array call.
+class SkillLearningVecEnv(VectorEnvShell):
+    """Skill-training MDP over a :class:`VectorEnv`: all copies step in one array call.
 
     Args:
-        batched_env: ``num_envs`` copies of the task (:class:`BatchedEnv`).
+        batched_env: ``num_envs`` copies of the task (:class:`VectorEnv`).
         start_states, end_observations, reward, normalizer, horizon, normalize_observations:
             as in :class:`SkillLearningEnv`.
         seed: seeds the batched env and the start-state draws at the next :meth:`reset`
@@ -236,7 +236,7 @@ class SkillLearningVecEnv(BatchedVecEnv):
 
     def __init__(
         self,
-        batched_env: BatchedEnv,
+        batched_env: VectorEnv,
         start_states: Sequence[Any],
         end_observations: np.ndarray,
         reward: Any,
@@ -249,7 +249,7 @@ class SkillLearningVecEnv(BatchedVecEnv):
         for method in ("step", "get_state", "set_state", "observations"):
             if not callable(getattr(batched_env, method, None)):
                 raise TypeError(
-                    f"You must use a BatchedEnv (asa_plugin.protocols) with a {method}() "
+                    f"You must use a VectorEnv (asa_plugin.protocols) with a {method}() "
                     f"method for SkillLearningVecEnv; {type(batched_env).__name__} has none"
                 )
         _set_task(self, start_states, end_observations, reward, normalizer, horizon,
@@ -363,7 +363,7 @@ class SkillLearningVecEnv(BatchedVecEnv):
             "episodes": float(len(episodes)),
         }
 
-    # -- VecEnv plumbing (the rest is BatchedVecEnv's) ------------------------------------------
+    # -- VecEnv plumbing (the rest is VectorEnvShell's) ------------------------------------------
 
     def _apply_seed(self, seed: int) -> None:
         """Seed the batched env and the start-state draws at the next :meth:`reset`."""

@@ -417,7 +417,7 @@ class SB3SkillFactory:
     def build_env(self, candidate: Candidate, context: SkillTrainingContext) -> SkillLearningVecEnv:
         """The skill-learning vector env for ``candidate`` (seeded with ``context.seed``)."""
         p = self.params
-        batched_env = context.make_batched_env(p.num_envs, context.seed)
+        batched_env = context.make_vector_env(p.num_envs, context.seed)
         return SkillLearningVecEnv(
             batched_env,
             candidate.start_states,
@@ -469,7 +469,7 @@ class SB3SkillFactory:
                                        steps, p.horizon if p.time_feature else None)
 
         demonstrations = replay_candidate(
-            candidate, context.skills, context.make_batched_env, policy_obs,
+            candidate, context.skills, context.make_vector_env, policy_obs,
             context.normalizer, eps, skill_cap, p.horizon, num_envs=p.num_envs,
             seed=context.seed,
         )

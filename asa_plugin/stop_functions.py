@@ -1,7 +1,7 @@
 """Skill-stopping functions ``f_stop(s_{t-c}, a_{t-c}, ..., s_t) -> bool`` (paper, Sec. 4.3).
 
 Every stop function here implements the :class:`~asa_plugin.protocols.StopFunction` protocol:
-samplers call the batched form :meth:`StopFunctionBase.batch` on every low-level tick for the
+samplers call the batched form :meth:`StopFunctionBase.should_stop` on every low-level tick for the
 slots still executing the skill; ``steps`` counts the primitive actions taken so far (>= 1).
 
 * :class:`FixedDuration` - stop after ``n`` steps (most HRL architectures).
@@ -32,7 +32,7 @@ from asa_plugin.protocols import StopFunctionContext  # noqa: F401  (the factori
 class StopFunctionBase:
     """Shared plumbing: per-slot memory sizing, the single-trajectory form, pickling.
 
-    Subclasses implement :meth:`batch` and, if they keep per-execution memory, override
+    Subclasses implement :meth:`should_stop` and, if they keep per-execution memory, override
     :meth:`reset` / :meth:`begin` (calling ``super()``).
 
     The single-trajectory form ``f(observations)`` runs the batched form on slot 0 with
@@ -58,7 +58,7 @@ class StopFunctionBase:
         """Executions start in ``slots`` from ``start_observations`` (``(len(slots), d)``)."""
         self._check_slots(slots, "begin")
 
-    def batch(self, observations: np.ndarray, steps: np.ndarray, slots: np.ndarray) -> np.ndarray:
+    def should_stop(self, observations: np.ndarray, steps: np.ndarray, slots: np.ndarray) -> np.ndarray:
         """Bool ``(k,)``: should the executions in ``slots`` stop after this tick?"""
         raise NotImplementedError
 
@@ -79,7 +79,7 @@ class StopFunctionBase:
         if steps <= self._single_steps or self._single_steps < 0:
             self.begin(slot, obs[:1])
         self._single_steps = steps
-        return bool(self.batch(obs[-1:], np.array([steps], dtype=np.int64), slot)[0])
+        return bool(self.should_stop(obs[-1:], np.array([steps], dtype=np.int64), slot)[0])
 
     def _check_slots(self, slots: np.ndarray, where: str) -> np.ndarray:
         slots = np.asarray(slots, dtype=np.int64)
@@ -100,7 +100,7 @@ class FixedDuration(StopFunctionBase):
             raise ValueError(f"FixedDuration(n={n}): n must be >= 1 primitive steps")
         self.n = int(n)
 
-    def batch(self, observations, steps, slots):
+    def should_stop(self, observations, steps, slots):
         return np.asarray(steps) >= self.n
 
     def __repr__(self) -> str:
@@ -143,7 +143,7 @@ class EndRegion(StopFunctionBase):
         self.eps = float(eps)
         self.t_max = int(t_max)
 
-    def batch(self, observations, steps, slots):
+    def should_stop(self, observations, steps, slots):
         timeout = np.asarray(steps) >= self.t_max
         reached = matches_any(self.normalizer, observations, self.end_observations, self.eps)
         return reached | timeout
@@ -179,8 +179,8 @@ class RandomDuration(StopFunctionBase):
         slots = self._check_slots(slots, "begin")
         self.durations[slots] = self.rng.integers(self.min, self.max + 1, size=slots.size)
 
-    def batch(self, observations, steps, slots):
-        slots = self._check_slots(slots, "batch")
+    def should_stop(self, observations, steps, slots):
+        slots = self._check_slots(slots, "should_stop")
         return np.asarray(steps) >= self.durations[slots]
 
     def __repr__(self) -> str:
@@ -197,7 +197,7 @@ class Predicate(StopFunctionBase):
         self.fn = fn
         self.name = name or getattr(fn, "__name__", "predicate")
 
-    def batch(self, observations, steps, slots):
+    def should_stop(self, observations, steps, slots):
         out = np.asarray(self.fn(observations), dtype=bool).reshape(-1)
         if out.shape[0] != np.asarray(steps).shape[0]:
             raise ValueError(
@@ -223,7 +223,7 @@ class _Composite(StopFunctionBase):
         if not items:
             raise ValueError(f"{type(self).__name__}: give at least one stop function in items")
         for i, item in enumerate(items):
-            if not (hasattr(item, "batch") and hasattr(item, "reset") and hasattr(item, "begin")):
+            if not (hasattr(item, "should_stop") and hasattr(item, "reset") and hasattr(item, "begin")):
                 raise TypeError(
                     f"{type(self).__name__} items[{i}] is a {type(item).__name__}, not a stop "
                     "function; pass built stop functions (or specs to make_any_of/make_all_of)"
@@ -240,8 +240,8 @@ class _Composite(StopFunctionBase):
         for item in self.items:
             item.begin(slots, start_observations)
 
-    def batch(self, observations, steps, slots):
-        answers = [np.asarray(i.batch(observations, steps, slots), dtype=bool) for i in self.items]
+    def should_stop(self, observations, steps, slots):
+        answers = [np.asarray(i.should_stop(observations, steps, slots), dtype=bool) for i in self.items]
         return type(self)._combine(answers)
 
     def __repr__(self) -> str:

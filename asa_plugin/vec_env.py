@@ -1,6 +1,6 @@
-"""SB3 ``VecEnv`` shells over a :class:`~asa_plugin.protocols.BatchedEnv`.
+"""SB3 ``VecEnv`` shells over a :class:`~asa_plugin.protocols.VectorEnv`.
 
-:class:`BatchedVecEnv` is the plumbing both shells share: attribute and method access on the
+:class:`VectorEnvShell` is the plumbing both shells share: attribute and method access on the
 batched env, seeding at the next reset, closing. Two shells build on it:
 
 * :class:`HierarchicalVecEnv` (here): actions are skills, run in lockstep by a
@@ -21,21 +21,21 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices
 
 from asa_plugin.hierarchy import HierarchySampler, Rollout
-from asa_plugin.protocols import BatchedEnv, Skill
+from asa_plugin.protocols import VectorEnv, Skill
 from asa_plugin.records import Trajectory
 
 #: batched-env methods that act on one copy and take its index first
 PER_COPY_METHODS = ("get_state", "set_state")
 
 
-class BatchedVecEnv(VecEnv):
-    """VecEnv plumbing over one :class:`BatchedEnv` whose copies share attributes.
+class VectorEnvShell(VecEnv):
+    """VecEnv plumbing over one :class:`VectorEnv` whose copies share attributes.
 
     Subclasses implement ``reset``, ``step_async`` / ``step_wait`` and ``_apply_seed(seed)``
     (called by :meth:`seed`: store it for the next reset, as gymnasium envs do).
     """
 
-    def __init__(self, batched_env: BatchedEnv, observation_space: spaces.Space,
+    def __init__(self, batched_env: VectorEnv, observation_space: spaces.Space,
                  action_space: spaces.Space):
         self.batched_env = batched_env
         super().__init__(int(batched_env.num_envs), observation_space, action_space)
@@ -72,7 +72,7 @@ class BatchedVecEnv(VecEnv):
         """Set an attribute of the batched env (shared by all copies, so every index)."""
         if sorted(self._indices(indices)) != list(range(self.num_envs)):
             raise ValueError(
-                f"{type(self).__name__}.set_attr: the copies of a BatchedEnv share attributes; "
+                f"{type(self).__name__}.set_attr: the copies of a VectorEnv share attributes; "
                 "you must set them for all indices (indices=None)"
             )
         setattr(self.batched_env, attr_name, value)
@@ -90,7 +90,7 @@ class BatchedVecEnv(VecEnv):
 
     def env_is_wrapped(self, wrapper_class: type[gym.Wrapper],
                        indices: VecEnvIndices = None) -> list[bool]:
-        """Copies of a BatchedEnv are never gymnasium-wrapped."""
+        """Copies of a VectorEnv are never gymnasium-wrapped."""
         return [False for _ in self._indices(indices)]
 
     def seed(self, seed: int | None = None) -> Sequence[int | None]:
@@ -104,7 +104,7 @@ class BatchedVecEnv(VecEnv):
         raise NotImplementedError
 
 
-class HierarchicalVecEnv(BatchedVecEnv):
+class HierarchicalVecEnv(VectorEnvShell):
     """SB3 vector env over ``Discrete(n_skills)``: each step runs the chosen skills in lockstep.
 
     A thin shell over a :class:`~asa_plugin.hierarchy.HierarchySampler` (pass one, or the
@@ -116,7 +116,7 @@ class HierarchicalVecEnv(BatchedVecEnv):
 
     def __init__(
         self,
-        batched_env: BatchedEnv | None = None,
+        batched_env: VectorEnv | None = None,
         skills: list[Skill] | None = None,
         horizon: int | None = None,
         skill_cap: int | None = None,

@@ -16,8 +16,8 @@ import time
 
 import numpy as np
 
-from asa_plugin.envs.coin_gatherer import CoinGathererBatch, CoinGathererEnv
-from asa_plugin.envs.coin_gatherer_skills import CoinGathererSuite
+from asa_plugin.envs.coin_gatherer import CoinGathererVectorEnv, CoinGathererEnv
+from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
 
 
 def single_env_rate(steps: int, seed: int) -> float:
@@ -34,8 +34,8 @@ def single_env_rate(steps: int, seed: int) -> float:
 
 
 def batch_rate(steps: int, num_envs: int, seed: int) -> float:
-    """Copy-steps per second of a ``CoinGathererBatch`` of ``num_envs`` copies."""
-    batch = CoinGathererBatch(num_envs, seed=seed)
+    """Copy-steps per second of a ``CoinGathererVectorEnv`` of ``num_envs`` copies."""
+    batch = CoinGathererVectorEnv(num_envs, seed=seed)
     ticks = max(1, steps // num_envs)
     actions = np.random.default_rng(seed).integers(4, size=(ticks, num_envs))
     start = time.perf_counter()
@@ -50,7 +50,7 @@ def skill_execution_rate(steps: int, num_envs: int, seed: int, cap: int = 150) -
     """Primitive copy-steps per second while every copy executes a random one of the 17 skills."""
     suite = CoinGathererSuite()
     skills = suite.skills()
-    batch = suite.make_batched(num_envs, seed=seed)
+    batch = suite.make_vector_env(num_envs, seed=seed)
     rng = np.random.default_rng(seed)
     for k, skill in enumerate(skills):
         skill.reset(num_envs, np.random.default_rng([seed, k]))
@@ -79,7 +79,7 @@ def skill_execution_rate(steps: int, num_envs: int, seed: int, cap: int = 150) -
             for k, group in groups:
                 ask = group[running[group] & ~stop[group]]
                 if ask.size:
-                    stop[ask] |= skills[k].stop_function.batch(obs[ask], count[ask], ask)
+                    stop[ask] |= skills[k].stop_function.should_stop(obs[ask], count[ask], ask)
             running &= ~stop
         done += int(count.sum())
         if ended.any():
@@ -102,7 +102,7 @@ def main() -> None:
     batched = median(batch_rate, args.steps, args.num_envs)
     skills = median(skill_execution_rate, args.steps, args.num_envs)
     print(f"single CoinGathererEnv:          {single:12,.0f} steps/s")
-    print(f"CoinGathererBatch (N={args.num_envs:>3}):      {batched:12,.0f} copy-steps/s")
+    print(f"CoinGathererVectorEnv (N={args.num_envs:>3}):      {batched:12,.0f} copy-steps/s")
     print(f"17 skills in lockstep (N={args.num_envs:>3}):  {skills:12,.0f} copy-steps/s")
     print(f"ratio batch / single:            {batched / single:12.1f}x")
     print(f"ratio skills-in-batch / single:  {skills / single:12.1f}x")

@@ -447,7 +447,7 @@ def learning(old: Any, spec_path: Path, n: int, noise_seeds: list[int]) -> None:
 
 
 class Corridor:
-    """A toy ``BatchedEnv`` that HiPPO learns in a few iterations (as in tests/test_hippo.py).
+    """A toy ``VectorEnv`` that HiPPO learns in a few iterations (as in tests/test_hippo.py).
 
     Positions 0..8, start on 0 or 1, actions left/right, reward 1 and episode end at 8.
     """
@@ -493,7 +493,7 @@ class Corridor:
 class CorridorSuite:
     skill_cap = 20
 
-    def make_batched(self, num_envs: int, seed: int | None = None) -> Corridor:
+    def make_vector_env(self, num_envs: int, seed: int | None = None) -> Corridor:
         return Corridor(num_envs, seed)
 
     def skills(self) -> list[Any]:

@@ -1,4 +1,4 @@
-"""Maze-bot throughput: single env vs MazeBotBatch strategies (loop, threads, rollout).
+"""Maze-bot throughput: single env vs MazeBotVectorEnv strategies (loop, threads, rollout).
 
 Prints agent steps/s, physics steps/s and the ratio of each batch strategy to the plain loop,
 for one agent step per call (``step``, random wheel commands) and for whole skill-length
@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from asa_plugin.envs.maze_bot import DEFAULT_FRAME_SKIP, MazeBotBatch, MazeBotEnv
+from asa_plugin.envs.maze_bot import DEFAULT_FRAME_SKIP, MazeBotVectorEnv, MazeBotEnv
 
 
 def bench_single(steps: int, seed: int) -> float:
@@ -30,7 +30,7 @@ def bench_single(steps: int, seed: int) -> float:
 
 
 def bench_batch(strategy: str, num_envs: int, steps: int, seed: int, threads: int) -> float:
-    batch = MazeBotBatch(num_envs, seed=seed, strategy=strategy, num_threads=threads)
+    batch = MazeBotVectorEnv(num_envs, seed=seed, strategy=strategy, num_threads=threads)
     actions = np.random.default_rng(seed).uniform(-1, 1, (steps, num_envs, 2))
     batch.step(actions[0])  # warm-up (thread pool / rollout pool creation)
     start = time.perf_counter()
@@ -44,7 +44,7 @@ def bench_batch(strategy: str, num_envs: int, steps: int, seed: int, threads: in
 
 
 def bench_commands(strategy: str, num_envs: int, calls: int, seed: int, threads: int) -> float:
-    batch = MazeBotBatch(num_envs, seed=seed, strategy=strategy, num_threads=threads)
+    batch = MazeBotVectorEnv(num_envs, seed=seed, strategy=strategy, num_threads=threads)
     rng = np.random.default_rng(seed)
     slots = np.arange(num_envs)
     commands = np.array([[1.0, 1.0], [-1.0, 1.0], [1.0, -1.0], [-1.0, -1.0]])

@@ -2,10 +2,10 @@
 
 Three parts, every timing measured side by side in one run (interleaved rounds, medians):
 
-1. **Cost of one agent step** as ``MazeBotBatch.step`` takes it: the physics substeps
+1. **Cost of one agent step** as ``MazeBotVectorEnv.step`` takes it: the physics substeps
    (``mj_step``; also split by MuJoCo's own timers), the LIDAR reading, the observation, the
    goal test and the rest (Python bookkeeping), and the same agent step taken inside
-   ``MazeBotBatch.run_commands`` (a whole command per call, LIDAR read once at its end).
+   ``MazeBotVectorEnv.run_commands`` (a whole command per call, LIDAR read once at its end).
 2. **Accuracy of candidate physics settings** against today's (0.01 s x 20 substeps,
    implicitfast, Newton solver, tolerance 1e-8): the fixed skills (forward and backward 5 steps,
    turn_left and turn_right 3 steps) from many start poses in all six mazes, half of them with
@@ -48,7 +48,7 @@ from asa_plugin.envs.maze_bot import (
     TILE,
     TIMESTEP,
     WHEEL_RADIUS,
-    MazeBotBatch,
+    MazeBotVectorEnv,
     load_mazes,
     maze_xml,
     wall_boxes,
@@ -367,9 +367,9 @@ def accuracy_part(args) -> None:
 
 
 # ----------------------------------------------------------------------------- cost
-def warmed_batch(num_envs: int, seed: int, **kwargs) -> MazeBotBatch:
+def warmed_batch(num_envs: int, seed: int, **kwargs) -> MazeBotVectorEnv:
     """A batch whose copies drove a few random skills (momentum, varied poses)."""
-    batch = MazeBotBatch(num_envs, seed=seed, **kwargs)
+    batch = MazeBotVectorEnv(num_envs, seed=seed, **kwargs)
     rng = np.random.default_rng(seed)
     for _ in range(3):
         name = NAMES[int(rng.integers(4))]
@@ -446,8 +446,8 @@ def cost_part(args) -> None:
         "LIDAR: mj_kinematics + mj_sensorPos": sense,
         "observation (clip, scale)": observation,
         "goal test (tile of qpos)": goal,
-        "MazeBotBatch.step, whole": step_calls,
-        "MazeBotBatch.run_commands, whole": run_call,
+        "MazeBotVectorEnv.step, whole": step_calls,
+        "MazeBotVectorEnv.run_commands, whole": run_call,
     }
     times: dict[str, list[float]] = {k: [] for k in parts}
     for _ in range(args.rounds * 3):
@@ -457,7 +457,7 @@ def cost_part(args) -> None:
             fn()
             times[name].append((time.thread_time() - t0) / (n * agent_steps) * 1e6)
     med = {k: float(np.median(v)) for k, v in times.items()}
-    total = med["MazeBotBatch.step, whole"]
+    total = med["MazeBotVectorEnv.step, whole"]
     rest = total - sum(med[k] for k in list(parts)[2:6])
     print(f"\n## 1. Cost of one agent step ({n} copies x {agent_steps} agent steps of a right "
           f"turn, frame_skip {fs} x {TIMESTEP} s; microseconds of CPU time per copy and agent "
@@ -466,10 +466,10 @@ def cost_part(args) -> None:
     for name in parts:
         print(f"{name:46s} {med[name]:8.1f} {med[name] / total:14.1%}")
     print(f"{'rest of step (actions, masks, rewards, copies)':46s} {rest:8.1f} {rest / total:14.1%}")
-    ratio = total / med["MazeBotBatch.run_commands, whole"]
+    ratio = total / med["MazeBotVectorEnv.run_commands, whole"]
     physics = med["substeps: mj_step(nstep=frame_skip)"]
     print(f"run_commands vs step: x{ratio:.2f} per agent step; physics is "
-          f"{physics / med['MazeBotBatch.run_commands, whole']:.1%} of run_commands; midphase off: "
+          f"{physics / med['MazeBotVectorEnv.run_commands, whole']:.1%} of run_commands; midphase off: "
           f"x{med['substeps: nstep, midphase on (before)'] / physics:.2f} cheaper substeps")
 
     # inside mj_step: MuJoCo's own timers (one copy, the same workload)
@@ -514,7 +514,7 @@ def strategy_part(args) -> None:
     actions = np.array([COMMANDS[k][0] for k in names])
     lengths = np.array([COMMANDS[k][1] for k in names])
     slots = np.arange(n)
-    batches = {s: MazeBotBatch(n, seed=1, strategy=s, num_threads=threads)
+    batches = {s: MazeBotVectorEnv(n, seed=1, strategy=s, num_threads=threads)
                for s in ("loop", "threads", "rollout")}
 
     def restore(batch):
@@ -564,7 +564,7 @@ def parallel_capacity(repeats: int = 5) -> float:
     """Median speed-up of two threads over one for the same mj_step work (GIL released)."""
     import threading
 
-    m = copy.copy(MazeBotBatch(1, seed=0)._copies[0].physics)
+    m = copy.copy(MazeBotVectorEnv(1, seed=0)._copies[0].physics)
     datas = [mujoco.MjData(m) for _ in range(2)]
     for d in datas:
         d.ctrl[:] = [MAX_WHEEL_SPEED, -MAX_WHEEL_SPEED]

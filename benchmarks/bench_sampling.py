@@ -14,7 +14,7 @@ policy); median of interleaved repeats:
    ``compiled=False``, the algorithm of the old ``HierarchicalVecEnv``);
 4. ``naive``: SB3 ``DummyVecEnv`` over a gymnasium env that runs the chosen skill on one
    ``CoinGathererEnv`` step by step in Python;
-5. ``raw``: ``CoinGathererBatch.step`` with random primitive actions (low-level steps/s only).
+5. ``raw``: ``CoinGathererVectorEnv.step`` with random primitive actions (low-level steps/s only).
 
 Slot use: the share of (copy, tick-or-round) pairs in which the copy's skill advanced. Then one
 options-adapter TRPO iteration at the paper's budget (its split into sampling and update) and,
@@ -39,7 +39,7 @@ import gymnasium as gym
 import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from asa_plugin.envs.coin_gatherer_skills import CoinGathererSuite
+from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
 from asa_plugin.hierarchy import HierarchySampler
 
 NUM_ENVS = 100
@@ -83,7 +83,7 @@ class NaiveSkillEnv(gym.Env):
             steps += 1
             if terminated or steps >= self.skill_cap:
                 break
-            if skill.stop_function.batch(obs[None], np.array([steps]), slot)[0]:
+            if skill.stop_function.should_stop(obs[None], np.array([steps]), slot)[0]:
                 break
         self._obs = obs
         self._t += 1
@@ -91,7 +91,7 @@ class NaiveSkillEnv(gym.Env):
 
 
 def make_sampler(suite: CoinGathererSuite, compiled: bool) -> HierarchySampler:
-    return HierarchySampler(suite.make_batched(NUM_ENVS, 0), suite.skills(), HORIZON,
+    return HierarchySampler(suite.make_vector_env(NUM_ENVS, 0), suite.skills(), HORIZON,
                             suite.skill_cap, seed=0, compiled=compiled)
 
 
@@ -182,10 +182,10 @@ def main() -> None:
     }
     naive = DummyVecEnv([lambda i=i: NaiveSkillEnv(suite, i) for i in range(NUM_ENVS)])
     naive.reset()
-    batch = suite.make_batched(NUM_ENVS, 0)
+    batch = suite.make_vector_env(NUM_ENVS, 0)
     jobs = {name: (lambda s=s, f=f: f(s, rng)) for name, (s, f) in samplers.items()}
     jobs["naive DummyVecEnv, one env at a time"] = lambda: run_naive(naive, rng, args.naive_steps)
-    jobs["raw CoinGathererBatch, random actions"] = lambda: run_raw(batch, rng, 1000)
+    jobs["raw CoinGathererVectorEnv, random actions"] = lambda: run_raw(batch, rng, 1000)
     for job in jobs.values():  # warm-up (numba compilation, first torch calls)
         job()
     results: dict[str, list] = {name: [] for name in jobs}

@@ -52,10 +52,10 @@ def grid_task(num_envs: int, seed: int):
 
 def coin_task(num_envs: int, seed: int):
     """Coin-gatherer: start tiles -> 20 random steps later."""
-    from asa_plugin.envs.coin_gatherer import CoinGathererBatch, CoinGathererEnv
+    from asa_plugin.envs.coin_gatherer import CoinGathererVectorEnv, CoinGathererEnv
 
     def make_batch(n):
-        return CoinGathererBatch(n, seed=seed)
+        return CoinGathererVectorEnv(n, seed=seed)
 
     return make_batch, CoinGathererEnv, *_random_walk_pairs(make_batch(64), 4, 20, seed)
 

@@ -13,14 +13,14 @@ import argparse
 
 import numpy as np
 
-from asa_plugin.envs.coin_gatherer import N_ACTIONS, CoinGathererBatch
+from asa_plugin.envs.coin_gatherer import N_ACTIONS, CoinGathererVectorEnv
 
 HOLDING = 2  # observation index of the holding flag: [row, col, holding, picked_0..5]
 
 
 def random_walks(episodes: int, length: int, seed: int) -> tuple[float, float]:
     """(share delivering >= 1 coin, share picking >= 1 coin) over ``episodes`` random walks."""
-    batch = CoinGathererBatch(episodes, seed=seed)
+    batch = CoinGathererVectorEnv(episodes, seed=seed)
     batch.reset_at(np.arange(episodes))
     rng = np.random.default_rng(seed)
     delivered = np.zeros(episodes)

@@ -28,7 +28,7 @@ import time
 import numpy as np
 import torch
 
-from asa_plugin.envs.maze_bot_skills import MazeBotSuite
+from asa_plugin.envs.maze_bot_suite import MazeBotSuite
 from asa_plugin.normalization import RunningNormalizer, within_hypercube
 from asa_plugin.protocols import SkillTrainingContext
 from asa_plugin.records import Candidate
@@ -56,7 +56,7 @@ def run_skill(batch, skill, slots: np.ndarray, cap: int) -> tuple[np.ndarray, np
         obs, _, _ = batch.step(actions, running)
         obs = np.asarray(obs, dtype=np.float64)
         steps[live] += 1
-        fired = np.asarray(skill.stop_function.batch(obs[live], steps[live], live), dtype=bool)
+        fired = np.asarray(skill.stop_function.should_stop(obs[live], steps[live], live), dtype=bool)
         running[live[fired]] = False
     return obs, steps
 
@@ -65,7 +65,7 @@ def build_candidate(suite: MazeBotSuite, count: int, seed: int, sequence: tuple[
     """(candidate, normalizer): start states after random walks, ends after ``sequence``."""
     rng = np.random.default_rng(seed)
     skills = suite.skills()
-    batch = suite.make_batched(count, seed=seed)
+    batch = suite.make_vector_env(count, seed=seed)
     for skill in skills:
         skill.reset(count, rng)
     all_slots = np.arange(count)
@@ -92,7 +92,7 @@ def build_candidate(suite: MazeBotSuite, count: int, seed: int, sequence: tuple[
 def execution_success(suite, trained, candidate, normalizer, eps: float, t_max: int, seed: int):
     """Share of start states from which the skill stops inside its own target's region."""
     count = candidate.count
-    batch = suite.make_batched(count, seed=seed + 1)
+    batch = suite.make_vector_env(count, seed=seed + 1)
     for i, state in enumerate(candidate.start_states):
         batch.set_state(i, state)
     skill = trained.skill
@@ -131,7 +131,7 @@ def main() -> None:
           f"{'median steps':>12} {'seconds':>8}")
     # references: the hand-made turn-right (3 steps) and the sequence itself, replayed
     for label, make in (("ideal", lambda: suite.reference_skills()["ideal"]),):
-        batch = suite.make_batched(candidate.count, seed=args.seed + 1)
+        batch = suite.make_vector_env(candidate.count, seed=args.seed + 1)
         for i, state in enumerate(candidate.start_states):
             batch.set_state(i, state)
         skill = make()
@@ -148,7 +148,7 @@ def main() -> None:
                                   steps_per_iteration=args.steps, horizon=50, num_envs=16,
                                   time_feature=tf == "on", warm_start=ws)
         context = SkillTrainingContext(
-            make_batched_env=suite.make_batched, reward=reward, normalizer=normalizer,
+            make_vector_env=suite.make_vector_env, reward=reward, normalizer=normalizer,
             stop_function=stop, seed=args.seed, name=f"turn_right_{name}",
             skills=suite.skills(), skill_cap=20,
         )

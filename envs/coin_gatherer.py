@@ -4,7 +4,7 @@ The map (``data/coin_gatherer_map.txt``) uses ``#`` wall, ``.`` free, ``S`` star
 ``C`` coin (6 of them) and ``G`` drop-off area; row 0 is the top and tiles are ``(row, col)``
 from 0. Actions are N, E, S, W (0..3); a move into a wall leaves the agent in place.
 
-Dynamics of one step (identical in :class:`CoinGathererEnv` and :class:`CoinGathererBatch`):
+Dynamics of one step (identical in :class:`CoinGathererEnv` and :class:`CoinGathererVectorEnv`):
 
 1. move (or stay when blocked);
 2. if the agent now stands on a coin tile whose coin is not picked and it holds nothing, it
@@ -17,9 +17,9 @@ Observation (float32, 9 dims): ``[row, col, holding, picked_0, ..., picked_5]``;
 numbered in reading order of the map. The restorable state is an int64 array
 ``[row, col, holding, picked_0, ..., picked_5, delivered]`` (:data:`STATE_SIZE` = 10).
 
-Besides ``step``, :class:`CoinGathererBatch` runs a whole skill execution per copy in one call
-(:meth:`CoinGathererBatch.run_table` for a skill that looks its action up in a per-tile table,
-:meth:`CoinGathererBatch.run_actions` for a fixed action sequence): a numba loop applies the
+Besides ``step``, :class:`CoinGathererVectorEnv` runs a whole skill execution per copy in one call
+(:meth:`CoinGathererVectorEnv.run_table` for a skill that looks its action up in a per-tile table,
+:meth:`CoinGathererVectorEnv.run_actions` for a fixed action sequence): a numba loop applies the
 same dynamics step by step, with the skill's stop test inside, so a table skill's high-level
 step costs one call instead of one ``step`` per primitive action.
 """
@@ -353,8 +353,8 @@ def _run_skill(cell, holding, picked, delivered, slots, policy, actions, stop_ce
         out_terminated[j] = term
 
 
-class CoinGathererBatch:
-    """``num_envs`` Coin-gatherer copies stepped in numpy array operations (``BatchedEnv``).
+class CoinGathererVectorEnv:
+    """``num_envs`` Coin-gatherer copies stepped in numpy array operations (``VectorEnv``).
 
     Same dynamics and state format as :class:`CoinGathererEnv`; episodes do not auto-reset.
     All copies start reset (from ``seed``).

@@ -3,7 +3,7 @@
 The env and its table skills are deterministic, so the best a high level can do is a question
 of graph search: a *high-level state* is ``(tile, holding, picked flags)`` and each skill is an
 edge to the state where its execution ends (with the coins delivered on the way). Every edge is
-computed by executing the skill in a :class:`~asa_plugin.envs.coin_gatherer.CoinGathererBatch`
+computed by executing the skill in a :class:`~asa_plugin.envs.coin_gatherer.CoinGathererVectorEnv`
 (its compiled ``run``), so the search uses exactly the dynamics the agent trains on.
 
 * :func:`explore` builds the graph reachable from the start tiles within a number of decisions;
@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from asa_plugin.envs.coin_gatherer import N_COINS, CoinGathererBatch, load_map
+from asa_plugin.envs.coin_gatherer import N_COINS, CoinGathererVectorEnv, load_map
 
 
 def _encode(cell: np.ndarray, holding: np.ndarray, picked: np.ndarray) -> np.ndarray:
@@ -58,7 +58,7 @@ def _execute(skills, codes: np.ndarray, skill_cap: int) -> tuple[np.ndarray, ...
     """Run every skill from every state ``codes``; returns (next codes, rewards, terminated),
     each ``(len(codes), n_skills)``."""
     m, k = len(codes), len(skills)
-    batch = CoinGathererBatch(m * k, seed=0)
+    batch = CoinGathererVectorEnv(m * k, seed=0)
     cell, holding, picked = _decode(codes)
     batch.cell[:] = np.tile(cell, k)
     batch.holding[:] = np.tile(holding, k)
@@ -159,7 +159,7 @@ def optimal_discounted_return(graph: SkillGraph, horizon: int, gamma: float) -> 
 
 
 def main() -> None:  # pragma: no cover - a report script
-    from asa_plugin.envs.coin_gatherer_skills import CoinGathererSuite
+    from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
 
     for kind in ("original", "shortest_path"):
         suite = CoinGathererSuite(skills=kind)

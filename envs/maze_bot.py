@@ -15,10 +15,10 @@ which of the six mazes (chosen uniformly at every reset) it is in.
   each divided by the range (6 robot widths) and clipped to ``[0, 1]``; no hit reads 1.
 * Reward: 1 on reaching the goal tile (the episode terminates), ``step_penalty`` (-0.05) per
   step otherwise. In the hierarchy the suite moves the penalty to the *decision* by default
-  (``penalty_per: decision``, see :class:`~asa_plugin.envs.maze_bot_skills.MazeBotSuite`): the
+  (``penalty_per: decision``, see :class:`~asa_plugin.envs.maze_bot_suite.MazeBotSuite`): the
   env then pays 0 per agent step and every high-level step costs -0.05
   (``penalty_per: low_level_step`` keeps the per-step penalty).
-* :meth:`MazeBotBatch.run_commands` runs a constant command for several agent steps in one
+* :meth:`MazeBotVectorEnv.run_commands` runs a constant command for several agent steps in one
   call (what the open-loop skills' ``run`` uses), exactly as repeated masked ``step`` calls.
 * ``info["position"]`` (x, y), ``info["yaw"]``, ``info["tile"]`` and ``info["maze"]`` carry the
   true pose for plots and diagnostics only.
@@ -548,7 +548,7 @@ def _make_renderer(model: Any, size: int = 480) -> Any:
 
 
 # ---------------------------------------------------------------------------------- batched
-class MazeBotBatch:
+class MazeBotVectorEnv:
     """``num_envs`` Maze-bot copies (one MjData per copy and maze) stepped in one call.
 
     :meth:`step` advances masked copies by one agent step; :meth:`run_commands` advances

@@ -7,8 +7,8 @@ clear error if ``asa-plugin[mujoco]`` is not installed), so both suites are alwa
 from __future__ import annotations
 
 from asa_plugin.envs import COIN_GATHERER_ID, MAZE_BOT_ID
-from asa_plugin.envs.coin_gatherer_skills import CoinGathererSuite, CoinGathererSuiteParams
-from asa_plugin.envs.maze_bot_skills import MazeBotSuite, MazeBotSuiteParams
+from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite, CoinGathererSuiteParams
+from asa_plugin.envs.maze_bot_suite import MazeBotSuite, MazeBotSuiteParams
 from asa_plugin.hookspecs import hookimpl
 
 

@@ -11,14 +11,14 @@ import asa_plugin.envs  # noqa: F401  (registers the gymnasium ids)
 from asa_plugin.envs.coin_gatherer import (
     N_COINS,
     STATE_SIZE,
-    CoinGathererBatch,
+    CoinGathererVectorEnv,
     CoinGathererEnv,
     load_map,
     parse_map,
     plot_heatmap,
     visitation_counts,
 )
-from asa_plugin.protocols import BatchedEnv, StatefulEnv
+from asa_plugin.protocols import VectorEnv, StatefulEnv
 from asa_plugin.records import Trajectory
 
 N, E, S, W = 0, 1, 2, 3
@@ -200,10 +200,10 @@ def test_rgb_array_render():
 
 
 def test_batch_is_a_batched_env_and_seeded():
-    batch = CoinGathererBatch(8, seed=5)
-    assert isinstance(batch, BatchedEnv)
+    batch = CoinGathererVectorEnv(8, seed=5)
+    assert isinstance(batch, VectorEnv)
     assert batch.observations().shape == (8, 9)
-    np.testing.assert_array_equal(batch.observations(), CoinGathererBatch(8, seed=5).observations())
+    np.testing.assert_array_equal(batch.observations(), CoinGathererVectorEnv(8, seed=5).observations())
     assert batch.observation_space.contains(batch.observations()[0])
     state = batch.get_state(3)
     assert state.shape == (STATE_SIZE,)
@@ -214,7 +214,7 @@ def test_batch_is_a_batched_env_and_seeded():
 def test_batch_equals_single_env_step_for_step():
     rng = np.random.default_rng(11)
     k = 24
-    batch = CoinGathererBatch(k, seed=0)
+    batch = CoinGathererVectorEnv(k, seed=0)
     singles = [CoinGathererEnv() for _ in range(k)]
     for i, env in enumerate(singles):
         state = _random_state(rng)
@@ -250,7 +250,7 @@ def test_batch_equals_single_env_step_for_step():
 
 
 def test_batch_rejects_bad_actions():
-    batch = CoinGathererBatch(3, seed=0)
+    batch = CoinGathererVectorEnv(3, seed=0)
     with pytest.raises(ValueError, match="one entry per copy"):
         batch.step(np.zeros(2, dtype=np.int64))
     with pytest.raises(ValueError, match="0..3"):

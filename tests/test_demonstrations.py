@@ -77,7 +77,7 @@ def replay(time_feature: bool = True, num_envs: int = 2, skills=None):
 
 def make_context(skills=None) -> SkillTrainingContext:
     return SkillTrainingContext(
-        make_batched_env=lambda n, s: GridWalkerBatch(n, seed=s), reward=HypercubeReward(0.1),
+        make_vector_env=lambda n, s: GridWalkerBatch(n, seed=s), reward=HypercubeReward(0.1),
         normalizer=grid_normalizer(), stop_function=FixedDuration(3), seed=0, name="asa_1",
         skills=skills, skill_cap=5,
     )

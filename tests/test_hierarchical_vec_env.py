@@ -85,7 +85,7 @@ class Duration:
     def begin(self, slots, start_observations):
         pass
 
-    def batch(self, observations, steps, slots):
+    def should_stop(self, observations, steps, slots):
         return steps >= self.n
 
     def __call__(self, observations, actions=None):
@@ -96,12 +96,12 @@ class AtGoal(Duration):
     def __init__(self):
         super().__init__(0)
 
-    def batch(self, observations, steps, slots):
+    def should_stop(self, observations, steps, slots):
         return (observations[:, 0] == ToyBatch.goal[0]) & (observations[:, 1] == ToyBatch.goal[1])
 
 
 class Never(Duration):
-    def batch(self, observations, steps, slots):
+    def should_stop(self, observations, steps, slots):
         return np.zeros(len(slots), dtype=bool)
 
 
@@ -186,7 +186,7 @@ def reference_loop(n_envs, actions, horizon, skill_cap, gamma=0.99):
                 obs, steps, total, term = o[0], steps + 1, total + float(r[0]), bool(te[0])
                 if term or steps >= skill_cap:
                     break
-                if skill.stop_function.batch(obs[None], np.array([steps]), slot)[0]:
+                if skill.stop_function.should_stop(obs[None], np.array([steps]), slot)[0]:
                     break
             open_steps.append((actions[t][i], start_obs, obs.copy(), start_state, env.get_state(0)))
             ep_disc += gamma**ep_len * total
@@ -398,11 +398,11 @@ def test_bad_arguments_raise_clear_errors():
 
 
 def test_coin_gatherer_lockstep_matches_single_env_loop():
-    from asa_plugin.envs.coin_gatherer_skills import CoinGathererSuite
+    from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
 
     suite = CoinGathererSuite()
     n, T, cap = 6, 8, suite.skill_cap
-    env = HierarchicalVecEnv(suite.make_batched(n, 1), suite.skills(), 50, cap, seed=1)
+    env = HierarchicalVecEnv(suite.make_vector_env(n, 1), suite.skills(), 50, cap, seed=1)
     env.reset()
     starts = [env.batched_env.get_state(i) for i in range(n)]
     actions = np.random.default_rng(2).integers(0, env.n_skills, size=(T, n))
@@ -426,7 +426,7 @@ def test_coin_gatherer_lockstep_matches_single_env_loop():
                 steps, total = steps + 1, total + r
                 if terminated or steps >= cap:
                     break
-                if skill.stop_function.batch(obs[None], np.array([steps]), slot)[0]:
+                if skill.stop_function.should_stop(obs[None], np.array([steps]), slot)[0]:
                     break
             next_obs, rewards, dones, infos = results[t]
             assert infos[i]["low_level_steps"] == steps

@@ -128,7 +128,7 @@ class CompiledMove(Move):
             stop = term[slots[live]] | (steps[live] >= max_steps)
             rest = ~stop
             if rest.any():
-                fired = self.stop_function.batch(obs[slots[live[rest]]], steps[live[rest]],
+                fired = self.stop_function.should_stop(obs[slots[live[rest]]], steps[live[rest]],
                                                  slots[live[rest]])
                 stop[np.flatnonzero(rest)[fired]] = True
             live = live[~stop]

@@ -30,7 +30,7 @@ from asa_plugin.records import Batch
 from asa_plugin.stop_functions import FixedDuration
 
 # --------------------------------------------------------------------------------------------
-# A tiny corridor as a BatchedEnv: position 0..length, goal at the right end (reward 1, end).
+# A tiny corridor as a VectorEnv: position 0..length, goal at the right end (reward 1, end).
 # --------------------------------------------------------------------------------------------
 
 
@@ -101,7 +101,7 @@ class CorridorSuite:
     def __init__(self, n_skills: int = 2, **corridor_kwargs):
         self.n_skills, self.corridor_kwargs = n_skills, corridor_kwargs
 
-    def make_batched(self, num_envs, seed=None):
+    def make_vector_env(self, num_envs, seed=None):
         return Corridor(num_envs, seed, **self.corridor_kwargs)
 
     def skills(self):
@@ -576,7 +576,7 @@ def test_batched_get_states_is_used_when_the_env_offers_it():
 
 
 def test_coin_gatherer_iteration():
-    mod = pytest.importorskip("asa_plugin.envs.coin_gatherer_skills")
+    mod = pytest.importorskip("asa_plugin.envs.coin_gatherer_suite")
     # the original experiment's Coin-gatherer settings (examples/coin_gatherer_hippo.yaml)
     a = HippoAdapter(suite=mod.CoinGathererSuite(), seed=0, steps_per_iteration=10,
                      num_envs=4, horizon=5, low_level_steps_per_iteration=200, epochs=1,
@@ -589,7 +589,7 @@ def test_coin_gatherer_iteration():
 
 def test_maze_bot_iteration():
     pytest.importorskip("mujoco")
-    mod = pytest.importorskip("asa_plugin.envs.maze_bot_skills")
+    mod = pytest.importorskip("asa_plugin.envs.maze_bot_suite")
     # the original experiment's Maze-bot settings (examples/maze_bot_hippo.yaml)
     a = HippoAdapter(suite=mod.MazeBotSuite(), seed=0, steps_per_iteration=10,
                      num_envs=2, horizon=5, low_level_steps_per_iteration=40, epochs=1,

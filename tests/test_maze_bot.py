@@ -18,14 +18,14 @@ from asa_plugin.envs.maze_bot import (
     GOAL_REWARD,
     STEP_PENALTY,
     TILE,
-    MazeBotBatch,
+    MazeBotVectorEnv,
     MazeBotEnv,
     load_mazes,
     parse_mazes,
     plot_trajectory,
 )
-from asa_plugin.envs.maze_bot_skills import MazeBotSuite, MazeBotSuiteParams
-from asa_plugin.protocols import BatchedEnv, EnvSuite, Skill, StatefulEnv
+from asa_plugin.envs.maze_bot_suite import MazeBotSuite, MazeBotSuiteParams
+from asa_plugin.protocols import VectorEnv, EnvSuite, Skill, StatefulEnv
 
 
 def wrap(angle: float) -> float:
@@ -45,7 +45,7 @@ def run_skill(env: MazeBotEnv, skill) -> tuple[np.ndarray, list[float]]:
         obs = o[None]
         trail.append(o)
         step += 1
-        if skill.stop_function.batch(obs, np.array([step]), np.array([0]))[0]:
+        if skill.stop_function.should_stop(obs, np.array([step]), np.array([0]))[0]:
             return np.array(trail), step
 
 
@@ -76,7 +76,7 @@ def test_check_env_and_protocols():
     assert discrete.action_space.nvec.tolist() == [3, 3]
     suite = MazeBotSuite()
     assert isinstance(suite, EnvSuite)
-    assert isinstance(suite.make_batched(2, seed=0), BatchedEnv)
+    assert isinstance(suite.make_vector_env(2, seed=0), VectorEnv)
     assert all(isinstance(s, Skill) for s in suite.skills())
     with pytest.raises(Exception, match="extra"):
         MazeBotSuiteParams(lidar=3)
@@ -202,7 +202,7 @@ def test_goal_reward_and_termination_from_placed_state():
 @pytest.mark.parametrize("strategy", ["loop", "threads", "rollout"])
 def test_batch_equals_single_env_step_for_step(strategy):
     n = 3
-    batch = MazeBotBatch(n, seed=5, strategy=strategy, num_threads=2)
+    batch = MazeBotVectorEnv(n, seed=5, strategy=strategy, num_threads=2)
     envs = []
     for i in range(n):
         env = MazeBotEnv()
@@ -226,7 +226,7 @@ def test_batch_equals_single_env_step_for_step(strategy):
 
 
 def test_batch_reset_at_seeded_and_set_state():
-    a, b = MazeBotBatch(6, seed=9), MazeBotBatch(6, seed=9)
+    a, b = MazeBotVectorEnv(6, seed=9), MazeBotVectorEnv(6, seed=9)
     np.testing.assert_array_equal(a.maze_indices(), b.maze_indices())
     np.testing.assert_array_equal(a.reset_at(np.array([1, 4])), b.reset_at(np.array([1, 4])))
     state = a.get_state(2)
@@ -269,7 +269,7 @@ def test_render_rgb_array_or_skip_without_gl():
 
 def execute(suite: MazeBotSuite, skill, num_envs: int = 2):
     """Run ``skill`` once in every copy of a fresh batch; return (steps, rewards, terminated)."""
-    batch = suite.make_batched(num_envs, seed=0)
+    batch = suite.make_vector_env(num_envs, seed=0)
     slots = np.arange(num_envs)
     skill.reset(num_envs, np.random.default_rng(0))
     skill.begin(slots, batch.observations())
@@ -302,7 +302,7 @@ def test_reference_skills_ideal_bad_and_stall():
     disc = MazeBotSuite(discrete_actions=True).reference_skills()["stall"]
     assert disc.act(None, np.zeros(1), np.array([0])).tolist() == [[1, 1]]
     # one low-level step standing still: the robot stays where it is
-    batch = MazeBotSuite().make_batched(1, seed=0)
+    batch = MazeBotSuite().make_vector_env(1, seed=0)
     before = batch.poses()[0]
     steps, _, _ = execute(MazeBotSuite(), stall, 1)
     assert steps.tolist() == [1]

@@ -1,4 +1,4 @@
-"""Maze-bot: whole commands in one call (``MazeBotBatch.run_commands``, ``OpenLoopSkill.run``)
+"""Maze-bot: whole commands in one call (``MazeBotVectorEnv.run_commands``, ``OpenLoopSkill.run``)
 give exactly the transitions of stepping them one agent step at a time."""
 
 from __future__ import annotations
@@ -13,13 +13,13 @@ mujoco = pytest.importorskip("mujoco")
 
 from asa_plugin.envs.maze_bot import (
     TILE,
-    MazeBotBatch,
+    MazeBotVectorEnv,
     MazeBotEnv,
     _Copy,
     load_mazes,
     physics_model,
 )
-from asa_plugin.envs.maze_bot_skills import (
+from asa_plugin.envs.maze_bot_suite import (
     MazeBotSuite,
     OpenLoopSkill,
     RandomCommandSkill,
@@ -29,7 +29,7 @@ from asa_plugin.envs.maze_bot_skills import (
 STATE_KEYS = ("qpos", "qvel", "act", "qacc_warmstart", "ctrl")
 
 
-def assert_same_states(a: MazeBotBatch, b: MazeBotBatch) -> None:
+def assert_same_states(a: MazeBotVectorEnv, b: MazeBotVectorEnv) -> None:
     np.testing.assert_array_equal(a.observations(), b.observations())
     for i in range(a.num_envs):
         sa, sb = a.get_state(i), b.get_state(i)
@@ -39,7 +39,7 @@ def assert_same_states(a: MazeBotBatch, b: MazeBotBatch) -> None:
             np.testing.assert_array_equal(sa[key], sb[key], err_msg=key)
 
 
-def near_goal_state(batch: MazeBotBatch, index: int) -> dict:
+def near_goal_state(batch: MazeBotVectorEnv, index: int) -> dict:
     """A state of maze 1 three quarters of a tile north of G, facing south (G in 2-3 steps)."""
     env = MazeBotEnv()
     env.reset(options={"maze": 1})
@@ -51,8 +51,8 @@ def near_goal_state(batch: MazeBotBatch, index: int) -> dict:
     return state
 
 
-def make_pair(n: int = 5, **kwargs) -> tuple[MazeBotBatch, MazeBotBatch]:
-    a, b = MazeBotBatch(n, seed=3, **kwargs), MazeBotBatch(n, seed=3, **kwargs)
+def make_pair(n: int = 5, **kwargs) -> tuple[MazeBotVectorEnv, MazeBotVectorEnv]:
+    a, b = MazeBotVectorEnv(n, seed=3, **kwargs), MazeBotVectorEnv(n, seed=3, **kwargs)
     # leave the start pose: a few random steps (same in both), so copies carry momentum
     rng = np.random.default_rng(0)
     for _ in range(3):
@@ -64,7 +64,7 @@ def make_pair(n: int = 5, **kwargs) -> tuple[MazeBotBatch, MazeBotBatch]:
     return a, b
 
 
-def stepped(batch: MazeBotBatch, slots, actions, n_steps):
+def stepped(batch: MazeBotVectorEnv, slots, actions, n_steps):
     """The reference: masked ``step`` calls, summing float32 rewards into float64 as the
     samplers do, and stopping a copy at termination."""
     slots = np.asarray(slots)
@@ -184,7 +184,7 @@ def test_run_commands_threads_bitwise_and_rollout_close():
     starts = [ref.get_state(i) for i in range(5)]
     want = ref.run_commands(slots, actions, np.array([5, 3, 5]))
     for strategy, exact in (("threads", True), ("rollout", False)):
-        other = MazeBotBatch(5, seed=3, strategy=strategy, num_threads=2)
+        other = MazeBotVectorEnv(5, seed=3, strategy=strategy, num_threads=2)
         for i, state in enumerate(starts):
             other.set_state(i, state)
         got = other.run_commands(slots, actions, np.array([5, 3, 5]))
@@ -199,7 +199,7 @@ def test_run_commands_threads_bitwise_and_rollout_close():
 
 
 def test_run_commands_rejects_bad_arguments():
-    batch = MazeBotBatch(3, seed=0)
+    batch = MazeBotVectorEnv(3, seed=0)
     with pytest.raises(ValueError, match="distinct"):
         batch.run_commands(np.array([1, 1]), np.zeros((2, 2)), 2)
     with pytest.raises(ValueError, match="one row per slot"):
@@ -232,7 +232,7 @@ def tick_path(env, skill, slots: np.ndarray, cap: int):
         running &= ~term & (steps < cap)
         idx = np.flatnonzero(running)
         if idx.size:
-            fired = skill.stop_function.batch(obs[slots[idx]], steps[idx], slots[idx])
+            fired = skill.stop_function.should_stop(obs[slots[idx]], steps[idx], slots[idx])
             running[idx[np.asarray(fired, dtype=bool)]] = False
     return steps, rewards, terminated
 
@@ -264,18 +264,18 @@ def test_open_loop_skill_run_equals_the_tick_path(discrete):
 
 def test_run_returns_none_where_it_cannot_run():
     forward = make_skill("forward")
-    assert forward.run(MazeBotEnv(), np.array([0]), 5) is None  # not a MazeBotBatch
+    assert forward.run(MazeBotEnv(), np.array([0]), 5) is None  # not a MazeBotVectorEnv
 
     class OtherBatch:
         num_envs = 2
 
     assert forward.run(OtherBatch(), np.array([0]), 5) is None
     bad = RandomCommandSkill()
-    assert bad.run(MazeBotBatch(2, seed=0), np.array([0]), 5) is None
+    assert bad.run(MazeBotVectorEnv(2, seed=0), np.array([0]), 5) is None
     # a skill whose stop function was replaced is ticked, not run
     custom = OpenLoopSkill("custom", (1.0, 1.0), 5)
-    custom.stop_function = type("Never", (), {"batch": lambda self, o, s, sl: s < 0})()
-    assert custom.run(MazeBotBatch(2, seed=0), np.array([0]), 5) is None
+    custom.stop_function = type("Never", (), {"should_stop": lambda self, o, s, sl: s < 0})()
+    assert custom.run(MazeBotVectorEnv(2, seed=0), np.array([0]), 5) is None
 
 
 def test_goal_test_matches_the_tile_of_the_true_pose():

@@ -30,7 +30,7 @@ def installed(tmp_path_factory):
 
 
 def build(seed=0, **params):
-    from asa_plugin.envs.coin_gatherer_skills import CoinGathererSuite
+    from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
 
     spec = {"kind": "linear_softmax", "num_envs": 4, "horizon": 5, **params}
     return get_registry().build("adapter", spec, suite=CoinGathererSuite(skill_cap=10),

@@ -311,7 +311,7 @@ def test_detect_then_hand_made_skill_then_add_then_continue():
 
 
 def test_runs_on_coin_gatherer():
-    from asa_plugin.envs.coin_gatherer_skills import CoinGathererSuite
+    from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
 
     adapter = OptionCriticAdapter(suite=CoinGathererSuite(skill_cap=10), seed=0,
                                   steps_per_iteration=12, num_envs=3, horizon=4, n_steps=2)
@@ -326,7 +326,7 @@ def test_runs_on_coin_gatherer():
 
 def test_runs_on_maze_bot():
     pytest.importorskip("mujoco")
-    from asa_plugin.envs.maze_bot_skills import MazeBotSuite
+    from asa_plugin.envs.maze_bot_suite import MazeBotSuite
 
     adapter = OptionCriticAdapter(suite=MazeBotSuite(skill_cap=5), seed=0, steps_per_iteration=6,
                                   num_envs=2, horizon=3, n_steps=3,

@@ -27,7 +27,7 @@ class ToySuite:
     def make_env(self):
         raise NotImplementedError("the adapter only needs batched envs")
 
-    def make_batched(self, num_envs, seed=None):
+    def make_vector_env(self, num_envs, seed=None):
         batch = ToyBatch(num_envs, random_starts=True)
         batch.seed(seed)
         batch.reset_at(np.arange(num_envs))
@@ -196,7 +196,7 @@ def test_params_and_errors():
 
 
 def test_options_adapter_on_coin_gatherer():
-    from asa_plugin.envs.coin_gatherer_skills import CoinGathererSuite
+    from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
 
     adapter = OptionsAdapter(
         suite=CoinGathererSuite(), seed=0, steps_per_iteration=60, num_envs=6, horizon=5
@@ -233,7 +233,7 @@ class EqualDurationSuite(ToySuite):
     no-wait sampler draws the policy's samples in the same order as SB3's lockstep
     collect_rollouts (episodes still end by truncation, with the bootstrap)."""
 
-    def make_batched(self, num_envs, seed=None):
+    def make_vector_env(self, num_envs, seed=None):
         batch = NoGoalBatch(num_envs, random_starts=True)
         batch.seed(seed)
         batch.reset_at(np.arange(num_envs))

@@ -220,7 +220,7 @@ def test_nested_stop_function_specs_are_built_recursively():
     stop.begin(slots, obs)
     # slot 0: 4 steps -> fixed_duration(4); slot 1: right half and 2 steps -> all_of;
     # slot 2: right half but only 1 step -> neither
-    fired = stop.batch(obs, np.array([4, 2, 1]), slots)
+    fired = stop.should_stop(obs, np.array([4, 2, 1]), slots)
     assert fired.tolist() == [True, True, False]
 
 
@@ -232,5 +232,5 @@ def test_end_region_gets_the_candidate_from_the_context():
     slots = np.arange(2)
     obs = np.array([[2.0, 2.0], [0.0, 0.0]])
     stop.begin(slots, obs)
-    assert stop.batch(obs, np.array([1, 1]), slots).tolist() == [True, False]
-    assert stop.batch(obs, np.array([1, 51]), slots).tolist() == [True, True]
+    assert stop.should_stop(obs, np.array([1, 1]), slots).tolist() == [True, False]
+    assert stop.should_stop(obs, np.array([1, 51]), slots).tolist() == [True, True]

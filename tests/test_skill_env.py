@@ -85,7 +85,7 @@ class GridWalkerEnv(gym.Env):
 
 
 class GridWalkerBatch:
-    """``num_envs`` grid walkers stepped in one numpy call (a :class:`BatchedEnv`)."""
+    """``num_envs`` grid walkers stepped in one numpy call (a :class:`VectorEnv`)."""
 
     def __init__(self, num_envs: int, seed: int | None = None, size: int = 5,
                  slip: float = 0.0, pit: tuple[int, int] | None = None):

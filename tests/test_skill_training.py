@@ -51,7 +51,7 @@ class CountingStop:
     def begin(self, slots, start_observations):
         self.calls.append(("begin", tuple(int(s) for s in slots)))
 
-    def batch(self, observations, steps, slots):
+    def should_stop(self, observations, steps, slots):
         return np.asarray(steps) >= self.n
 
     def __call__(self, observations, actions=None):
@@ -68,7 +68,7 @@ def make_candidate() -> Candidate:
 
 def make_context(seed: int = 0, progress=None) -> SkillTrainingContext:
     return SkillTrainingContext(
-        make_batched_env=lambda n, s: GridWalkerBatch(n, seed=s),
+        make_vector_env=lambda n, s: GridWalkerBatch(n, seed=s),
         reward=HypercubeReward(0.1),
         normalizer=grid_normalizer(),
         stop_function=CountingStop(),
@@ -271,7 +271,7 @@ def test_learned_skill_pickle_and_state_dict_round_trip():
 def test_factory_on_coin_gatherer_with_end_region_stop_function_pickles():
     coin = pytest.importorskip("asa_plugin.envs.coin_gatherer")
     stop_functions = pytest.importorskip("asa_plugin.stop_functions")
-    batch = coin.CoinGathererBatch(4, seed=0)
+    batch = coin.CoinGathererVectorEnv(4, seed=0)
     starts = [batch.get_state(i) for i in range(4)]
     seen = [batch.observations()]
     rng = np.random.default_rng(0)
@@ -284,7 +284,7 @@ def test_factory_on_coin_gatherer_with_end_region_stop_function_pickles():
                           start_observations=seen[0], end_observations=ends,
                           start_states=starts, end_states=[None] * 4)
     context = SkillTrainingContext(
-        make_batched_env=lambda n, s: coin.CoinGathererBatch(n, seed=s),
+        make_vector_env=lambda n, s: coin.CoinGathererVectorEnv(n, seed=s),
         reward=HypercubeReward(0.1), normalizer=normalizer, stop_function=stop, seed=3,
         name="asa_coin")
     result = SB3SkillFactory(iterations=2, **TINY)(candidate, context)
@@ -295,7 +295,7 @@ def test_factory_on_coin_gatherer_with_end_region_stop_function_pickles():
                           result.skill.act(obs, np.ones(4), np.arange(4)))
     restored.reset(4, np.random.default_rng(0))
     restored.begin(np.arange(4), seen[0])
-    assert restored.stop_function.batch(ends, np.ones(4, dtype=np.int64), np.arange(4)).all()
+    assert restored.stop_function.should_stop(ends, np.ones(4, dtype=np.int64), np.arange(4)).all()
 
 
 def test_early_stop_ends_training_once_the_success_rate_holds():

@@ -36,7 +36,7 @@ def unit_normalizer(d: int) -> RunningNormalizer:
 
 def ask(stop, observations, steps):
     obs = np.asarray(observations, dtype=np.float64)
-    return stop.batch(obs, np.asarray(steps), np.arange(len(obs)))
+    return stop.should_stop(obs, np.asarray(steps), np.arange(len(obs)))
 
 
 def test_fixed_duration():
@@ -86,7 +86,7 @@ def test_random_duration_is_seeded_uniform_and_per_slot():
     again.begin(np.arange(3000), np.zeros((3000, 1)))
     np.testing.assert_array_equal(again.durations, durations)
     # stopping follows each slot's own duration
-    fired = stop.batch(np.zeros((3000, 1)), np.full(3000, 3), np.arange(3000))
+    fired = stop.should_stop(np.zeros((3000, 1)), np.full(3000, 3), np.arange(3000))
     np.testing.assert_array_equal(fired, durations <= 3)
     # begin redraws only the given slots
     stop.begin(np.array([0, 1]), np.zeros((2, 1)))

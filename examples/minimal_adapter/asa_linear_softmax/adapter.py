@@ -55,7 +55,7 @@ class LinearSoftmaxAdapter:
         self.iteration, self.added_skills, self._batch = 0, [], Batch([], self.n_skills)
 
     def _make_sampler(self, skills: list) -> HierarchySampler:  # gamma: for episode stats
-        return HierarchySampler(self.suite.make_batched(self.p.num_envs, self.seed), skills,
+        return HierarchySampler(self.suite.make_vector_env(self.p.num_envs, self.seed), skills,
                                 horizon=self.p.horizon, skill_cap=self.skill_cap,
                                 seed=self.seed, gamma=self.p.gamma,
                                 decision_reward=decision_reward(self.suite))

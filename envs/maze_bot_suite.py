@@ -17,8 +17,8 @@ unchanged with ``discrete_actions=True`` (where they emit the ``MultiDiscrete`` 
 ``command + 1``).
 
 The open-loop skills also offer ``run(env, slots, max_steps)``: on a
-:class:`~asa_plugin.envs.maze_bot.MazeBotBatch` they execute to their end in one call
-(:meth:`~asa_plugin.envs.maze_bot.MazeBotBatch.run_commands`), with exactly the transitions of
+:class:`~asa_plugin.envs.maze_bot.MazeBotVectorEnv` they execute to their end in one call
+(:meth:`~asa_plugin.envs.maze_bot.MazeBotVectorEnv.run_commands`), with exactly the transitions of
 ticking them with ``act`` and the stop function; on any other env ``run`` returns ``None``.
 """
 
@@ -99,13 +99,13 @@ class OpenLoopSkill(_MazeBotSkill):
         float64 (k,) summed primitive rewards, terminated bool (k,))`` with
         ``env.observations()[slots]`` the end observations. The transitions are exactly those
         of ticking the skill with :meth:`act` and ``stop_function.batch``. Returns ``None``
-        (tick me instead) when ``env`` is not a :class:`~asa_plugin.envs.maze_bot.MazeBotBatch`
+        (tick me instead) when ``env`` is not a :class:`~asa_plugin.envs.maze_bot.MazeBotVectorEnv`
         or the stop function is no longer this skill's fixed duration.
         """
-        from asa_plugin.envs.maze_bot import MazeBotBatch
+        from asa_plugin.envs.maze_bot import MazeBotVectorEnv
 
         stop = self.stop_function
-        if not isinstance(env, MazeBotBatch) or type(stop) is not FixedDuration:
+        if not isinstance(env, MazeBotVectorEnv) or type(stop) is not FixedDuration:
             return None
         slots = np.asarray(slots, dtype=np.int64).reshape(-1)
         actions = self.act(None, np.zeros(slots.size, dtype=np.int64), slots)
@@ -171,7 +171,7 @@ class MazeBotSuiteParams(BaseModel):
     )
     batch_strategy: str = Field(
         "loop", pattern="^(loop|threads|rollout)$",
-        description="how MazeBotBatch steps its copies: loop, threads or rollout "
+        description="how MazeBotVectorEnv steps its copies: loop, threads or rollout "
         "(see benchmarks/bench_maze_bot.py and bench_maze_physics.py)",
     )
 
@@ -231,11 +231,11 @@ class MazeBotSuite:
 
         return MazeBotEnv(**self._env_kwargs())
 
-    def make_batched(self, num_envs: int, seed: int | None = None) -> Any:
+    def make_vector_env(self, num_envs: int, seed: int | None = None) -> Any:
         """``num_envs`` copies stepped together."""
-        from asa_plugin.envs.maze_bot import MazeBotBatch
+        from asa_plugin.envs.maze_bot import MazeBotVectorEnv
 
-        return MazeBotBatch(
+        return MazeBotVectorEnv(
             num_envs, seed=seed, strategy=self.params.batch_strategy, **self._env_kwargs()
         )
 

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from asa_plugin.envs.coin_gatherer import N_COINS, CoinGathererBatch, CoinGathererEnv, load_map
-from asa_plugin.envs.coin_gatherer_skills import (
+from asa_plugin.envs.coin_gatherer import N_COINS, CoinGathererVectorEnv, CoinGathererEnv, load_map
+from asa_plugin.envs.coin_gatherer_suite import (
     IDEAL_TARGET,
     REGION_TARGETS,
     CoinGathererSuite,
@@ -28,7 +28,7 @@ def _state(row, col, holding=0, picked=(0,) * N_COINS):
     return np.array([row, col, holding, *picked, sum(picked) - holding], dtype=np.int64)
 
 
-def run_skill(skill, batch: CoinGathererBatch, cap: int = SKILL_CAP, seed: int = 0):
+def run_skill(skill, batch: CoinGathererVectorEnv, cap: int = SKILL_CAP, seed: int = 0):
     """Execute ``skill`` once in every copy, as the hierarchical sampler does.
 
     Returns (end observations, primitive steps per copy, summed rewards, stopped-by-skill flag).
@@ -52,15 +52,15 @@ def run_skill(skill, batch: CoinGathererBatch, cap: int = SKILL_CAP, seed: int =
         stop = term | (steps >= cap)
         ask = live[~stop[live]]
         if ask.size:
-            f = skill.stop_function.batch(obs[ask], steps[ask], ask)
+            f = skill.stop_function.should_stop(obs[ask], steps[ask], ask)
             fired[ask] |= f
             stop[ask] |= f
         running &= ~stop
     return obs, steps, rewards, fired
 
 
-def _batch_at(positions) -> CoinGathererBatch:
-    batch = CoinGathererBatch(len(positions), seed=0)
+def _batch_at(positions) -> CoinGathererVectorEnv:
+    batch = CoinGathererVectorEnv(len(positions), seed=0)
     for i, (row, col) in enumerate(positions):
         batch.set_state(i, _state(row, col))
     return batch
@@ -112,9 +112,9 @@ def test_suite_contract():
     assert suite.skills()[0] is not skills[0]  # fresh instances (per-slot memory)
     assert set(suite.reference_skills()) == {"ideal", "bad"}
     assert isinstance(suite.make_env(), CoinGathererEnv)
-    batch = suite.make_batched(5, seed=2)
+    batch = suite.make_vector_env(5, seed=2)
     assert batch.num_envs == 5
-    np.testing.assert_array_equal(batch.observations(), suite.make_batched(5, 2).observations())
+    np.testing.assert_array_equal(batch.observations(), suite.make_vector_env(5, 2).observations())
     assert CoinGathererSuite(skill_cap=40).skill_cap == 40
     with pytest.raises(ValidationError):
         CoinGathererSuite(skill_cap=0)
@@ -244,7 +244,7 @@ def test_scripted_episode_delivers_all_six_coins():
     suite = SHORTEST
     skills = suite.skills()
     ideal = suite.reference_skills()["ideal"]
-    batch = suite.make_batched(1, seed=7)
+    batch = suite.make_vector_env(1, seed=7)
     # regions on the coins; (37, 18) before (37, 5), whose path passes over it
     coin_skills = [skills[i] for i in (0, 1, 2, 11, 10, 12)]
     total, terminated = 0.0, False
@@ -264,7 +264,7 @@ def test_skills_work_in_the_hierarchical_vec_env():
     from asa_plugin.vec_env import HierarchicalVecEnv
 
     suite = SHORTEST
-    venv = HierarchicalVecEnv(suite.make_batched(4, seed=0), suite.skills(), horizon=5,
+    venv = HierarchicalVecEnv(suite.make_vector_env(4, seed=0), suite.skills(), horizon=5,
                               skill_cap=suite.skill_cap, seed=0)
     venv.reset()
     obs, _, _, infos = venv.step(np.array([0, 4, 13, 16]))
@@ -276,7 +276,7 @@ def test_skills_work_in_the_hierarchical_vec_env():
 
 
 def test_crude_walker_follows_the_primary_then_secondary_rule():
-    from asa_plugin.envs.coin_gatherer_skills import crude_policy
+    from asa_plugin.envs.coin_gatherer_suite import crude_policy
 
     game_map = load_map()
     N, E, S, W = range(4)
@@ -326,7 +326,7 @@ def test_compiled_runs_give_the_tick_path_transitions_for_every_skill(kind):
     suite = CoinGathererSuite(skills=kind)
     results = []
     for compiled in (True, False):
-        venv = HierarchicalVecEnv(suite.make_batched(24, seed=3), suite.skills(), horizon=6,
+        venv = HierarchicalVecEnv(suite.make_vector_env(24, seed=3), suite.skills(), horizon=6,
                                   skill_cap=suite.skill_cap, seed=3, compiled=compiled)
         for skill in suite.reference_skills().values():
             venv.add_skill(skill)

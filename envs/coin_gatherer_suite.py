@@ -3,7 +3,7 @@
 The paper's hierarchy for Coin-gatherer consists of skills that reach regions of the map plus
 four step skills. Every skill here is hand-made and looks its action up per tile, so a whole
 execution runs in one compiled call (``run``, see :meth:`~asa_plugin.envs.coin_gatherer.
-CoinGathererBatch.run_table`) as well as tick by tick (``act`` + ``stop_function``), with the
+CoinGathererVectorEnv.run_table`) as well as tick by tick (``act`` + ``stop_function``), with the
 same transitions. Two sets of region skills (suite parameter ``skills``):
 
 * ``original`` (the default): the crude walkers of the paper's original experiment. Each tick,
@@ -39,7 +39,7 @@ from asa_plugin.envs.coin_gatherer import (
     ACTION_NAMES,
     MOVES,
     N_ACTIONS,
-    CoinGathererBatch,
+    CoinGathererVectorEnv,
     CoinGathererEnv,
     CoinGathererMap,
     load_map,
@@ -199,8 +199,8 @@ class TileStop(StopFunctionBase):
         slots = self._check_slots(slots, "begin")
         self.last_cells[slots] = observation_cells(start_observations, self.cols)
 
-    def batch(self, observations, steps, slots):
-        slots = self._check_slots(slots, "batch")
+    def should_stop(self, observations, steps, slots):
+        slots = self._check_slots(slots, "should_stop")
         cells = observation_cells(observations, self.cols)
         stop = self.stop_cells[cells]
         if self.stop_on_blocked:
@@ -279,7 +279,7 @@ class TableSkill(_SkillBase):
 
     The stop function is a :class:`TileStop` over the same ``stop_cells`` / ``stop_on_blocked``
     / ``duration``; :meth:`run` executes the whole skill in one compiled call on a
-    :class:`~asa_plugin.envs.coin_gatherer.CoinGathererBatch` (the same transitions as ticking
+    :class:`~asa_plugin.envs.coin_gatherer.CoinGathererVectorEnv` (the same transitions as ticking
     it with :meth:`act`), unless the stop function was replaced.
     """
 
@@ -300,8 +300,8 @@ class TableSkill(_SkillBase):
         return self.policy[observation_cells(observations, self.cols)]
 
     def run(self, env: Any, slots: np.ndarray, max_steps: int):
-        """Execute to the end in ``slots`` of a CoinGathererBatch in one call (else ``None``)."""
-        if not isinstance(env, CoinGathererBatch) or self.stop_function is not self._own_stop:
+        """Execute to the end in ``slots`` of a CoinGathererVectorEnv in one call (else ``None``)."""
+        if not isinstance(env, CoinGathererVectorEnv) or self.stop_function is not self._own_stop:
             return None
         stop = self._own_stop
         limit = max_steps if stop.duration is None else min(stop.duration, max_steps)
@@ -392,8 +392,8 @@ class RandomSkill(_SkillBase):
         return self.plan[np.asarray(slots, dtype=np.int64), steps]
 
     def run(self, env: Any, slots: np.ndarray, max_steps: int):
-        """Execute the drawn moves in one call on a CoinGathererBatch (else ``None``)."""
-        if not isinstance(env, CoinGathererBatch) or self.stop_function is not self._own_stop:
+        """Execute the drawn moves in one call on a CoinGathererVectorEnv (else ``None``)."""
+        if not isinstance(env, CoinGathererVectorEnv) or self.stop_function is not self._own_stop:
             return None
         slots = np.asarray(slots, dtype=np.int64)
         return env.run_actions(slots, self.plan[slots], self._own_stop.stop_cells, False,
@@ -471,9 +471,9 @@ class CoinGathererSuite:
         """A single gymnasium env (with ``get_state``/``set_state``)."""
         return CoinGathererEnv()
 
-    def make_batched(self, num_envs: int, seed: int | None = None) -> CoinGathererBatch:
+    def make_vector_env(self, num_envs: int, seed: int | None = None) -> CoinGathererVectorEnv:
         """``num_envs`` copies stepped together."""
-        return CoinGathererBatch(num_envs, seed=seed)
+        return CoinGathererVectorEnv(num_envs, seed=seed)
 
     def skills(self) -> list[_SkillBase]:
         """Fresh instances of the 13 region skills then the step skills N, E, S, W."""
