@@ -21,29 +21,16 @@ from collections.abc import Sequence
 from typing import Any
 
 from asa_plugin import __version__
-from asa_plugin.plugins import PluginError
+from asa_plugin.errors import AsaError
 
 
-class CliError(Exception):
+class CliError(AsaError):
     """A user error: printed on stderr, exit status 2."""
 
 
 def _user_errors() -> tuple[type[BaseException], ...]:
     """Exceptions whose message is meant for the user (everything else is a bug: traceback)."""
-    errors: list[type[BaseException]] = [CliError, PluginError, FileNotFoundError]
-    from asa_plugin.spec import SpecError
-
-    errors.append(SpecError)
-    for module, name in [
-        ("asa_plugin.detection", "TrajectoryFileError"),
-        ("asa_plugin.runner", "RunError"),
-        ("asa_plugin.experiment", "ExperimentError"),
-    ]:
-        try:
-            errors.append(getattr(__import__(module, fromlist=[name]), name))
-        except (ImportError, AttributeError):
-            pass
-    return tuple(errors)
+    return (AsaError, FileNotFoundError)
 
 
 # ---- commands ------------------------------------------------------------------------------

@@ -27,6 +27,7 @@ from typing import Any, Literal
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
+from asa_plugin.errors import AsaError
 from asa_plugin.records import Batch, Candidate, Trajectory
 
 NullModel = Literal["empirical", "uniform"]
@@ -504,7 +505,7 @@ class TrieDetector:
 # ----------------------------------------------------------------------------------------------
 
 
-class TrajectoryFileError(ValueError):
+class TrajectoryFileError(AsaError, ValueError):
     """A trajectory file cannot be read; the message is ``PATH:LINE: problem; fix``."""
 
 

@@ -29,6 +29,7 @@ import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
+from asa_plugin.errors import AsaError
 from asa_plugin.plotting import plot_conditions, read_metrics, skill_added_iterations
 
 
@@ -163,7 +164,7 @@ def load_experiment(path: Path) -> ExperimentSpec:
     return exp
 
 
-class ExperimentError(RuntimeError):
+class ExperimentError(AsaError, RuntimeError):
     pass
 
 

@@ -38,7 +38,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
-from asa_plugin.protocols import VectorEnv, Skill
+from asa_plugin.protocols import Skill, VectorEnv
 from asa_plugin.records import HighLevelStep, Trajectory
 
 _RNG_ATTRIBUTES = ("rng", "_rng", "np_random", "_np_random")

@@ -28,6 +28,7 @@ import pluggy
 from pydantic import BaseModel, ValidationError
 
 from asa_plugin import hookspecs
+from asa_plugin.errors import AsaError
 from asa_plugin.hookspecs import REGISTRATION_HOOKS, ROLES
 
 logger = logging.getLogger(__name__)
@@ -37,7 +38,7 @@ BUILTIN_PLUGIN_NAME = "asa_plugin.builtins"
 BUILTIN_DISTRIBUTION = "asa-plugin"
 
 
-class PluginError(Exception):
+class PluginError(AsaError):
     """A plugin could not be loaded, or registered something invalid."""
 
 

@@ -26,7 +26,6 @@ from asa_plugin.normalization import (
     within_hypercube,
 )
 
-
 SkillReward = protocols.SkillReward  # the contract every reward here implements
 
 

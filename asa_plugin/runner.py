@@ -30,6 +30,8 @@ from typing import Any
 
 import numpy as np
 
+from asa_plugin.errors import AsaError
+from asa_plugin.checks import check_iteration, check_members
 from asa_plugin.protocols import optional_member
 
 METRIC_FIELDS = [
@@ -48,7 +50,7 @@ CHECKPOINT = "checkpoint"
 RUNNER_STATE = "runner_state.pkl"
 
 
-class RunError(RuntimeError):
+class RunError(AsaError, RuntimeError):
     """A run cannot start or continue; the message says why and what to do."""
 
 
@@ -127,6 +129,7 @@ class Run:
             set_run_length(spec.budget.iterations)
         self.integrator = build("integrator", spec.integrator)
         self.skill_factory = build("skill_factory", spec.skill_training)
+        check_members(self.suite, self.adapter)
         self.state = RunnerState(added_skills=[], timings={})
         self._tb = None
 
@@ -351,12 +354,17 @@ class Run:
         every = spec.checkpoint_every
         batch = None
         try:
+            first = self.state.next_iteration
             for iteration in bar:
                 started = time.perf_counter()
+                n_skills = self.adapter.n_skills
                 metrics = self.adapter.train_iteration()
                 trained_at = time.perf_counter()
-                self._time_adapter(metrics, trained_at - started)
                 batch = self.adapter.collect_batch()
+                if iteration == first:  # the adapter's promises, checked once per process
+                    check_iteration(self.adapter, metrics, batch, n_skills,
+                                    require_states=spec.decision_rule.kind != "never")
+                self._time_adapter(metrics, trained_at - started)
                 batch.iteration = iteration
                 candidates = self.detector.detect(batch)
                 self._hook("asa_candidate_found", iteration=iteration, candidates=candidates)

@@ -31,7 +31,7 @@ import numpy as np
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
-from asa_plugin.protocols import VectorEnv, StatefulEnv
+from asa_plugin.protocols import StatefulEnv, VectorEnv
 from asa_plugin.vec_env import VectorEnvShell
 
 #: normalised observations are clipped to [-OBS_CLIP, OBS_CLIP] before the policy sees them

@@ -43,6 +43,7 @@ from typing import Annotated, Any, ForwardRef, Literal, Union, get_args, get_ori
 import yaml
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
 
+from asa_plugin.errors import AsaError
 from asa_plugin.plugins import Registration, Registry, did_you_mean, get_registry
 
 #: spec field -> registry role
@@ -72,7 +73,7 @@ DEFAULT_KINDS: dict[str, str | None] = {
 _NESTED_STOP = "StopFunctionSpec"  # forward reference of nested any_of / all_of items
 
 
-class SpecError(ValueError):
+class SpecError(AsaError, ValueError):
     """A spec is invalid. ``problems`` holds one ``file:LINE path: message`` line each."""
 
     def __init__(self, problems: list[str]) -> None:

@@ -26,7 +26,7 @@ import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from asa_plugin.normalization import RunningNormalizer, matches_any
-from asa_plugin.protocols import StopFunctionContext  # noqa: F401  (the factories' context)
+from asa_plugin.protocols import StopFunctionContext
 
 
 class StopFunctionBase:

@@ -21,7 +21,7 @@ from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices
 
 from asa_plugin.hierarchy import HierarchySampler, Rollout
-from asa_plugin.protocols import VectorEnv, Skill
+from asa_plugin.protocols import Skill, VectorEnv
 from asa_plugin.records import Trajectory
 
 #: batched-env methods that act on one copy and take its index first

@@ -1,0 +1,12 @@
+"""The one base class of every user-facing error.
+
+An :class:`AsaError` is a problem of the input (a spec, an experiment file, a trajectory file,
+a plugin, an adapter that breaks a contract), not a bug: its message says what is wrong, where,
+and how to fix it. ``asa`` prints it without a traceback and exits with status 2.
+"""
+
+from __future__ import annotations
+
+
+class AsaError(Exception):
+    """A user-facing error; the message names the file/field/member and suggests the fix."""
