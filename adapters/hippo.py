@@ -61,8 +61,6 @@ Budget and metrics (so HiPPO is compared with the SMDP agents on equal terms):
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Literal
@@ -73,6 +71,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
+from asa_plugin.files import atomic_path
 from asa_plugin.protocols import IntegrationContext, Integrator, TrainedSkill, decision_reward
 from asa_plugin.records import Batch, Candidate, HighLevelStep, Trajectory
 from asa_plugin.threads import torch_threads
@@ -1294,15 +1293,8 @@ class HippoAdapter:
             "carry": carry,
             "last_batch": self._last_batch,
         }
-        fd, tmp = tempfile.mkstemp(dir=directory, prefix=".hippo_adapter.", suffix=".tmp")
-        try:
-            with os.fdopen(fd, "wb") as f:
-                torch.save(payload, f)
-            os.replace(tmp, directory / CHECKPOINT_FILE)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        with atomic_path(directory / CHECKPOINT_FILE) as tmp:
+            torch.save(payload, tmp)
 
     def load(self, directory: Path) -> None:
         """Restore what :meth:`save` wrote (the adapter must be built with the same params)."""

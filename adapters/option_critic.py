@@ -63,7 +63,6 @@ copied exactly, so the old options keep their Q values and their softmax probabi
 
 from __future__ import annotations
 
-import os
 import warnings
 from collections.abc import Sequence
 from pathlib import Path
@@ -74,6 +73,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
+from asa_plugin.files import atomic_path
 from asa_plugin.hierarchy import Rollout
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.normalization import RunningNormalizer
@@ -549,9 +549,8 @@ class OptionCriticAdapter:
             "iteration": self.iteration,
             "batch_n_skills": self._batch_n_skills,
         }
-        tmp = directory / (CHECKPOINT_FILE + ".tmp")
-        torch.save(state, tmp)
-        os.replace(tmp, directory / CHECKPOINT_FILE)
+        with atomic_path(directory / CHECKPOINT_FILE) as tmp:
+            torch.save(state, tmp)
 
     def load(self, directory: Path) -> None:
         """Restore what :meth:`save` wrote; sampling and training then continue identically."""

@@ -42,6 +42,7 @@ from stable_baselines3.common.distributions import CategoricalDistribution
 from stable_baselines3.common.logger import Logger, make_output_format
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
+from asa_plugin.files import atomic_path
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.protocols import (
     EnvSuite,
@@ -443,17 +444,14 @@ class OptionsAdapter:
             "last_episode_starts": self.vec_env.sampler.episode_starts.copy(),
             "rng_states": self._rng_states,
         }
-        tmp_model = directory / (MODEL_FILE + ".tmp")
-        tmp_skills = directory / (SKILLS_FILE + ".tmp")
-        tmp_state = directory / (STATE_FILE + ".tmp")
-        self.model.save(tmp_model)
-        with open(tmp_skills, "wb") as f:
+        with atomic_path(directory / MODEL_FILE) as tmp:
+            self.model.save(tmp)
+            if not tmp.exists() and tmp.with_name(tmp.name + ".zip").exists():
+                tmp.with_name(tmp.name + ".zip").rename(tmp)  # SB3 appends .zip to odd names
+        with atomic_path(directory / SKILLS_FILE) as tmp, open(tmp, "wb") as f:
             pickle.dump(self.added_skills, f)
-        with open(tmp_state, "wb") as f:
+        with atomic_path(directory / STATE_FILE) as tmp, open(tmp, "wb") as f:
             pickle.dump(state, f)
-        os.replace(tmp_model, directory / MODEL_FILE)
-        os.replace(tmp_skills, directory / SKILLS_FILE)
-        os.replace(tmp_state, directory / STATE_FILE)
 
     def load(self, directory: Path) -> None:
         """Restore what :meth:`save` wrote; sampling and training then continue identically."""

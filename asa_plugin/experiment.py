@@ -19,7 +19,6 @@ import csv
 import difflib
 import json
 import multiprocessing as mp
-import os
 import signal
 import time
 from pathlib import Path
@@ -30,6 +29,7 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
 from asa_plugin.errors import AsaError
+from asa_plugin.files import atomic_write_text
 from asa_plugin.plotting import plot_conditions, read_metrics, skill_added_iterations
 
 
@@ -441,12 +441,8 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             if subset:
                 plot_conditions(subset, out / f"{fig.name}_{m}.png", ylabel=m.replace("_", " "),
                                 title=f"{exp.name}: {', '.join(subset)}", band=tuple(exp.band))
-    tmp = out / "summary.json.tmp"
-    tmp.write_text(json.dumps(summary, indent=2))
-    os.replace(tmp, out / "summary.json")
-    tmp = out / "summary.md.tmp"
-    tmp.write_text(summary_markdown(summary, exp.metrics))
-    os.replace(tmp, out / "summary.md")
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    atomic_write_text(out / "summary.md", summary_markdown(summary, exp.metrics))
     return summary
 
 

@@ -32,6 +32,7 @@ import numpy as np
 
 from asa_plugin.errors import AsaError
 from asa_plugin.checks import check_iteration, check_members
+from asa_plugin.files import atomic_path, atomic_write_text
 from asa_plugin.protocols import optional_member
 
 METRIC_FIELDS = [
@@ -61,13 +62,6 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % (2**32))
     torch.manual_seed(seed)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
-    tmp = path.with_name(path.name + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 @dataclass
@@ -464,12 +458,10 @@ def _truncate_logs(out_dir: Path, next_iteration: int) -> None:
         with open(metrics, newline="") as f:
             rows = list(csv.DictReader(f))
         keep = [r for r in rows if int(r["iteration"]) < next_iteration]
-        tmp = metrics.with_suffix(".csv.tmp")
-        with open(tmp, "w", newline="") as f:
+        with atomic_path(metrics) as tmp, open(tmp, "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS, extrasaction="ignore")
             writer.writeheader()
             writer.writerows(keep)
-        os.replace(tmp, metrics)
     events = out_dir / "events.jsonl"
     if events.exists():
         lines = [ln for ln in events.read_text().splitlines() if ln.strip()]

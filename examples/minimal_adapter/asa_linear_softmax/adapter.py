@@ -8,7 +8,6 @@ next skill of every copy whose skill has just stopped) and takes one Adam step o
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 from typing import Any
 
@@ -16,6 +15,7 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
+from asa_plugin.files import atomic_path
 from asa_plugin.hierarchy import HierarchySampler
 from asa_plugin.integrators import grow_linear_head
 from asa_plugin.protocols import IntegrationContext, decision_reward
@@ -126,8 +126,8 @@ class LinearSoftmaxAdapter:
         state = {"head": self.head.state_dict(), "optimizer": self.optimizer.state_dict(),
                  "added_skills": self.added_skills, "sampler": self.sampler.state_dict(),
                  "rng": self.rng.bit_generator.state, "iteration": self.iteration}
-        torch.save(state, directory / "linear_softmax.pt.tmp")
-        os.replace(directory / "linear_softmax.pt.tmp", directory / "linear_softmax.pt")
+        with atomic_path(directory / "linear_softmax.pt") as tmp:  # write, then rename
+            torch.save(state, tmp)
 
     def load(self, directory: Path) -> None:
         state = torch.load(Path(directory) / "linear_softmax.pt", weights_only=False)
