@@ -37,11 +37,11 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from pydantic import BaseModel, ConfigDict, Field
-from stable_baselines3 import PPO
 from stable_baselines3.common.distributions import CategoricalDistribution
 from stable_baselines3.common.logger import Logger, make_output_format
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
+from asa_plugin.algorithms import AlgorithmName, algorithm_class
 from asa_plugin.files import atomic_path
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.protocols import (
@@ -65,7 +65,7 @@ class OptionsAdapterParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    algorithm: Literal["trpo", "ppo"] = Field(
+    algorithm: AlgorithmName = Field(
         "trpo", description="High-level learner: sb3-contrib TRPO (as in the paper) or SB3 PPO."
     )
     net_arch: list[int] = Field(
@@ -209,23 +209,11 @@ class OptionsAdapter:
             "verbose": 0,
         }
         if p.algorithm == "trpo":
-            from sb3_contrib import TRPO
-
-            return TRPO(
-                "MlpPolicy",
-                n_critic_updates=p.n_critic_updates,
-                target_kl=p.target_kl,
-                cg_max_steps=p.cg_max_steps,
-                **common,
-            )
-        return PPO("MlpPolicy", n_epochs=p.n_epochs, clip_range=p.clip_range, **common)
-
-    def _algorithm_class(self) -> type[OnPolicyAlgorithm]:
-        if self.params.algorithm == "trpo":
-            from sb3_contrib import TRPO
-
-            return TRPO
-        return PPO
+            specific = {"n_critic_updates": p.n_critic_updates, "target_kl": p.target_kl,
+                        "cg_max_steps": p.cg_max_steps}
+        else:
+            specific = {"n_epochs": p.n_epochs, "clip_range": p.clip_range}
+        return algorithm_class(p.algorithm)("MlpPolicy", **specific, **common)
 
     def _make_logger(self) -> Logger:
         """SB3 logger: TensorBoard output when ``tensorboard_log`` is set, else no output."""
@@ -475,7 +463,7 @@ class OptionsAdapter:
         self.vec_env = self._make_vec_env(base + list(added))
         self.vec_env.load_state_dict(state["vec_env"])
         with self._own_rngs():
-            self.model = self._algorithm_class().load(
+            self.model = algorithm_class(self.params.algorithm).load(
                 directory / MODEL_FILE, env=self.vec_env, device="cpu"
             )
         self.model.set_logger(self._make_logger())

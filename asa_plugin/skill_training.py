@@ -23,10 +23,10 @@ import numpy as np
 import torch
 from gymnasium import spaces
 from pydantic import BaseModel, ConfigDict, Field
-from stable_baselines3 import PPO
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.policies import ActorCriticPolicy
 
+from asa_plugin.algorithms import AlgorithmName, algorithm_class
 from asa_plugin.demonstrations import Demonstrations, fit_policy, replay_candidate
 from asa_plugin.protocols import (
     SkillTrainingContext,
@@ -44,7 +44,7 @@ class SB3SkillFactoryParams(BaseModel):
 
     model_config = ConfigDict(extra="forbid")
 
-    algorithm: Literal["trpo", "ppo"] = Field(
+    algorithm: AlgorithmName = Field(
         "trpo", description="policy optimiser: sb3-contrib TRPO (paper) or SB3 PPO"
     )
     net_arch: list[int] = Field(
@@ -443,11 +443,7 @@ class SB3SkillFactory:
             "device": "cpu",
             "verbose": 0,
         }
-        if p.algorithm == "trpo":
-            from sb3_contrib import TRPO
-
-            return TRPO("MlpPolicy", venv, **common)
-        return PPO("MlpPolicy", venv, **common)
+        return algorithm_class(p.algorithm)("MlpPolicy", venv, **common)
 
     def warm_start(self, model: Any, venv: SkillLearningVecEnv, candidate: Candidate,
                    context: SkillTrainingContext) -> Demonstrations:

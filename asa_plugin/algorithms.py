@@ -1,0 +1,22 @@
+"""The SB3 on-policy algorithms a spec can name: ``trpo`` (sb3-contrib's TRPO, the paper's) and
+``ppo`` (SB3's PPO). One place maps the names to the classes."""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from stable_baselines3 import PPO
+from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
+
+AlgorithmName = Literal["trpo", "ppo"]
+
+
+def algorithm_class(name: str) -> type[OnPolicyAlgorithm]:
+    """The SB3 class of ``name`` (``trpo`` or ``ppo``)."""
+    if name == "trpo":
+        from sb3_contrib import TRPO
+
+        return TRPO
+    if name == "ppo":
+        return PPO
+    raise ValueError(f"unknown algorithm {name!r}; use 'trpo' (sb3-contrib) or 'ppo' (SB3)")
