@@ -97,15 +97,27 @@ def cmd_detect(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     if args.spec is None and args.resume is None:
         raise CliError("asa run needs SPEC.yaml, or --resume DIR to continue a run")
-    from asa_plugin import runner
+    from asa_plugin.runner import prepare_run
 
-    return int(runner.run_from_cli(args) or 0)
+    run = prepare_run(args.spec, seed=args.seed, out=args.out, budget=args.budget,
+                      resume=args.resume, show_progress=not args.quiet)
+    out_dir = run.run(resume=bool(args.resume))
+    print(f"run written to {out_dir}")
+    return 0
 
 
 def cmd_experiment(args: argparse.Namespace) -> int:
-    from asa_plugin import experiment
+    from pathlib import Path
 
-    return int(experiment.run_from_cli(args) or 0)
+    from asa_plugin.experiment import run_experiment
+
+    summary = run_experiment(Path(args.experiment), workers=args.workers,
+                             aggregate_only=args.aggregate_only)
+    print(json.dumps({k: v for k, v in summary.items() if k != "statuses"}, indent=2))
+    failed = [s for s in summary.get("statuses", []) if str(s[2]).startswith("failed")]
+    for s in failed:
+        print(f"[experiment] {s[0]} seed {s[1]} {s[2]}")
+    return 1 if failed else 0
 
 
 # ---- parser --------------------------------------------------------------------------------

@@ -31,11 +31,12 @@ from pydantic import BaseModel, ConfigDict, Field
 from asa_plugin.errors import AsaError
 from asa_plugin.files import atomic_write_text
 from asa_plugin.plotting import plot_conditions, read_metrics, skill_added_iterations
+from asa_plugin.spec import ReferenceSkill
 
 
-class ReferenceSkillChoice(BaseModel):
-    model_config = ConfigDict(extra="forbid")
-    name: str = Field(description="reference skill of the env suite, e.g. 'ideal' or 'bad'")
+class ReferenceSkillChoice(ReferenceSkill):
+    """A run spec's ``reference_skill``, whose iteration may also name a condition."""
+
     at_iteration: int | str = Field(
         description="iteration to add it at, or the name of a condition whose same-seed run's "
         "first added skill gives the iteration"
@@ -175,16 +176,6 @@ def quality_trios(exp: ExperimentSpec) -> list[QualityChoice]:
     return list(exp.quality) if isinstance(exp.quality, list) else [exp.quality]
 
 
-def _merge(base: dict, extra: dict) -> dict:
-    out = dict(base)
-    for key, value in extra.items():
-        if isinstance(value, dict) and isinstance(out.get(key), dict):
-            out[key] = _merge(out[key], value)
-        else:
-            out[key] = value
-    return out
-
-
 def _run_dir(exp: ExperimentSpec, condition: str, seed: int) -> Path:
     return Path(exp.output_dir) / "runs" / condition / f"seed{seed}"
 
@@ -204,24 +195,19 @@ def _job(args: tuple) -> tuple[str, int, str]:
     import torch
 
     torch.set_num_threads(1)
-    from asa_plugin.runner import Run, prepare_run
-    from asa_plugin.spec import dump_resolved, load_spec
+    from asa_plugin.runner import CHECKPOINT, prepare_run
 
     run_dir = Path(run_dir)
     try:
-        if (run_dir / "checkpoint").exists():
-            run = prepare_run(None, resume=str(run_dir), show_progress=False)
-            run.run(resume=True)
+        if (run_dir / CHECKPOINT).exists():
+            prepare_run(None, resume=str(run_dir), show_progress=False).run(resume=True)
         else:
             if run_dir.exists():  # a run that died before its first checkpoint: start over
                 for child in run_dir.iterdir():
                     if child.is_file():
                         child.unlink()
-            spec, _ = load_spec(spec_path, overrides=overrides)
-            run_dir.mkdir(parents=True, exist_ok=True)
-            run = Run(spec, run_dir, show_progress=False)
-            (run_dir / "spec.yaml").write_text(dump_resolved(spec))
-            run.run()
+            prepare_run(spec_path, out=str(run_dir), overrides=overrides,
+                        show_progress=False).run()
         (run_dir / "DONE").write_text("finished\n")
         return condition, seed, "done"
     except Exception as exc:  # noqa: BLE001  (reported; the other runs go on)
@@ -260,15 +246,14 @@ def _depends(c: Condition) -> str | None:
 
 def _job_args(exp: ExperimentSpec, base_dir: Path, c: Condition, seed: int) -> tuple | str:
     """Arguments of :func:`_job` for one run, or the reason it cannot run."""
-    overrides = _merge(_merge(exp.overrides, c.overrides), {"seed": seed})
+    overrides = [exp.overrides, c.overrides, {"seed": seed}]  # layers, applied in order
     if c.reference_skill is not None:
         at = c.reference_skill.at_iteration
         if isinstance(at, str):
             at = _first_skill_iteration(_run_dir(exp, at, seed))
             if at is None:
                 return f"not run: {c.reference_skill.at_iteration} added no skill"
-        overrides = _merge(
-            overrides,
+        overrides.append(
             {"reference_skill": {"name": c.reference_skill.name, "at_iteration": int(at)},
              "decision_rule": {"kind": "never"}},
         )
@@ -484,13 +469,3 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
             lines += ["", f"Skill quality ({name} - {bad}) / ({ideal} - {bad}), seeds {seeds}: "
                       + ", ".join(parts)]
     return "\n".join(lines) + "\n"
-
-
-def run_from_cli(args: Any) -> int:
-    summary = run_experiment(Path(args.experiment), workers=getattr(args, "workers", None),
-                             aggregate_only=bool(getattr(args, "aggregate_only", False)))
-    print(json.dumps({k: v for k, v in summary.items() if k != "statuses"}, indent=2))
-    failed = [s for s in summary.get("statuses", []) if str(s[2]).startswith("failed")]
-    for s in failed:
-        print(f"[experiment] {s[0]} seed {s[1]} {s[2]}")
-    return 1 if failed else 0

@@ -501,14 +501,6 @@ def parse_budget_overrides(items: list[str] | None) -> dict[str, Any]:
     return overrides
 
 
-def resolve_out_dir(spec: Any, out: str | None) -> Path:
-    if out:
-        return Path(out)
-    name = getattr(spec, "name", None) or "run"
-    template = getattr(spec, "output_dir", None) or "runs/{name}"
-    return Path(template.format(name=name, seed=spec.seed))
-
-
 def prepare_run(
     spec_path: str | Path | None,
     *,
@@ -517,17 +509,23 @@ def prepare_run(
     budget: list[str] | None = None,
     resume: str | None = None,
     show_progress: bool = True,
+    overrides: list[dict] | None = None,
 ) -> Run:
     """Load and validate the spec, choose the run directory, and build the :class:`Run`.
 
-    New runs write the resolved spec to ``DIR/spec.yaml`` only after the spec validated and the
-    components were built, so a bad spec leaves nothing behind.
+    ``budget`` are ``KEY=VALUE`` items (``asa run --set``), ``overrides`` layers of nested
+    overrides applied before them (an experiment's). New runs write the resolved spec to
+    ``DIR/spec.yaml`` only after the spec validated and the components were built, so a bad
+    spec leaves nothing behind.
     """
-    from asa_plugin.spec import dump_resolved, load_spec
+    from asa_plugin.spec import dump_resolved, load_spec, resolve_output_dir
 
-    overrides = parse_budget_overrides(budget)
+    layers = list(overrides or [])
+    cli = parse_budget_overrides(budget)
     if seed is not None:
-        overrides["seed"] = seed
+        cli["seed"] = seed
+    layers.append(cli)
+    overrides = [layer for layer in layers if layer]
     if resume:
         out_dir = Path(resume)
         resolved = out_dir / "spec.yaml"
@@ -538,7 +536,7 @@ def prepare_run(
     if spec_path is None:
         raise RunError("asa run needs a SPEC.yaml (or --resume DIR)")
     spec, _ = load_spec(spec_path, overrides=overrides or None)
-    out_dir = resolve_out_dir(spec, out)
+    out_dir = resolve_output_dir(spec, out)
     if (out_dir / CHECKPOINT).exists() or (out_dir / "metrics.csv").exists():
         raise RunError(
             f"{out_dir} already holds a run; continue it with `asa run --resume {out_dir}`, "
@@ -548,18 +546,3 @@ def prepare_run(
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "spec.yaml", dump_resolved(spec))
     return run
-
-
-def run_from_cli(args: Any) -> int:
-    """``asa run`` (argparse namespace: spec, seed, out, budget, resume, quiet)."""
-    run = prepare_run(
-        getattr(args, "spec", None),
-        seed=getattr(args, "seed", None),
-        out=getattr(args, "out", None),
-        budget=getattr(args, "budget", None),
-        resume=getattr(args, "resume", None),
-        show_progress=not getattr(args, "quiet", False),
-    )
-    out_dir = run.run(resume=bool(getattr(args, "resume", None)))
-    print(f"run written to {out_dir}")
-    return 0

@@ -101,6 +101,14 @@ class ReferenceSkill(_Strict):
     at_iteration: int = Field(ge=0, description="iteration after which the skill is added")
 
 
+def resolve_output_dir(spec: Any, out: str | None = None) -> Path:
+    """The run directory: ``out`` if given, else the spec's ``output_dir`` with ``{name}`` and
+    ``{seed}`` filled in."""
+    if out:
+        return Path(out)
+    return Path(spec.output_dir.format(name=spec.name, seed=spec.seed))
+
+
 class SkillGoal(_Strict):
     """Which state dimensions define a new skill's end region and its policy input."""
 
@@ -122,10 +130,6 @@ class SkillGoal(_Strict):
 
 class SpecBase(_Strict):
     """Base of the generated ``AsaSpec`` model."""
-
-    def resolved_output_dir(self) -> str:
-        """``output_dir`` with ``{name}`` and ``{seed}`` filled in."""
-        return self.output_dir.format(name=self.name, seed=self.seed)  # type: ignore[attr-defined]
 
 
 # ---- building the models from the registry -------------------------------------------------
@@ -470,14 +474,16 @@ def validate_spec(raw: Any, file: str = "<spec>", root: yaml.Node | None = None,
     return spec
 
 
-def load_spec(path: str | Path, overrides: dict | None = None,
+def load_spec(path: str | Path, overrides: dict | list[dict] | None = None,
               registry: Registry | None = None) -> tuple[BaseModel, dict]:
     """Read and validate a YAML spec.
 
     Args:
         path: the YAML file.
         overrides: values replacing the file's, as nested dicts (``{"budget": {"iterations":
-            5}}``) or dotted keys (``{"budget.iterations": 5}``).
+            5}}``) or dotted keys (``{"budget.iterations": 5}``); or a list of such layers,
+            applied in order (an experiment's, then its condition's, then the seed). A mapping
+            merges into a mapping unless it names another ``kind``: then it replaces the section.
         registry: the registry to validate against (default: :func:`get_registry`).
 
     Returns:
@@ -506,11 +512,13 @@ def load_spec(path: str | Path, overrides: dict | None = None,
     except yaml.YAMLError as exc:
         raise SpecError([f"{file}:1: YAML error: {exc}"]) from None
     overridden: set[tuple] = set()
-    if overrides:
+    layers = overrides if isinstance(overrides, list) else [overrides] if overrides else []
+    if layers:
         if raw is None:
             raw = {}
         if isinstance(raw, dict):
-            overridden = _apply_overrides(raw, overrides)
+            for layer in layers:  # in order: a later layer that names another kind replaces
+                overridden |= _apply_overrides(raw, layer or {})
     spec = validate_spec(raw, file, root, overridden, registry)
     return spec, raw
 

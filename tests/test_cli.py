@@ -94,15 +94,32 @@ def test_run_and_experiment_pass_their_arguments(tmp_path, monkeypatch):
     from asa_plugin import experiment, runner
 
     seen = {}
-    monkeypatch.setattr(runner, "run_from_cli", lambda args: seen.setdefault("run", args) and 0)
-    monkeypatch.setattr(experiment, "run_from_cli", lambda a: seen.setdefault("exp", a) and 0)
+
+    class FakeRun:
+        def run(self, resume=False):
+            seen["resume"] = resume
+            return tmp_path
+
+    def fake_prepare(spec, **kwargs):
+        seen["run"] = (spec, kwargs)
+        return FakeRun()
+
+    def fake_experiment(path, workers=None, aggregate_only=False):
+        seen["exp"] = (str(path), workers, aggregate_only)
+        return {"statuses": []}
+
+    monkeypatch.setattr(runner, "prepare_run", fake_prepare)
+    monkeypatch.setattr(experiment, "run_experiment", fake_experiment)
     assert cli.main(["run", "s.yaml", "--seed", "4", "--out", "d", "--budget", "iterations=2",
                      "steps_per_iteration=50", "--quiet"]) == 0
-    run = seen["run"]
-    assert (run.spec, run.seed, run.out, run.resume, run.quiet) == ("s.yaml", 4, "d", None, True)
-    assert run.budget == ["iterations=2", "steps_per_iteration=50"]
+    spec, kwargs = seen["run"]
+    assert spec == "s.yaml" and seen["resume"] is False
+    assert kwargs == {"seed": 4, "out": "d", "budget": ["iterations=2", "steps_per_iteration=50"],
+                      "resume": None, "show_progress": False}
+    assert cli.main(["run", "s.yaml", "--set", "adapter.num_envs=8"]) == 0
+    assert seen["run"][1]["budget"] == ["adapter.num_envs=8"]  # --set and --budget are one
     assert cli.main(["experiment", "e.yaml", "--workers", "2"]) == 0
-    assert (seen["exp"].experiment, seen["exp"].workers) == ("e.yaml", 2)
+    assert seen["exp"] == ("e.yaml", 2, False)
 
 
 def test_run_errors_exit_2_and_write_nothing(tmp_path, capsys):

@@ -10,7 +10,14 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from asa_plugin.hookspecs import hookimpl
 from asa_plugin.plugins import get_plugin_manager, get_registry, reset_registry
-from asa_plugin.spec import SpecError, dump_resolved, get_spec_model, load_spec, spec_json_schema
+from asa_plugin.spec import (
+    SpecError,
+    dump_resolved,
+    get_spec_model,
+    load_spec,
+    resolve_output_dir,
+    spec_json_schema,
+)
 
 MINIMAL = """\
 name: tiny
@@ -42,8 +49,8 @@ def problems(path, **kwargs):
 def test_minimal_spec_gets_the_papers_defaults(tmp_path):
     spec, raw = load_spec(write(tmp_path, MINIMAL))
     assert raw["name"] == "tiny" and "detector" not in raw
-    assert (spec.seed, spec.output_dir, spec.resolved_output_dir()) == (0, "runs/{name}",
-                                                                        "runs/tiny")
+    assert (spec.seed, spec.output_dir, str(resolve_output_dir(spec))) == (0, "runs/{name}",
+                                                                           "runs/tiny")
     assert spec.budget.steps_per_iteration == 5000
     assert spec.detector.kind == "trie"
     assert (spec.detector.min_length, spec.detector.max_length) == (2, 5)
