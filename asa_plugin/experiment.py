@@ -5,8 +5,8 @@ An experiment file names run specs (conditions) and seeds. Every (condition, see
 resumed. Runs execute in parallel worker processes. At the end the experiment writes
 ``aggregate.csv`` (every metric row of every run), ``summary.csv`` (final scores per condition),
 ``summary.json`` (with the skill quality ``(asa - bad) / (ideal - bad)`` when the experiment
-names those conditions) and one plot per metric: the mean over seeds with a 25-75 percentile
-band per condition.
+names those conditions) and one plot per metric: the mean over seeds with a percentile band
+per condition (:mod:`asa_plugin.aggregate`).
 
 A reference-skill condition can add its skill "at the iteration ASA chose": write
 ``reference_skill: {name: bad, at_iteration: asa}`` and it runs after condition ``asa`` of the
@@ -15,22 +15,18 @@ same seed, reading the iteration from that run's ``events.jsonl``.
 
 from __future__ import annotations
 
-import csv
 import difflib
-import json
 import multiprocessing as mp
 import signal
 import time
 from pathlib import Path
 from typing import Any, Literal
 
-import numpy as np
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
 from asa_plugin.errors import AsaError
-from asa_plugin.files import atomic_write_text
-from asa_plugin.plotting import plot_conditions, read_metrics, skill_added_iterations
+from asa_plugin.plotting import skill_added_iterations
 from asa_plugin.spec import ReferenceSkill
 
 
@@ -121,7 +117,7 @@ def load_experiment(path: Path) -> ExperimentSpec:
     """Read and validate an experiment file; problems raise ``file:LINE field: message``."""
     from pydantic import ValidationError
 
-    from asa_plugin.spec import node_at
+    from asa_plugin.spec_diagnostics import node_at
 
     try:
         text = Path(path).read_text()
@@ -176,11 +172,11 @@ def quality_trios(exp: ExperimentSpec) -> list[QualityChoice]:
     return list(exp.quality) if isinstance(exp.quality, list) else [exp.quality]
 
 
-def _run_dir(exp: ExperimentSpec, condition: str, seed: int) -> Path:
+def run_dir_of(exp: ExperimentSpec, condition: str, seed: int) -> Path:
     return Path(exp.output_dir) / "runs" / condition / f"seed{seed}"
 
 
-def _is_finished(run_dir: Path) -> bool:
+def is_finished(run_dir: Path) -> bool:
     return (run_dir / "DONE").exists()
 
 
@@ -229,10 +225,12 @@ def run_experiment(
             raise ExperimentError(f"{path}: conditions.{c.name}.spec: file {base_dir / c.spec} not found")
 
     if aggregate_only:
-        statuses = [(c.name, seed, "finished" if _is_finished(_run_dir(exp, c.name, seed))
+        statuses = [(c.name, seed, "finished" if is_finished(run_dir_of(exp, c.name, seed))
                      else "not run") for c in exp.conditions for seed in condition_seeds(exp, c)]
     else:
         statuses = _schedule(exp, base_dir, workers or exp.workers)
+    from asa_plugin.aggregate import aggregate
+
     summary = aggregate(exp)
     summary["statuses"] = [list(s) for s in statuses]
     return summary
@@ -250,14 +248,14 @@ def _job_args(exp: ExperimentSpec, base_dir: Path, c: Condition, seed: int) -> t
     if c.reference_skill is not None:
         at = c.reference_skill.at_iteration
         if isinstance(at, str):
-            at = _first_skill_iteration(_run_dir(exp, at, seed))
+            at = _first_skill_iteration(run_dir_of(exp, at, seed))
             if at is None:
                 return f"not run: {c.reference_skill.at_iteration} added no skill"
         overrides.append(
             {"reference_skill": {"name": c.reference_skill.name, "at_iteration": int(at)},
              "decision_rule": {"kind": "never"}},
         )
-    return (str(base_dir / c.spec), overrides, str(_run_dir(exp, c.name, seed)), c.name, seed)
+    return (str(base_dir / c.spec), overrides, str(run_dir_of(exp, c.name, seed)), c.name, seed)
 
 
 def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple[str, int, str]]:
@@ -270,7 +268,7 @@ def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple
     pending: list[tuple[Condition, int]] = []
     for c in exp.conditions:
         for seed in condition_seeds(exp, c):
-            if _is_finished(_run_dir(exp, c.name, seed)):
+            if is_finished(run_dir_of(exp, c.name, seed)):
                 statuses.append((c.name, seed, "skipped (finished)"))
             else:
                 pending.append((c, seed))
@@ -282,7 +280,7 @@ def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple
     def ready(c: Condition, seed: int) -> bool | None:
         """True: can start; False: wait; None: its dependency failed."""
         dep = _depends(c)
-        if dep is None or _is_finished(_run_dir(exp, dep, seed)):
+        if dep is None or is_finished(run_dir_of(exp, dep, seed)):
             return True
         waiting = any(p.name == dep and s == seed for p, s in pending) or (dep, seed) in running
         return False if waiting else None
@@ -342,130 +340,3 @@ def _exit_on_sigterm() -> Any:
         return signal.signal(signal.SIGTERM, handler)
     except ValueError:
         return None
-
-
-def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
-    """Write aggregate.csv, summary.csv, summary.json and the plots from finished runs."""
-    out = Path(exp.output_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    rows: list[dict[str, Any]] = []
-    curves: dict[str, dict[str, list[np.ndarray]]] = {m: {} for m in exp.metrics}
-    finals: dict[str, dict[str, list[float]]] = {m: {} for m in exp.metrics}
-    wall: dict[str, list[float]] = {}
-    seeds_of: dict[str, list[int]] = {}  # the seeds of each condition's finished runs, in order
-    for c in exp.conditions:
-        for seed in condition_seeds(exp, c):
-            run_dir = _run_dir(exp, c.name, seed)
-            if not _is_finished(run_dir):
-                continue
-            metrics = read_metrics(run_dir / "metrics.csv")
-            n = len(metrics["iteration"])
-            for i in range(n):
-                rows.append({"condition": c.name, "seed": seed, **{k: metrics[k][i] for k in metrics}})
-            wall.setdefault(c.name, []).append(float(metrics["wall_time"][-1]))
-            seeds_of.setdefault(c.name, []).append(seed)
-            for m in exp.metrics:
-                curves[m].setdefault(c.name, []).append(metrics[m])
-                finals[m].setdefault(c.name, []).append(float(np.nanmean(metrics[m][-exp.final_window:])))
-    if rows:
-        with open(out / "aggregate.csv", "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
-            writer.writeheader()
-            writer.writerows(rows)
-    summary: dict[str, Any] = {"experiment": exp.name, "final_window": exp.final_window, "conditions": {}}
-    with open(out / "summary.csv", "w", newline="") as f:
-        writer = csv.writer(f)
-        writer.writerow(["condition", "metric", "n_seeds", "final_mean", "final_p25", "final_p75", "per_seed", "wall_time_s_median"])
-        for m in exp.metrics:
-            for name, values in finals[m].items():
-                v = np.asarray(values)
-                writer.writerow([name, m, len(v), f"{v.mean():.4f}", f"{np.percentile(v, 25):.4f}",
-                                 f"{np.percentile(v, 75):.4f}", " ".join(f"{x:.4f}" for x in v),
-                                 f"{np.median(wall[name]):.1f}"])
-                summary["conditions"].setdefault(name, {})[m] = {
-                    "mean": float(v.mean()), "per_seed": [float(x) for x in v],
-                    "seeds": list(seeds_of[name]),
-                }
-    for name, w in wall.items():
-        summary["conditions"].setdefault(name, {})["wall_time_s_median"] = float(np.median(w))
-    by_condition: dict[str, dict[str, Any]] = {}
-    for q in quality_trios(exp):
-        for name in [q.asa, *q.also]:
-            by_condition[name] = {}
-            # only seeds all three have (an ideal/bad run is missing where ASA added no skill)
-            trio = (name, q.ideal, q.bad)
-            common = [s for s in condition_seeds_by_name(exp, name)
-                      if all(s in seeds_of.get(k, []) for k in trio)]
-            if not common:
-                continue
-            by_condition[name]["seeds"] = common
-            by_condition[name]["ideal"], by_condition[name]["bad"] = q.ideal, q.bad
-            for m in exp.metrics:
-                a, i, b = (float(np.mean([finals[m][k][seeds_of[k].index(s)] for s in common]))
-                           for k in trio)
-                by_condition[name][m] = (a - b) / (i - b) if i != b else None
-                # the denominator, and how it compares with the spread between seeds
-                spread = float(np.mean([np.std([finals[m][k][seeds_of[k].index(s)]
-                                                for s in common]) for k in trio]))
-                by_condition[name][f"{m}_gap"] = {"ideal_minus_bad": i - b, "seed_spread": spread}
-    if by_condition:
-        first = quality_trios(exp)[0].asa
-        summary["skill_quality"] = by_condition.get(first, {})
-        if len(by_condition) > 1:
-            summary["skill_quality_by_condition"] = by_condition
-    for m in exp.metrics:
-        stacked = {}
-        for name, runs in curves[m].items():
-            length = min(len(r) for r in runs)
-            stacked[name] = np.stack([r[:length] for r in runs])
-        if stacked:
-            plot_conditions(stacked, out / f"{m}.png", ylabel=m.replace("_", " "), title=exp.name,
-                            band=tuple(exp.band))
-        for fig in exp.figures:
-            subset = {name: stacked[name] for name in fig.conditions if name in stacked}
-            if subset:
-                plot_conditions(subset, out / f"{fig.name}_{m}.png", ylabel=m.replace("_", " "),
-                                title=f"{exp.name}: {', '.join(subset)}", band=tuple(exp.band))
-    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
-    atomic_write_text(out / "summary.md", summary_markdown(summary, exp.metrics))
-    return summary
-
-
-def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
-    """A markdown table of the final scores (mean and per seed) and the skill quality."""
-    window = summary["final_window"]
-    lines = [
-        (f"Final scores of `{summary['experiment']}`: mean over the last {window} iterations "
-         "of each run, then over seeds."),
-        "",
-        "| condition | " + " | ".join(metrics) + f" | per seed ({metrics[0]}) | wall time (s, median) |",
-        "| --- | " + " | ".join("---" for _ in metrics) + " | --- | --- |",
-    ]
-    for name, scores in summary["conditions"].items():
-        cells = [f"{scores[m]['mean']:.3f}" if m in scores else "" for m in metrics]
-        per_seed = " / ".join(f"{x:.3f}" for x in scores.get(metrics[0], {}).get("per_seed", []))
-        wall = scores.get("wall_time_s_median")
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {per_seed} | "
-                     + (f"{wall:.0f}" if wall is not None else "") + " |")
-    by_condition = summary.get("skill_quality_by_condition") or (
-        {"asa": summary["skill_quality"]} if summary.get("skill_quality") else {}
-    )
-    for name, quality in by_condition.items():
-        if quality:
-            scores = {m: q for m, q in quality.items() if m in metrics and q is not None}
-            seeds = ", ".join(str(s) for s in quality.get("seeds", []))
-            ideal, bad = quality.get("ideal", "ideal"), quality.get("bad", "bad")
-            parts = []
-            for m, q in scores.items():
-                gap = quality.get(f"{m}_gap", {})
-                note = ""
-                if gap:
-                    note = (f" (ideal - bad = {gap['ideal_minus_bad']:.3f}, seed spread "
-                            f"{gap['seed_spread']:.3f}"
-                            + ("; the gap is below the seed spread, so this quality is not "
-                               "meaningful" if abs(gap["ideal_minus_bad"]) < gap["seed_spread"]
-                               else "") + ")")
-                parts.append(f"{m} {100 * q:.1f}%{note}")
-            lines += ["", f"Skill quality ({name} - {bad}) / ({ideal} - {bad}), seeds {seeds}: "
-                      + ", ".join(parts)]
-    return "\n".join(lines) + "\n"

@@ -10,7 +10,8 @@ from pathlib import Path
 import pytest
 import yaml
 
-from asa_plugin.experiment import ExperimentError, aggregate, load_experiment, run_experiment
+from asa_plugin.aggregate import aggregate
+from asa_plugin.experiment import ExperimentError, load_experiment, run_experiment
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -282,7 +283,9 @@ def test_figures_plot_only_their_conditions(tmp_path, monkeypatch):
         (run / "metrics.csv").write_text("iteration,avg_return,wall_time\n0,1.0,1.0\n1,2.0,2.0\n")
         (run / "DONE").write_text("finished\n")
     drawn: dict[str, list[str]] = {}
-    monkeypatch.setattr(experiment, "plot_conditions",
+    from asa_plugin import aggregate as aggregate_module
+
+    monkeypatch.setattr(aggregate_module, "plot_conditions",
                         lambda curves, out, **kw: drawn.setdefault(Path(out).name, list(curves)))
     aggregate(exp)
     assert drawn == {"avg_return.png": ["bad", "base", "asa"], "main_avg_return.png": ["asa", "base"]}

@@ -1,0 +1,156 @@
+"""The results of an experiment, from its finished runs: what ``asa experiment`` writes.
+
+:func:`aggregate` reads every finished run of an experiment (``OUTPUT/runs/CONDITION/seedS``)
+and writes ``aggregate.csv`` (every metric row of every run), ``summary.csv`` / ``summary.json``
+/ ``summary.md`` (final scores: the mean over the last ``final_window`` iterations of each run,
+then over seeds; the skill quality ``(asa - bad) / (ideal - bad)`` of each quality trio, with
+its denominator against the seed spread) and the plots (mean over seeds with a percentile band,
+one per metric and per ``figures:`` subset).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from asa_plugin.experiment import (
+    ExperimentSpec,
+    condition_seeds,
+    condition_seeds_by_name,
+    is_finished,
+    quality_trios,
+    run_dir_of,
+)
+from asa_plugin.files import atomic_write_text
+from asa_plugin.plotting import plot_conditions, read_metrics
+
+
+def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
+    """Write aggregate.csv, summary.csv, summary.json and the plots from finished runs."""
+    out = Path(exp.output_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    rows: list[dict[str, Any]] = []
+    curves: dict[str, dict[str, list[np.ndarray]]] = {m: {} for m in exp.metrics}
+    finals: dict[str, dict[str, list[float]]] = {m: {} for m in exp.metrics}
+    wall: dict[str, list[float]] = {}
+    seeds_of: dict[str, list[int]] = {}  # the seeds of each condition's finished runs, in order
+    for c in exp.conditions:
+        for seed in condition_seeds(exp, c):
+            run_dir = run_dir_of(exp, c.name, seed)
+            if not is_finished(run_dir):
+                continue
+            metrics = read_metrics(run_dir / "metrics.csv")
+            n = len(metrics["iteration"])
+            for i in range(n):
+                rows.append({"condition": c.name, "seed": seed, **{k: metrics[k][i] for k in metrics}})
+            wall.setdefault(c.name, []).append(float(metrics["wall_time"][-1]))
+            seeds_of.setdefault(c.name, []).append(seed)
+            for m in exp.metrics:
+                curves[m].setdefault(c.name, []).append(metrics[m])
+                finals[m].setdefault(c.name, []).append(float(np.nanmean(metrics[m][-exp.final_window:])))
+    if rows:
+        with open(out / "aggregate.csv", "w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
+            writer.writeheader()
+            writer.writerows(rows)
+    summary: dict[str, Any] = {"experiment": exp.name, "final_window": exp.final_window, "conditions": {}}
+    with open(out / "summary.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["condition", "metric", "n_seeds", "final_mean", "final_p25", "final_p75", "per_seed", "wall_time_s_median"])
+        for m in exp.metrics:
+            for name, values in finals[m].items():
+                v = np.asarray(values)
+                writer.writerow([name, m, len(v), f"{v.mean():.4f}", f"{np.percentile(v, 25):.4f}",
+                                 f"{np.percentile(v, 75):.4f}", " ".join(f"{x:.4f}" for x in v),
+                                 f"{np.median(wall[name]):.1f}"])
+                summary["conditions"].setdefault(name, {})[m] = {
+                    "mean": float(v.mean()), "per_seed": [float(x) for x in v],
+                    "seeds": list(seeds_of[name]),
+                }
+    for name, w in wall.items():
+        summary["conditions"].setdefault(name, {})["wall_time_s_median"] = float(np.median(w))
+    by_condition: dict[str, dict[str, Any]] = {}
+    for q in quality_trios(exp):
+        for name in [q.asa, *q.also]:
+            by_condition[name] = {}
+            # only seeds all three have (an ideal/bad run is missing where ASA added no skill)
+            trio = (name, q.ideal, q.bad)
+            common = [s for s in condition_seeds_by_name(exp, name)
+                      if all(s in seeds_of.get(k, []) for k in trio)]
+            if not common:
+                continue
+            by_condition[name]["seeds"] = common
+            by_condition[name]["ideal"], by_condition[name]["bad"] = q.ideal, q.bad
+            for m in exp.metrics:
+                a, i, b = (float(np.mean([finals[m][k][seeds_of[k].index(s)] for s in common]))
+                           for k in trio)
+                by_condition[name][m] = (a - b) / (i - b) if i != b else None
+                # the denominator, and how it compares with the spread between seeds
+                spread = float(np.mean([np.std([finals[m][k][seeds_of[k].index(s)]
+                                                for s in common]) for k in trio]))
+                by_condition[name][f"{m}_gap"] = {"ideal_minus_bad": i - b, "seed_spread": spread}
+    if by_condition:
+        first = quality_trios(exp)[0].asa
+        summary["skill_quality"] = by_condition.get(first, {})
+        if len(by_condition) > 1:
+            summary["skill_quality_by_condition"] = by_condition
+    for m in exp.metrics:
+        stacked = {}
+        for name, runs in curves[m].items():
+            length = min(len(r) for r in runs)
+            stacked[name] = np.stack([r[:length] for r in runs])
+        if stacked:
+            plot_conditions(stacked, out / f"{m}.png", ylabel=m.replace("_", " "), title=exp.name,
+                            band=tuple(exp.band))
+        for fig in exp.figures:
+            subset = {name: stacked[name] for name in fig.conditions if name in stacked}
+            if subset:
+                plot_conditions(subset, out / f"{fig.name}_{m}.png", ylabel=m.replace("_", " "),
+                                title=f"{exp.name}: {', '.join(subset)}", band=tuple(exp.band))
+    atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
+    atomic_write_text(out / "summary.md", summary_markdown(summary, exp.metrics))
+    return summary
+
+
+def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
+    """A markdown table of the final scores (mean and per seed) and the skill quality."""
+    window = summary["final_window"]
+    lines = [
+        (f"Final scores of `{summary['experiment']}`: mean over the last {window} iterations "
+         "of each run, then over seeds."),
+        "",
+        "| condition | " + " | ".join(metrics) + f" | per seed ({metrics[0]}) | wall time (s, median) |",
+        "| --- | " + " | ".join("---" for _ in metrics) + " | --- | --- |",
+    ]
+    for name, scores in summary["conditions"].items():
+        cells = [f"{scores[m]['mean']:.3f}" if m in scores else "" for m in metrics]
+        per_seed = " / ".join(f"{x:.3f}" for x in scores.get(metrics[0], {}).get("per_seed", []))
+        wall = scores.get("wall_time_s_median")
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {per_seed} | "
+                     + (f"{wall:.0f}" if wall is not None else "") + " |")
+    by_condition = summary.get("skill_quality_by_condition") or (
+        {"asa": summary["skill_quality"]} if summary.get("skill_quality") else {}
+    )
+    for name, quality in by_condition.items():
+        if quality:
+            scores = {m: q for m, q in quality.items() if m in metrics and q is not None}
+            seeds = ", ".join(str(s) for s in quality.get("seeds", []))
+            ideal, bad = quality.get("ideal", "ideal"), quality.get("bad", "bad")
+            parts = []
+            for m, q in scores.items():
+                gap = quality.get(f"{m}_gap", {})
+                note = ""
+                if gap:
+                    note = (f" (ideal - bad = {gap['ideal_minus_bad']:.3f}, seed spread "
+                            f"{gap['seed_spread']:.3f}"
+                            + ("; the gap is below the seed spread, so this quality is not "
+                               "meaningful" if abs(gap["ideal_minus_bad"]) < gap["seed_spread"]
+                               else "") + ")")
+                parts.append(f"{m} {100 * q:.1f}%{note}")
+            lines += ["", f"Skill quality ({name} - {bad}) / ({ideal} - {bad}), seeds {seeds}: "
+                      + ", ".join(parts)]
+    return "\n".join(lines) + "\n"
