@@ -320,13 +320,27 @@ class Registry:
     def build(self, role: str, config: Mapping[str, Any] | BaseModel, **extra: Any) -> Any:
         """Build a strategy from its spec: ``factory(**extra, **params)``.
 
-        ``config`` is a mapping with ``kind`` and the parameters, or a validated spec model
-        (from :mod:`asa_plugin.spec`). ``extra`` are the host-supplied arguments of the role
+        ``config`` is a mapping with ``kind`` and the parameters (validated here), or a section
+        of a validated spec (from :mod:`asa_plugin.spec`), whose fields are passed as they are,
+        without validating them again. ``extra`` are the host-supplied arguments of the role
         (``context=`` for stop functions, ``suite=``/``seed=``/... for adapters). For stop
         functions, nested ``items`` specs (``any_of``/``all_of``) are built first, recursively,
         and passed to the factory as built stop functions.
         """
-        data = config.model_dump() if isinstance(config, BaseModel) else dict(config)
+        if isinstance(config, BaseModel):
+            name = getattr(config, "kind", None)
+            reg = self.get(role, name) if name is not None else None
+            if reg is not None and (reg.params is None or isinstance(config, reg.params)):
+                # a section of a validated spec: its fields are the parameters, as validated
+                fields = reg.params.model_fields if reg.params is not None else {}
+                kwargs = {key: getattr(config, key) for key in fields}
+                items = kwargs.get("items") if role == "stop_function" else None
+                if isinstance(items, list):
+                    kwargs["items"] = [self.build(role, item, **extra) for item in items]
+                return reg.factory(**extra, **kwargs)
+            data = config.model_dump()
+        else:
+            data = dict(config)
         if "kind" not in data:
             raise RegistryError(
                 f"{role} spec {data!r} has no 'kind'; you must name one of: "

@@ -234,3 +234,37 @@ def test_end_region_gets_the_candidate_from_the_context():
     stop.begin(slots, obs)
     assert stop.should_stop(obs, np.array([1, 1]), slots).tolist() == [True, False]
     assert stop.should_stop(obs, np.array([1, 51]), slots).tolist() == [True, True]
+
+
+def test_a_validated_spec_section_is_built_without_validating_it_again():
+    from pydantic import field_validator
+
+    from asa_plugin.spec import validate_spec
+
+    calls = []
+
+    class CountingParams(BaseModel):
+        model_config = ConfigDict(extra="forbid")
+        depth: int = 3
+
+        @field_validator("depth")
+        @classmethod
+        def _count(cls, value):
+            calls.append(value)
+            return value
+
+    class CountingPlugin:
+        @hookimpl
+        def asa_register_detectors(self, register):
+            register("counting", EchoDetector, params=CountingParams)
+
+    get_plugin_manager().register(CountingPlugin(), name="counting-plugin")
+    registry = get_registry()
+    spec = validate_spec({"name": "x", "env": {"kind": "asa/CoinGatherer-v0"},
+                          "budget": {"iterations": 1},
+                          "detector": {"kind": "counting", "depth": 7}}, registry=registry)
+    assert calls == [7]
+    detector = registry.build("detector", spec.detector)
+    assert detector.depth == 7 and calls == [7]  # the spec's validation was the only one
+    registry.build("detector", {"kind": "counting", "depth": 5})  # a plain mapping is validated
+    assert calls == [7, 5]
