@@ -75,7 +75,8 @@ def asa_register_skill_factories(register: RegisterCallback) -> None:
 
 @hookspec
 def asa_register_adapters(register: RegisterCallback) -> None:
-    """Register HRL adapters: ``factory(suite=EnvSuite, seed=int, **params)`` -> ``HRLAdapter``."""
+    """Register HRL adapters: ``factory(suite=EnvSuite, seed=int, steps_per_iteration=int,
+    **params)`` -> ``HRLAdapter``."""
 
 
 @hookspec

@@ -81,3 +81,48 @@ def test_bundled_adapters_and_envs_come_through_the_entry_point_group():
                                ("detector", "trie", "asa_plugin.builtins")]:
         reg = registry.get(role, name)
         assert (reg.plugin, reg.distribution) == (plugin, "asa-plugin")
+
+
+def test_the_documented_factory_calls_are_the_ones_the_runner_makes(monkeypatch, tmp_path):
+    """docs/architecture.md and hookspecs.py give each role's factory call; building a run
+    makes exactly those calls (the host-supplied keyword arguments besides the params)."""
+    import re
+
+    from asa_plugin import hookspecs
+    from asa_plugin.plugins import Registry
+    from asa_plugin.runner import Run
+    from asa_plugin.spec import load_spec
+
+    table = (Path(__file__).resolve().parents[1] / "docs" / "architecture.md").read_text()
+    documented = {}
+    for role, call in re.findall(r"^\| (\w+) \| `factory\((.*?)\)` \|", table, flags=re.M):
+        documented[role] = {part.split("=")[0].strip() for part in call.split(",")
+                            if part.strip() and not part.strip().startswith("**")}
+    assert set(documented) == set(hookspecs.ROLES)
+    for role, hook in hookspecs.REGISTRATION_HOOKS.items():
+        doc = " ".join(getattr(hookspecs, hook).__doc__.split())
+        for name in documented[role]:
+            assert f"{name}=" in doc, (role, name)
+
+    made: dict[str, set] = {}
+    original = Registry.build
+
+    def recording(self, role, config, **extra):
+        made.setdefault(role, set()).update(extra)
+        return original(self, role, config, **extra)
+
+    monkeypatch.setattr(Registry, "build", recording)
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    spec, _ = load_spec(examples / "coin_gatherer.yaml",
+                        overrides={"budget": {"iterations": 1}, "adapter": {"num_envs": 4}})
+    run = Run(spec, tmp_path / "r", show_progress=False)
+    import numpy as np
+
+    from asa_plugin.normalization import RunningNormalizer
+    from asa_plugin.protocols import StopFunctionContext
+
+    run.registry.build("stop_function", spec.stop_function, context=StopFunctionContext(
+        np.zeros((1, 9)), RunningNormalizer.fit(np.ones((2, 9))), skill_cap=150))  # as
+    # _add_asa_skill does
+    for role, names in documented.items():
+        assert made.get(role, set()) == names, role
