@@ -4,6 +4,6 @@
 * ``option_critic``: fixed-duration option-critic in torch (``option_critic.py``);
 * ``hippo``: HiPPO-like jointly trained latent skills (``hippo.py``).
 
-``hierarchical_vec_env.py`` is the shared fast sampler: an SB3 ``VecEnv`` that runs skills of
-many env copies in lockstep.
+They are registered through the ``asa_plugin`` entry-point group by ``plugin.py``, and sample
+through the core's ``asa_plugin.hierarchy`` (the options and option-critic agents).
 """

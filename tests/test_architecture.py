@@ -126,3 +126,12 @@ def test_the_documented_factory_calls_are_the_ones_the_runner_makes(monkeypatch,
     # _add_asa_skill does
     for role, names in documented.items():
         assert made.get(role, set()) == names, role
+
+
+def test_the_architecture_page_maps_every_module():
+    root = Path(__file__).resolve().parents[1]
+    page = (root / "docs" / "architecture.md").read_text()
+    modules = [f"{folder}/{p.name}" for folder in ("asa_plugin", "adapters", "envs")
+               for p in sorted((root / folder).glob("*.py")) if p.name != "__init__.py"]
+    missing = [m for m in modules if f"`{m}`" not in page]
+    assert not missing, f"docs/architecture.md does not place: {missing}"
