@@ -71,7 +71,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 from torch import nn
 
-from asa_plugin.files import atomic_path
+from asa_plugin.files import atomic_path, read_back
 from asa_plugin.protocols import IntegrationContext, Integrator, TrainedSkill, decision_reward
 from asa_plugin.records import Batch, Candidate, HighLevelStep, Trajectory
 from asa_plugin.threads import torch_threads
@@ -1303,7 +1303,7 @@ class HippoAdapter:
             raise FileNotFoundError(
                 f"{path}: no hippo checkpoint; pass the directory given to HippoAdapter.save"
             )
-        payload = torch.load(path, weights_only=False)
+        payload = read_back(path, lambda p: torch.load(p, weights_only=False))
         if payload["params"] != self.params.model_dump():
             raise ValueError(
                 f"{path}: checkpoint was written with different HippoParams; build the adapter "

@@ -73,7 +73,7 @@ import torch
 from pydantic import BaseModel, ConfigDict, Field
 from torch import nn
 
-from asa_plugin.files import atomic_path
+from asa_plugin.files import atomic_path, read_back
 from asa_plugin.hierarchy import Rollout
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.normalization import RunningNormalizer
@@ -560,7 +560,7 @@ class OptionCriticAdapter:
                 f"{path} is missing; load() needs a directory written by "
                 "OptionCriticAdapter.save()"
             )
-        state = torch.load(path, weights_only=False)
+        state = read_back(path, lambda p: torch.load(p, weights_only=False))
         base = with_durations(self.suite.skills(), self.params.option_durations)
         if state["n_base_skills"] != len(base):
             raise ValueError(

@@ -42,7 +42,7 @@ from stable_baselines3.common.logger import Logger, make_output_format
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from asa_plugin.algorithms import AlgorithmName, algorithm_class
-from asa_plugin.files import atomic_path
+from asa_plugin.files import atomic_path, read_back
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.protocols import (
     EnvSuite,
@@ -116,6 +116,11 @@ class OptionsAdapterParams(BaseModel):
     tensorboard_log: str | None = Field(
         None, description="Directory for SB3's TensorBoard logs of the high level; None: off."
     )
+
+
+def _unpickle(path: Path) -> Any:
+    with open(path, "rb") as f:
+        return pickle.load(f)
 
 
 def _default_batch_size(buffer_size: int, limit: int = 256) -> int:
@@ -450,10 +455,8 @@ class OptionsAdapter:
                     f"{directory / name} is missing; load() needs a directory written by "
                     "OptionsAdapter.save()"
                 )
-        with open(directory / STATE_FILE, "rb") as f:
-            state = pickle.load(f)
-        with open(directory / SKILLS_FILE, "rb") as f:
-            added = pickle.load(f)
+        state = read_back(directory / STATE_FILE, _unpickle)
+        added = read_back(directory / SKILLS_FILE, _unpickle)
         base = list(self.suite.skills())
         if state["n_base_skills"] != len(base):
             raise ValueError(
@@ -463,9 +466,8 @@ class OptionsAdapter:
         self.vec_env = self._make_vec_env(base + list(added))
         self.vec_env.load_state_dict(state["vec_env"])
         with self._own_rngs():
-            self.model = algorithm_class(self.params.algorithm).load(
-                directory / MODEL_FILE, env=self.vec_env, device="cpu"
-            )
+            self.model = read_back(directory / MODEL_FILE, lambda path: algorithm_class(
+                self.params.algorithm).load(path, env=self.vec_env, device="cpu"))
         self.model.set_logger(self._make_logger())
         self.model._last_obs = self.vec_env.current_observations
         self.model._last_episode_starts = np.array(state["last_episode_starts"], dtype=bool)

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import difflib
 import multiprocessing as mp
+import os
 import signal
 import time
 from pathlib import Path
@@ -191,23 +192,31 @@ def _job(args: tuple) -> tuple[str, int, str]:
     import torch
 
     torch.set_num_threads(1)
-    from asa_plugin.runner import CHECKPOINT, prepare_run
+    from asa_plugin.runner import checkpoint_candidates, prepare_run
+
+    from asa_plugin.files import RunLockedError, lock_run_dir, unlock_run_dir
 
     run_dir = Path(run_dir)
     try:
-        if (run_dir / CHECKPOINT).exists():
+        lock_run_dir(run_dir)  # before touching its files: one writer per run directory
+    except RunLockedError as exc:
+        return condition, seed, f"failed: {exc}"
+    try:
+        if checkpoint_candidates(run_dir):
             prepare_run(None, resume=str(run_dir), show_progress=False).run(resume=True)
         else:
-            if run_dir.exists():  # a run that died before its first checkpoint: start over
-                for child in run_dir.iterdir():
-                    if child.is_file():
-                        child.unlink()
+            # a run that died before its first checkpoint: start over (keep the lock file)
+            for child in run_dir.iterdir():
+                if child.is_file() and child.name != ".lock":
+                    child.unlink()
             prepare_run(spec_path, out=str(run_dir), overrides=overrides,
                         show_progress=False).run()
         (run_dir / "DONE").write_text("finished\n")
         return condition, seed, "done"
     except Exception as exc:  # noqa: BLE001  (reported; the other runs go on)
         return condition, seed, f"failed: {type(exc).__name__}: {exc}"
+    finally:
+        unlock_run_dir(run_dir)
 
 
 def run_experiment(
@@ -290,7 +299,9 @@ def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple
         statuses.append(status)
 
     running: dict[tuple[str, int], Any] = {}
-    pool = mp.get_context("spawn").Pool(n_workers) if n_workers > 1 else None
+    pool = (mp.get_context("spawn").Pool(n_workers, initializer=_die_with_parent,
+                                         initargs=(os.getpid(),))
+            if n_workers > 1 else None)
     previous = _exit_on_sigterm()
     try:
         while pending or running:
@@ -326,6 +337,33 @@ def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
     return statuses
+
+
+def _die_with_parent(parent: int) -> None:
+    """Pool initializer: end this worker when the experiment process ends, however it ends.
+
+    A worker of a killed experiment (kill -9 leaves no chance to terminate the pool) would go
+    on training and write a run that a rerun writes too. On Linux the kernel sends SIGKILL on
+    the parent's death (``PR_SET_PDEATHSIG``); everywhere a watchdog thread exits once the
+    worker has been re-parented.
+    """
+    import ctypes
+    import threading
+
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG = 1
+    except (OSError, AttributeError):
+        pass
+    if os.getppid() != parent:  # the parent died before the request took effect
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(1.0)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="die-with-parent", daemon=True).start()
 
 
 def _exit_on_sigterm() -> Any:

@@ -31,3 +31,71 @@ def atomic_write_text(path: str | Path, text: str) -> None:
     """Write ``text`` to ``path`` through a temporary file and a rename."""
     with atomic_path(path) as tmp:
         tmp.write_text(text)
+
+
+class RunLockedError(OSError):
+    """Another live process holds the lock of a run directory."""
+
+
+_held: dict[str, int] = {}  # run directory -> file descriptor of the lock this process holds
+
+
+def lock_run_dir(run_dir: str | Path) -> None:
+    """Take the lock of ``run_dir`` for this process (one writer per run directory).
+
+    An exclusive ``flock`` on ``run_dir/.lock``; the kernel releases it when the process ends,
+    however it ends (kill -9 included), so a lock left by a dead process is taken over at
+    once. The file records the holder's pid for the message. Raises :class:`RunLockedError`
+    naming the pid when a live process holds it; taking it again in the same process is a
+    no-op. (On shared storage, ``flock`` must be supported by the file system: local disks
+    and NFSv4 do.)
+    """
+    import fcntl
+
+    run_dir = Path(run_dir)
+    key = str(run_dir.resolve())
+    if key in _held:
+        return
+    run_dir.mkdir(parents=True, exist_ok=True)
+    path = run_dir / ".lock"
+    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        holder = os.pread(fd, 100, 0).decode(errors="replace").strip() or "?"
+        os.close(fd)
+        raise RunLockedError(
+            f"{run_dir} is being written by another process ({holder}); a run directory has "
+            "one writer at a time. Wait for it to finish, or stop that process and resume "
+            f"with `asa run --resume {run_dir}`"
+        ) from None
+    os.ftruncate(fd, 0)
+    os.pwrite(fd, f"pid {os.getpid()} on {os.uname().nodename}\n".encode(), 0)
+    _held[key] = fd
+
+
+def unlock_run_dir(run_dir: str | Path) -> None:
+    """Release the lock :func:`lock_run_dir` took (no-op if this process holds none)."""
+    import fcntl
+
+    fd = _held.pop(str(Path(run_dir).resolve()), None)
+    if fd is not None:
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        os.close(fd)
+
+
+class DamagedFileError(OSError):
+    """A file a run wrote cannot be read back; the message names it."""
+
+
+def read_back(path: str | Path, load):
+    """``load(path)``, with any failure but a missing file reported as a damaged ``path``."""
+    try:
+        return load(path)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - every way a damaged file can fail to load
+        raise DamagedFileError(
+            f"{path}: cannot be read back ({type(exc).__name__}: {exc}); the file is damaged "
+            "(truncated, empty or overwritten) or was not written by this run"
+        ) from exc

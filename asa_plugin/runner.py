@@ -32,7 +32,15 @@ import numpy as np
 
 from asa_plugin.errors import AsaError
 from asa_plugin.checks import check_iteration, check_members
-from asa_plugin.files import atomic_path, atomic_write_text
+from asa_plugin.files import (
+    DamagedFileError,
+    RunLockedError,
+    atomic_path,
+    atomic_write_text,
+    lock_run_dir,
+    read_back,
+    unlock_run_dir,
+)
 from asa_plugin.protocols import optional_member
 
 METRIC_FIELDS = [
@@ -49,6 +57,35 @@ METRIC_FIELDS = [
 BUDGET_KEYS = ("iterations", "steps_per_iteration")
 CHECKPOINT = "checkpoint"
 RUNNER_STATE = "runner_state.pkl"
+COMPLETE = "COMPLETE"  # written last into a new checkpoint
+
+
+def checkpoint_candidates(out_dir: Path) -> list[Path]:
+    """The checkpoints of a run directory a resume may load, newest first: ``checkpoint``,
+    ``checkpoint.tmp`` if it was completed (a crash between the two renames of
+    :meth:`Run.save_checkpoint`), ``checkpoint.old`` (the previous one)."""
+    out_dir = Path(out_dir)
+    found = []
+    for name, needs_marker in ((CHECKPOINT, False), (CHECKPOINT + ".tmp", True),
+                               (CHECKPOINT + ".old", False)):
+        path = out_dir / name
+        if (path / RUNNER_STATE).exists() and (not needs_marker or (path / COMPLETE).exists()):
+            found.append(path)
+    return found
+
+
+def _unpickle(path: Path) -> Any:
+    with open(path, "rb") as f:
+        return pickle.load(f)
+
+
+def _damage(exc: BaseException, checkpoint: Path) -> str:
+    """What is wrong with a checkpoint, naming the damaged file where the error tells it."""
+    if isinstance(exc, DamagedFileError):
+        return str(exc)
+    name = getattr(exc, "filename", None)
+    text = f"{type(exc).__name__}: {exc}"
+    return f"{name}: {text}" if name else f"{text} (a damaged file under {checkpoint})"
 
 
 class RunError(AsaError, RuntimeError):
@@ -191,7 +228,14 @@ class Run:
             print(message, file=sys.stderr, flush=True)
 
     def save_checkpoint(self) -> None:
-        """Write adapter + runner state into ``checkpoint/`` atomically (temp dir, then rename)."""
+        """Write adapter + runner state into ``checkpoint/`` atomically, keeping the previous
+        one as ``checkpoint.old`` (what a resume falls back to if the newest is damaged).
+
+        The new checkpoint is written to ``checkpoint.tmp`` and marked complete last; then
+        ``checkpoint`` becomes ``checkpoint.old`` and ``checkpoint.tmp`` becomes ``checkpoint``.
+        A crash at any moment leaves at least one complete checkpoint (see
+        :func:`checkpoint_candidates`).
+        """
         started = time.perf_counter()
         tmp = self.out_dir / (CHECKPOINT + ".tmp")
         old = self.out_dir / (CHECKPOINT + ".old")
@@ -201,26 +245,61 @@ class Run:
         self.state.decision_rule_state = self.decision_rule.state_dict()
         with open(tmp / RUNNER_STATE, "wb") as f:
             pickle.dump(self.state, f)
+        (tmp / COMPLETE).write_text(f"iteration {self.state.next_iteration}\n")
         if self.checkpoint_dir.exists():
             shutil.rmtree(old, ignore_errors=True)
             os.replace(self.checkpoint_dir, old)
         os.replace(tmp, self.checkpoint_dir)
-        shutil.rmtree(old, ignore_errors=True)
         self._time("checkpointing", time.perf_counter() - started)
 
     def load_checkpoint(self) -> None:
-        path = self.checkpoint_dir
-        if not (path / RUNNER_STATE).exists():
+        """Restore the newest loadable checkpoint (``checkpoint``, a complete
+        ``checkpoint.tmp``, then ``checkpoint.old``); a damaged one is reported and skipped."""
+        candidates = checkpoint_candidates(self.out_dir)
+        if not candidates:
             raise RunError(
-                f"{self.out_dir}: no checkpoint to resume from ({path}/{RUNNER_STATE} is missing); "
-                "start a new run without --resume"
+                f"{self.out_dir}: no checkpoint to resume from ({self.checkpoint_dir}/"
+                f"{RUNNER_STATE} is missing); start a new run without --resume"
             )
-        with open(path / RUNNER_STATE, "rb") as f:
-            self.state = pickle.load(f)
+        problems = []
+        for path in candidates:
+            try:
+                self._load_checkpoint_from(path)
+            except Exception as exc:  # noqa: BLE001 - damaged: say which file, try the next
+                problems.append(f"{path}: {_damage(exc, path)}")
+                self._log(f"cannot resume from {problems[-1]}; trying an older checkpoint")
+                self._rebuild_components()
+                continue
+            if problems:
+                self._log(f"resumed from {path} (iteration {self.state.next_iteration})")
+            _truncate_logs(self.out_dir, self.state.next_iteration, self._log)
+            return
+        raise RunError(
+            f"{self.out_dir}: no loadable checkpoint:\n  " + "\n  ".join(problems) +
+            "\nThe run cannot continue; start it anew in another directory (--out)"
+        )
+
+    def _load_checkpoint_from(self, path: Path) -> None:
+        state = read_back(path / RUNNER_STATE, _unpickle)
+        if not isinstance(state, RunnerState):
+            raise DamagedFileError(f"{path / RUNNER_STATE}: holds a {type(state).__name__}, "
+                                   "not a RunnerState")
         self.adapter.load(path / "adapter")
+        self.state = state
         if self.state.decision_rule_state is not None:
             self.decision_rule.load_state_dict(self.state.decision_rule_state)
-        _truncate_logs(self.out_dir, self.state.next_iteration)
+
+    def _rebuild_components(self) -> None:
+        """Fresh adapter and decision rule (after a failed load left them half restored)."""
+        spec = self.spec
+        self.adapter = self.registry.build("adapter", spec.adapter, suite=self.suite,
+                                           seed=spec.seed,
+                                           steps_per_iteration=spec.budget.steps_per_iteration)
+        self.decision_rule = self.registry.build("decision_rule", spec.decision_rule)
+        set_run_length = optional_member(self.decision_rule, "set_run_length", "DecisionRule")
+        if set_run_length is not None:
+            set_run_length(spec.budget.iterations)
+        self.state = RunnerState(added_skills=[], timings={})
 
     # ------------------------------------------------------------------ ASA steps
     def _add_asa_skill(self, iteration: int, chosen: Any, batch: Any) -> None:
@@ -336,10 +415,26 @@ class Run:
 
     # ------------------------------------------------------------------ the loop
     def run(self, resume: bool = False) -> Path:
-        self.out_dir.mkdir(parents=True, exist_ok=True)
+        """Train (or continue, with ``resume``) the run; one process at a time per directory."""
+        try:
+            lock_run_dir(self.out_dir)
+        except RunLockedError as exc:
+            raise RunError(str(exc)) from None
+        try:
+            return self._run(resume)
+        finally:
+            unlock_run_dir(self.out_dir)
+
+    def _run(self, resume: bool) -> Path:
         self._log(f"asa run {self.spec.name!r} (seed {self.spec.seed}): writing to {self.out_dir}")
         if resume:
             self.load_checkpoint()
+            if self.spec.budget.iterations < self.state.next_iteration:
+                raise RunError(
+                    f"--resume {self.out_dir}: budget.iterations {self.spec.budget.iterations} "
+                    f"is below the {self.state.next_iteration} iterations the run has done; a "
+                    "budget can only be extended"
+                )
         self._open_tensorboard()
         spec = self.spec
         iterations = range(self.state.next_iteration, spec.budget.iterations)
@@ -451,21 +546,39 @@ def _adapter_skills(adapter: Any) -> list[Any] | None:
     return None if skills is None else list(skills)
 
 
-def _truncate_logs(out_dir: Path, next_iteration: int) -> None:
-    """Drop log lines written after the checkpoint being resumed (they will be re-done)."""
+def _truncate_logs(out_dir: Path, next_iteration: int, log: Any = None) -> None:
+    """Drop log lines written after the checkpoint being resumed (they will be re-done), and
+    lines a crash left damaged (reported through ``log`` with file and line)."""
     metrics = out_dir / "metrics.csv"
     if metrics.exists():
+        keep = []
         with open(metrics, newline="") as f:
-            rows = list(csv.DictReader(f))
-        keep = [r for r in rows if int(r["iteration"]) < next_iteration]
+            for number, row in enumerate(csv.DictReader(f), start=2):
+                try:
+                    if int(float(row["iteration"])) < next_iteration:
+                        keep.append(row)
+                except (TypeError, ValueError, KeyError):
+                    if log is not None:
+                        log(f"{metrics}:{number}: damaged line dropped")
         with atomic_path(metrics) as tmp, open(tmp, "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS, extrasaction="ignore")
             writer.writeheader()
             writer.writerows(keep)
     events = out_dir / "events.jsonl"
     if events.exists():
-        lines = [ln for ln in events.read_text().splitlines() if ln.strip()]
-        keep_lines = [ln for ln in lines if json.loads(ln).get("iteration", -1) < next_iteration]
+        keep_lines = []
+        for number, line in enumerate(events.read_text(errors="replace").splitlines(), start=1):
+            if not line.strip():
+                continue
+            try:
+                record = json.loads(line)
+                iteration = int(record.get("iteration", -1))
+            except (ValueError, TypeError, AttributeError):
+                if log is not None:
+                    log(f"{events}:{number}: damaged line dropped")
+                continue
+            if iteration < next_iteration:
+                keep_lines.append(line)
         atomic_write_text(events, "".join(ln + "\n" for ln in keep_lines))
 
 
@@ -501,6 +614,42 @@ def parse_budget_overrides(items: list[str] | None) -> dict[str, Any]:
     return overrides
 
 
+#: what ``--resume`` may change: how long the run goes on and how often it checkpoints
+RESUMABLE_CHANGES = ("budget.iterations", "checkpoint_every")
+
+
+def _flat_keys(overrides: dict, prefix: str = "") -> list[str]:
+    keys = []
+    for key, value in overrides.items():
+        path = f"{prefix}{key}"
+        keys += _flat_keys(value, path + ".") if isinstance(value, dict) else [path]
+    return keys
+
+
+def _iterations_done(out_dir: Path) -> int | None:
+    """Iterations done according to the newest readable checkpoint (None: none readable)."""
+    for path in checkpoint_candidates(out_dir):
+        try:
+            with open(path / RUNNER_STATE, "rb") as f:
+                return int(pickle.load(f).next_iteration)
+        except Exception:  # noqa: BLE001 - damaged: the resume itself reports it
+            continue
+    return None
+
+
+def _check_resume_overrides(out_dir: Path, overrides: list[dict]) -> None:
+    """Refuse, before anything is loaded, a change a resumed run cannot honour."""
+    changed = [key for layer in overrides for key in _flat_keys(layer)]
+    refused = [key for key in changed if key not in RESUMABLE_CHANGES]
+    if refused:
+        raise RunError(
+            f"--resume {out_dir}: {', '.join(refused)} cannot change when a run is resumed (it "
+            "would no longer be the run that was started); only "
+            f"{' and '.join(RESUMABLE_CHANGES)} can. Start a new run (another --out) to use "
+            "other settings"
+        )
+
+
 def prepare_run(
     spec_path: str | Path | None,
     *,
@@ -531,13 +680,23 @@ def prepare_run(
         resolved = out_dir / "spec.yaml"
         if not resolved.exists():
             raise RunError(f"--resume {out_dir}: {resolved} not found; is this an asa run directory?")
+        _check_resume_overrides(out_dir, overrides)
         spec, _ = load_spec(resolved, overrides=overrides or None)
-        return Run(spec, out_dir, show_progress=show_progress)
+        done = _iterations_done(out_dir)
+        if done is not None and spec.budget.iterations < done:
+            raise RunError(
+                f"--resume {out_dir}: budget.iterations {spec.budget.iterations} is below the "
+                f"{done} iterations the run has done; a budget can only be extended"
+            )
+        run = Run(spec, out_dir, show_progress=show_progress)
+        if overrides:  # a longer budget is part of the run from now on (a later resume keeps it)
+            atomic_write_text(resolved, dump_resolved(spec))
+        return run
     if spec_path is None:
         raise RunError("asa run needs a SPEC.yaml (or --resume DIR)")
     spec, _ = load_spec(spec_path, overrides=overrides or None)
     out_dir = resolve_output_dir(spec, out)
-    if (out_dir / CHECKPOINT).exists() or (out_dir / "metrics.csv").exists():
+    if checkpoint_candidates(out_dir) or (out_dir / "metrics.csv").exists():
         raise RunError(
             f"{out_dir} already holds a run; continue it with `asa run --resume {out_dir}`, "
             "or pick another directory with --out"

@@ -225,7 +225,7 @@ def test_pool_gets_a_run_only_when_a_worker_is_free(tmp_path, monkeypatch):
             return condition, seed, "done"
 
     class Pool:
-        def __init__(self, n):
+        def __init__(self, n, initializer=None, initargs=()):
             self.n = n
 
         def apply_async(self, fn, args):
