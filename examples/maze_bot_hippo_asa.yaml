@@ -43,7 +43,7 @@ reward:
   kind: hypercube
   eps: 0.1
 skill_goal:
-  dims: all
+  dims: changed              # drop state dims the sequence never changed (e.g. coin flags) from the goal
 stop_function:
   kind: end_region
   eps: 0.1
