@@ -104,6 +104,10 @@ def _check_lengths(min_length: int, max_length: int, as_flags: bool = False) -> 
         )
 
 
+def _not_count(value: Any) -> str:
+    return "is below 1" if _is_int(value) else "is not an integer"
+
+
 def check_detect_options(
     min_length: int = 2,
     max_length: int = 5,
@@ -128,7 +132,7 @@ def check_detect_options(
         return ValueError(f"{_shown(name, value, as_flags)} {problem}")
 
     if not _is_int(min_count) or min_count < 1:
-        raise bad("min_count", min_count, "is not an integer >= 1: it is how often a candidate "
+        raise bad("min_count", min_count, f"{_not_count(min_count)}: it is how often a candidate "
                   f"must occur in the batch; you must use {_option('min_count', as_flags)} >= 1 "
                   "(default 10).")
     if (not isinstance(min_f_score, numbers.Real) or isinstance(min_f_score, bool)
@@ -139,11 +143,11 @@ def check_detect_options(
     if null_model not in ("empirical", "uniform"):
         raise bad("null_model", null_model, "is unknown; you must use 'empirical' or 'uniform'.")
     if top_k is not None and (not _is_int(top_k) or top_k < 1):
-        raise bad("top_k", top_k, f"is not an integer >= 1; you must use "
+        raise bad("top_k", top_k, f"{_not_count(top_k)}; you must use "
                   f"{_option('top_k', as_flags)} >= 1 or leave it out (all candidates).")
     if max_duration is not None and (not _is_int(max_duration) or max_duration < 1):
-        raise bad("max_duration", max_duration, "is not an integer >= 1; you must give a number "
-                  "of primitive steps >= 1 or leave it out (keep every candidate).")
+        raise bad("max_duration", max_duration, f"{_not_count(max_duration)}; you must give a "
+                  "number of primitive steps >= 1 or leave it out (keep every candidate).")
     if n_skills is not None and (not _is_int(n_skills) or not 1 <= n_skills <= MAX_SKILLS):
         raise bad("n_skills", n_skills, f"is not an integer in 1..{MAX_SKILLS}: it is the size "
                   "of the skill set, and the null model takes memory in proportion to it; you "
@@ -685,13 +689,20 @@ def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
     return record
 
 
+_DECODER = json.JSONDecoder(object_pairs_hook=_unique_keys)
+
+
 def _show(value: Any) -> str:
     """A value as JSON, cut to a readable length."""
     try:
         text = json.dumps(value)
-    except ValueError:  # nested too deeply to write back
+    except (ValueError, RecursionError):  # e.g. nested too deeply to write back
         text = type(value).__name__
     return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _values(n: int) -> str:
+    return "1 value" if n == 1 else f"{n} values"
 
 
 def _parse_line(
@@ -709,7 +720,7 @@ def _parse_line(
         return TrajectoryFileError(f"{where}: {problem}; {fix}")
 
     try:
-        record = json.loads(text, object_pairs_hook=_unique_keys)
+        record = _DECODER.decode(text)
     except json.JSONDecodeError as e:
         raise fail(f"invalid JSON ({e.msg} at column {e.colno})") from None
     except _DuplicateKey as e:
@@ -719,8 +730,9 @@ def _parse_line(
         raise fail("invalid JSON (nested too deeply to read)",
                    "a trajectory nests three levels (the object, observations, a row); "
                    + _FORMAT) from None
-    except ValueError as e:  # e.g. an integer of more than 4300 digits
-        raise fail(f"invalid JSON ({e})") from None
+    except ValueError as e:  # e.g. an integer of more than 4300 digits (Python's limit)
+        problem = "an integer of more than 4300 digits" if "digits" in str(e) else str(e)
+        raise fail(f"invalid JSON ({problem})") from None
     if not isinstance(record, dict):
         raise fail(f"expected a JSON object, got {type(record).__name__}")
     for key in ("skills", "observations"):
@@ -779,11 +791,11 @@ def _parse_line(
     size = len(rows[0])
     if len(sizes) > 1:
         i = next(i for i, r in enumerate(rows) if len(r) != size)
-        raise fail(f"observations[{i}] has {len(rows[i])} values but observations[0] has {size}",
-                   _SAME_SIZE)
+        raise fail(f"observations[{i}] has {_values(len(rows[i]))} but observations[0] has "
+                   f"{_values(size)}", _SAME_SIZE)
     if first is not None and size != first[0]:
-        raise fail(f"observations have {size} values per row but line {first[1]} has "
-                   f"{first[0]}", _SAME_SIZE)
+        raise fail(f"observations have {_values(size)} per row but line {first[1]} has "
+                   f"{_values(first[0])}", _SAME_SIZE)
     try:
         wide = np.array(rows, dtype=np.float64)
     except OverflowError:  # an integer beyond the float range
@@ -852,6 +864,7 @@ def iter_trajectories_jsonl(
                     f"{e.start + 1} of the line); save the file as UTF-8 (JSON lines are UTF-8 "
                     "text), or check that it is a trajectory log and not, e.g., compressed"
                 ) from None
+            text = text.rstrip("\r\n")  # so that JSON errors count columns of this line
             if not text.strip():
                 continue
             skills, observations = _parse_line(text, f"{path}:{number}", first, n_skills)
@@ -870,9 +883,10 @@ def load_trajectories_jsonl(path: str | Path, n_skills: int | None = None) -> li
     """All trajectories of a JSON-lines file, read by :func:`iter_trajectories_jsonl`.
 
     The file is streamed: each line is checked and turned into two arrays as it is read, so
-    memory is about the size of the file's numbers. A 100 MB file (the sample file repeated
-    1671 times, 2.3 million steps) loads in about 6 s with 270 MB peak memory (it took 3 GB when
-    every step was its own object).
+    memory is about the size of the file's numbers (1.5 times the file, by tracemalloc). A
+    100 MB file (the sample file repeated 1671 times: 167,100 trajectories, 5.1 million steps)
+    loads in 5.2 s with 199 MB peak resident memory, interpreter and numpy included; it took
+    25 s and 2.4 GB when the whole text was read and every step was its own object.
     """
     return list(iter_trajectories_jsonl(path, n_skills))
 

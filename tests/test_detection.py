@@ -5,6 +5,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
+import re
 from collections import Counter, defaultdict
 from pathlib import Path
 
@@ -15,6 +16,8 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from asa_plugin.detection import (
+    MAX_SEQUENCE_LENGTH,
+    MAX_SKILLS,
     SubsequenceTrie,
     TrajectoryFileError,
     TrieDetector,
@@ -243,6 +246,39 @@ def test_detect_handles_empty_batches_and_validates_arguments():
         detect(Batch([], n_skills=3), top_k=0)
 
 
+@pytest.mark.parametrize(
+    "options, message",
+    [
+        ({"min_count": 0}, "min_count=0 is below 1: it is how often a candidate must occur"),
+        ({"min_count": 2.5}, "min_count=2.5 is not an integer"),
+        ({"min_f_score": float("nan")}, "min_f_score=nan is not a finite number >= 0"),
+        ({"min_f_score": -1.0}, "min_f_score=-1.0 is not a finite number >= 0"),
+        ({"max_length": 21}, ("max_length=21 is too large: the count keeps every window of "
+                              "every length up to it, so time and memory grow with its square")),
+        ({"max_duration": 0}, "max_duration=0 is below 1"),
+        ({"null_model": "zipf"}, "null_model='zipf' is unknown"),
+    ],
+)
+def test_detect_refuses_bad_options_before_counting(options, message):
+    batch = Batch([make_trajectory([0, 1] * 5)], n_skills=2)
+    with pytest.raises(ValueError, match=re.escape(message)):
+        detect(batch, **options)
+    with pytest.raises(ValueError, match=re.escape(message)):
+        detect(Batch([], n_skills=2), **options)  # also when there is nothing to count
+
+
+def test_detect_bounds_the_skill_set_and_the_trie_bounds_the_length():
+    with pytest.raises(ValueError, match="n_skills=100001 .* above 100000"):
+        detect(Batch([make_trajectory([0, 1])], n_skills=MAX_SKILLS + 1))
+    with pytest.raises(ValueError, match="above 100000"):  # inferred from a stray index
+        detect([make_trajectory([0, 10**12])])
+    with pytest.raises(ValueError, match="You must use max_length <= 20"):
+        SubsequenceTrie(2, MAX_SEQUENCE_LENGTH + 1)
+    with pytest.raises(ValidationError, match="You must use max_length <= 20"):
+        TrieDetectorParams(max_length=100_000)
+    assert SubsequenceTrie(2, MAX_SEQUENCE_LENGTH).max_length == 20
+
+
 def test_planted_sequence_is_found_on_top_of_the_sample_data():
     batch = load_batch_jsonl(SAMPLE)
     assert batch.n_skills == 10 and len(batch.trajectories) == 100
@@ -344,26 +380,34 @@ def test_load_trajectories_jsonl_reads_lines_and_skips_blank_ones(tmp_path):
         ),
         (
             '{"skills": [0, -1], "observations": [[0], [1], [2]]}',
-            '"skills" must be a list of integers >= 0; write skill indices like [0, 3, 1]',
+            "skills[1] is -1, below 0; write skill indices as integers >= 0, like [0, 3, 1]",
         ),
-        ('{"skills": [0.5], "observations": [[0], [1]]}', '"skills" must be a list of integers'),
+        ('{"skills": [0.5], "observations": [[0], [1]]}', "skills[0] is 0.5, not an integer"),
         (
             '{"skills": [0], "observations": [[0], ["a"]]}',
-            '"observations" must be a list of non-empty lists of finite numbers; write one',
+            'observations[1][0] is "a", not a number; write one observation per row, like',
         ),
         (
             '{"skills": [0, 1], "observations": [[0], [1]]}',
             (
-                '"observations" has 2 rows but "skills" has 2 entries; give len(skills) + 1 = 3 '
+                "observations has 2 rows but skills has 2 entries; give len(skills) + 1 = 3 "
                 "observations (one before each skill and one after the last)"
             ),
         ),
         (
             '{"skills": [0], "observations": [[0, 1], [1]]}',
             (
-                "observations have different sizes [1, 2]; every observation in the file must have "
-                "the same number of values"
+                "observations[1] has 1 value but observations[0] has 2 values; every observation "
+                "in the file must have the same number of values"
             ),
+        ),
+        (
+            '{"skills": [0], "observations": [[0, 0], [1, NaN]]}',
+            "observations[1][1] is NaN; every observation value must be a finite number",
+        ),
+        (
+            '{"skills": [123456], "observations": [[0], [1]]}',
+            "skills[0] is 123456, above the largest skill index accepted (99999); number the",
         ),
     ],
 )
@@ -378,7 +422,7 @@ def test_jsonl_errors_name_file_and_line_and_say_how_to_fix(tmp_path, line, mess
 def test_jsonl_observation_size_must_match_earlier_lines(tmp_path):
     path = write_lines(tmp_path, GOOD, '{"skills": [1], "observations": [[0, 1, 2], [1, 1, 1]]}')
     with pytest.raises(
-        TrajectoryFileError, match=r":2: observations have different sizes \[2, 3\]"
+        TrajectoryFileError, match=":2: observations have 3 values per row but line 1 has 2 values"
     ):
         load_trajectories_jsonl(path)
 
@@ -388,7 +432,7 @@ def test_jsonl_missing_file_and_too_small_n_skills(tmp_path):
     with pytest.raises(TrajectoryFileError, match=f"{missing}: cannot read the file"):
         load_trajectories_jsonl(missing)
     path = write_lines(tmp_path, GOOD)
-    with pytest.raises(TrajectoryFileError, match="holds skill index 1 but n_skills=1"):
+    with pytest.raises(TrajectoryFileError, match=":1: skills.1. is 1, not below n_skills=1; "):
         load_batch_jsonl(path, n_skills=1)
 
 
