@@ -75,8 +75,14 @@ def cmd_plugins(args: argparse.Namespace) -> int:
 
 
 def cmd_detect(args: argparse.Namespace) -> int:
-    from asa_plugin.detection import detect_file
+    from asa_plugin.detection import check_detect_options, detect_file, sample_trajectories_path
 
+    if args.sample and args.trajectories is not None:
+        raise CliError(f"give TRAJECTORIES.jsonl or --sample, not both (got {args.trajectories} "
+                       "and --sample)")
+    if not args.sample and args.trajectories is None:
+        raise CliError("asa detect needs TRAJECTORIES.jsonl, or --sample to run on the bundled "
+                       f"sample trajectories ({sample_trajectories_path()})")
     options = {
         "min_length": args.min_length,
         "max_length": args.max_length,
@@ -86,8 +92,10 @@ def cmd_detect(args: argparse.Namespace) -> int:
         "top_k": args.top,
     }
     options = {k: v for k, v in options.items() if v is not None}
-    try:
-        result = detect_file(args.trajectories, n_skills=args.n_skills, **options)
+    path = sample_trajectories_path() if args.sample else args.trajectories
+    try:  # the flags first, named as typed, before a large file is read
+        check_detect_options(**options, n_skills=args.n_skills, as_flags=True)
+        result = detect_file(path, n_skills=args.n_skills, **options)
     except ValueError as exc:  # TrajectoryFileError is a ValueError too
         raise CliError(str(exc)) from exc
     print(json.dumps(result, indent=2))
@@ -161,16 +169,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_plugins)
 
     p = sub.add_parser("detect", help="detect missing skills in a JSON-lines trajectory log")
-    p.add_argument("trajectories", metavar="TRAJECTORIES.jsonl")
+    p.add_argument("trajectories", metavar="TRAJECTORIES.jsonl", nargs="?",
+                   help='one trajectory per line: {"skills": [int, ...], "observations": '
+                   "[[float, ...], ...]} with one more observation than skills")
+    p.add_argument("--sample", action="store_true",
+                   help="run on the bundled sample trajectories (10 skills, planted sequence "
+                   "2 2 5 8 8) instead of a file")
     p.add_argument("--min-length", type=int, help="shortest sequence counted (default 2)")
-    p.add_argument("--max-length", type=int, help="longest sequence counted (default 5)")
-    p.add_argument("--min-count", type=int, help="minimal count C (default 10)")
-    p.add_argument("--min-f-score", type=float, help="minimal f-score C/C_H (default 2.0)")
+    p.add_argument("--max-length", type=int,
+                   help="longest sequence counted (default 5, at most 20: time grows with its "
+                   "square)")
+    p.add_argument("--min-count", type=int, help="minimal count C, >= 1 (default 10)")
+    p.add_argument("--min-f-score", type=float,
+                   help="minimal f-score C/C_H, finite and >= 0 (default 2.0)")
     p.add_argument("--top", type=_positive_int, help="print only the best K candidates")
     p.add_argument("--null-model", choices=["empirical", "uniform"],
                    help="skill probabilities of the null policy (default empirical)")
     p.add_argument("--n-skills", type=_positive_int,
-                   help="size of the skill set (default: largest skill index + 1)")
+                   help="size of the skill set, at most 100000 (default: largest skill index "
+                   "+ 1); every skill index of the file must be below it")
     p.set_defaults(func=cmd_detect)
 
     p = sub.add_parser("run", help="train an HRL agent with ASA")
