@@ -74,6 +74,7 @@ from torch import nn
 from asa_plugin.files import atomic_path, read_back
 from asa_plugin.protocols import IntegrationContext, Integrator, TrainedSkill, decision_reward
 from asa_plugin.records import Batch, Candidate, HighLevelStep, Trajectory
+from asa_plugin.spec_types import LayerSizes
 from asa_plugin.threads import torch_threads
 
 CHECKPOINT_FILE = "hippo_adapter.pt"
@@ -165,13 +166,13 @@ class HippoParams(BaseModel):
         default=False,
         description="Use V(s, z, tau) (HiPPO's latent-dependent baseline) instead of V(s).",
     )
-    skill_net_arch: list[int] = Field(
+    skill_net_arch: LayerSizes = Field(
         default=[64, 64], description="Hidden layers of the skill network pi(a | s, z, tau)."
     )
-    manager_net_arch: list[int] = Field(
+    manager_net_arch: LayerSizes = Field(
         default=[32, 32], description="Hidden layers of the manager pi(z | s)."
     )
-    value_net_arch: list[int] = Field(default=[64, 64], description="Hidden layers of V.")
+    value_net_arch: LayerSizes = Field(default=[64, 64], description="Hidden layers of V.")
     init_log_std: float = Field(
         default=0.0, description="Initial log standard deviation of continuous actions."
     )

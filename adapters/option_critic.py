@@ -86,6 +86,7 @@ from asa_plugin.protocols import (
     decision_reward,
 )
 from asa_plugin.records import Batch, Candidate, Trajectory
+from asa_plugin.spec_types import LayerSizes
 from asa_plugin.stop_functions import FixedDuration
 from asa_plugin.vec_env import HierarchicalVecEnv
 
@@ -107,7 +108,7 @@ class OptionCriticParams(BaseModel):
     n_steps: int = Field(
         10, ge=1, description="High-level steps per env copy between two A2C updates."
     )
-    net_arch: list[int] = Field(
+    net_arch: LayerSizes = Field(
         default_factory=lambda: [32, 32],
         description="Hidden layer sizes of the shared torso (tanh) under the Q and pi heads.",
     )

@@ -52,6 +52,7 @@ from asa_plugin.protocols import (
     decision_reward,
 )
 from asa_plugin.records import Batch, Candidate, Trajectory
+from asa_plugin.spec_types import LayerSizes
 from asa_plugin.threads import torch_threads
 from asa_plugin.vec_env import HierarchicalVecEnv
 
@@ -68,7 +69,7 @@ class OptionsAdapterParams(BaseModel):
     algorithm: AlgorithmName = Field(
         "trpo", description="High-level learner: sb3-contrib TRPO (as in the paper) or SB3 PPO."
     )
-    net_arch: list[int] = Field(
+    net_arch: LayerSizes = Field(
         default_factory=lambda: [32, 32],
         description="Hidden layer sizes of the policy and of the value network (separate nets).",
     )

@@ -37,10 +37,19 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from asa_plugin.spec import load_spec
+    """A run spec (validated, its components built) or an experiment file (its conditions'
+    specs validated and built with their overrides), told apart by their content."""
+    from pathlib import Path
 
-    load_spec(args.spec)
-    print(f"{args.spec}: ok")
+    from asa_plugin.experiment import check_experiment, is_experiment_file
+    from asa_plugin.runner import check_run_spec
+
+    if is_experiment_file(Path(args.spec)):
+        exp = check_experiment(Path(args.spec))
+        print(f"{args.spec}: ok (experiment, {len(exp.conditions)} conditions)")
+    else:
+        check_run_spec(args.spec)
+        print(f"{args.spec}: ok")
     return 0
 
 
@@ -105,8 +114,14 @@ def cmd_detect(args: argparse.Namespace) -> int:
 def cmd_run(args: argparse.Namespace) -> int:
     if args.spec is None and args.resume is None:
         raise CliError("asa run needs SPEC.yaml, or --resume DIR to continue a run")
+    from pathlib import Path
+
+    from asa_plugin.experiment import is_experiment_file
     from asa_plugin.runner import prepare_run
 
+    if args.spec is not None and is_experiment_file(Path(args.spec)):
+        raise CliError(f"{args.spec} is an experiment file; run it with `asa experiment "
+                       f"{args.spec}` (asa run takes a run spec)")
     run = prepare_run(args.spec, seed=args.seed, out=args.out, budget=args.budget,
                       resume=args.resume, show_progress=not args.quiet)
     out_dir = run.run(resume=bool(args.resume))
@@ -117,8 +132,12 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_experiment(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from asa_plugin.experiment import run_experiment
+    from asa_plugin.experiment import is_run_spec_file, run_experiment
 
+    path = Path(args.experiment)
+    if is_run_spec_file(path):
+        raise CliError(f"{path} is a run spec, not an experiment file; run it with `asa run "
+                       f"{path}` (an experiment file names conditions and seeds)")
     summary = run_experiment(Path(args.experiment), workers=args.workers,
                              aggregate_only=args.aggregate_only)
     print(json.dumps({k: v for k, v in summary.items() if k != "statuses"}, indent=2))

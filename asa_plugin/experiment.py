@@ -21,7 +21,7 @@ import os
 import signal
 import time
 from pathlib import Path
-from typing import Any, Literal
+from typing import Annotated, Any, Literal
 
 import yaml
 from pydantic import BaseModel, ConfigDict, Field
@@ -40,13 +40,16 @@ class ReferenceSkillChoice(ReferenceSkill):
     )
 
 
+_STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+
 class Condition(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = _STRICT
     name: str = Field(description="condition name (folder name and plot label)")
     spec: str = Field(description="run spec YAML, relative to the experiment file")
     reference_skill: ReferenceSkillChoice | None = Field(default=None)
     overrides: dict[str, Any] = Field(default_factory=dict, description="nested spec overrides")
-    seeds: list[int] | None = Field(
+    seeds: list[Annotated[int, Field(ge=0, le=2**32 - 1)]] | None = Field(
         default=None, description="this condition's seeds (default: the experiment's seeds)"
     )
 
@@ -64,7 +67,7 @@ def condition_seeds_by_name(exp: Any, name: str) -> list[int]:
 
 
 class QualityChoice(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = _STRICT
     asa: str = "asa"
     ideal: str = "ideal"
     bad: str = "bad"
@@ -76,17 +79,18 @@ class QualityChoice(BaseModel):
 
 
 class Figure(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = _STRICT
     name: str = Field(description="file stem: the figure is written as <name>_<metric>.png")
     conditions: list[str] = Field(min_length=1, description="conditions drawn, in this order")
 
 
 class ExperimentSpec(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    model_config = _STRICT
     name: str
     output_dir: str = Field(description="where runs/ and the aggregate files go (relative to cwd)")
-    seeds: list[int] = Field(default_factory=lambda: [0, 1, 2])
-    workers: int = Field(default=2, ge=1)
+    seeds: list[Annotated[int, Field(ge=0, le=2**32 - 1)]] = Field(
+        default_factory=lambda: [0, 1, 2], min_length=1)
+    workers: int = Field(default=2, ge=1, le=256)
     metrics: list[str] = Field(default_factory=lambda: ["avg_return", "avg_discounted_return"])
     final_window: int = Field(default=10, ge=1, description="last iterations averaged for finals")
     overrides: dict[str, Any] = Field(default_factory=dict, description="applied to every condition")
@@ -102,8 +106,10 @@ class ExperimentSpec(BaseModel):
         "condition, or every condition of a seed before the next seed (complete comparisons "
         "land early, and a grid stopped half-way has whole seeds)",
     )
-    band: tuple[float, float] = Field(
-        default=(25.0, 75.0),
+    band: list[float] = Field(
+        default=[25.0, 75.0],
+        min_length=2,
+        max_length=2,
         description="percentile band drawn around the mean in the plots (the paper: 25-75 for "
         "Coin-gatherer, 5-95 for Maze-bot)",
     )
@@ -118,14 +124,33 @@ def load_experiment(path: Path) -> ExperimentSpec:
     """Read and validate an experiment file; problems raise ``file:LINE field: message``."""
     from pydantic import ValidationError
 
-    from asa_plugin.spec_diagnostics import node_at
+    from asa_plugin.spec_diagnostics import MAX_NODES, node_at, too_large
 
     try:
-        text = Path(path).read_text()
-        root = yaml.compose(text)
-        exp = ExperimentSpec.model_validate(yaml.safe_load(text))
+        text = Path(path).read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ExperimentError(f"{path}: no such file; check the path") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ExperimentError(f"{path}: cannot read the experiment file: {exc}") from None
+    try:
+        root = yaml.compose(text, Loader=yaml.SafeLoader)
+        if too_large(root):
+            raise ExperimentError(f"{path}:1: the YAML expands to more than {MAX_NODES} values "
+                                  "(through anchors and aliases?)")
+        raw = yaml.safe_load(text)
+    except yaml.MarkedYAMLError as exc:
+        mark = exc.problem_mark or exc.context_mark
+        line = mark.line + 1 if mark else 1
+        column = f" (column {mark.column + 1})" if mark else ""
+        raise ExperimentError(f"{path}:{line}{column}: YAML syntax error: "
+                              f"{exc.problem or exc.context or 'invalid YAML'}") from None
     except yaml.YAMLError as exc:
-        raise ExperimentError(f"{path}: invalid YAML: {exc}") from None
+        raise ExperimentError(f"{path}:1: invalid YAML: {exc}") from None
+    if not isinstance(raw, dict):
+        raise ExperimentError(f"{path}:1 (top level): an experiment file is a mapping (name, "
+                              "output_dir, seeds, conditions, ...)")
+    try:
+        exp = ExperimentSpec.model_validate(raw)
     except ValidationError as exc:
         lines = []
         for e in exc.errors():
@@ -163,7 +188,75 @@ def load_experiment(path: Path) -> ExperimentSpec:
 
 
 class ExperimentError(AsaError, RuntimeError):
-    pass
+    """An experiment file is invalid or cannot run; ``problems`` holds one line each."""
+
+    def __init__(self, message: str):
+        super().__init__(message)
+        self.problems = [line for line in str(message).splitlines() if line.strip()]
+
+
+def check_experiment(path: Path) -> ExperimentSpec:
+    """Validate an experiment file and every condition's run spec with the condition's
+    overrides (each built as a run would be): what ``asa validate`` does for an experiment.
+    Problems raise :class:`ExperimentError`, one ``file:LINE field: message`` line each."""
+    from asa_plugin.runner import check_run_spec
+    from asa_plugin.spec import SpecError
+    from asa_plugin.spec_diagnostics import node_at
+
+    path = Path(path)
+    exp = load_experiment(path)
+    root = yaml.compose(path.read_text(encoding="utf-8"), Loader=yaml.SafeLoader)
+    problems = []
+    for i, c in enumerate(exp.conditions):
+        spec_path = path.parent / c.spec
+        where = f"conditions.{i}.spec"
+        if not spec_path.exists():
+            line, _ = node_at(root, ["conditions", i, "spec"])
+            problems.append(f"{path}:{line} {where}: file {spec_path} not found (specs are "
+                            "relative to the experiment file)")
+            continue
+        layers = [exp.overrides, c.overrides, {"seed": condition_seeds(exp, c)[0]}]
+        if c.reference_skill is not None:
+            at = c.reference_skill.at_iteration
+            layers.append({"reference_skill": {"name": c.reference_skill.name,
+                                               "at_iteration": at if isinstance(at, int) else 0},
+                           "decision_rule": {"kind": "never"}})
+        try:
+            check_run_spec(spec_path, layers)
+        except SpecError as exc:
+            line, _ = node_at(root, ["conditions", i])
+            problems += [f"{path}:{line} conditions.{i} ({c.name}): {p}" for p in exc.problems]
+    if problems:
+        raise ExperimentError("\n".join(problems))
+    return exp
+
+
+#: keys only an experiment file has (a run spec has none of them)
+EXPERIMENT_KEYS = {"conditions", "seeds", "workers", "metrics", "final_window", "quality",
+                   "figures", "order", "band"}
+
+
+def _top_keys(path: Path) -> set[str] | None:
+    try:
+        raw = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return None
+    return set(raw) if isinstance(raw, dict) else None
+
+
+def is_experiment_file(path: Path) -> bool:
+    """Whether a YAML file is an experiment file (it has keys only experiment files have, such
+    as ``conditions`` or ``seeds``) rather than a run spec."""
+    keys = _top_keys(path)
+    return keys is not None and bool(EXPERIMENT_KEYS & keys)
+
+
+def is_run_spec_file(path: Path) -> bool:
+    """Whether a YAML file is clearly a run spec (``env`` / ``budget`` / ``adapter``, and no key
+    of an experiment file)."""
+    keys = _top_keys(path)
+    return keys is not None and not (EXPERIMENT_KEYS & keys) and bool(
+        {"env", "budget", "adapter"} & keys)
 
 
 def quality_trios(exp: ExperimentSpec) -> list[QualityChoice]:
@@ -227,11 +320,8 @@ def run_experiment(
     ``aggregate_only``: start no run, only aggregate the runs that are already finished.
     """
     path = Path(path)
-    exp = load_experiment(path)
+    exp = check_experiment(path)  # every condition's spec valid and buildable, before any run
     base_dir = path.parent
-    for c in exp.conditions:
-        if not (base_dir / c.spec).exists():
-            raise ExperimentError(f"{path}: conditions.{c.name}.spec: file {base_dir / c.spec} not found")
 
     if aggregate_only:
         statuses = [(c.name, seed, "finished" if is_finished(run_dir_of(exp, c.name, seed))

@@ -31,7 +31,8 @@ from typing import Any
 import numpy as np
 
 from asa_plugin.errors import AsaError
-from asa_plugin.checks import check_iteration, check_members
+from asa_plugin.checks import ContractError, check_iteration, check_members
+from asa_plugin.errors import AsaError
 from asa_plugin.files import (
     DamagedFileError,
     RunLockedError,
@@ -41,6 +42,7 @@ from asa_plugin.files import (
     read_back,
     unlock_run_dir,
 )
+from asa_plugin.plugins import did_you_mean
 from asa_plugin.protocols import optional_member
 
 METRIC_FIELDS = [
@@ -90,6 +92,14 @@ def _damage(exc: BaseException, checkpoint: Path) -> str:
 
 class RunError(AsaError, RuntimeError):
     """A run cannot start or continue; the message says why and what to do."""
+
+
+class BuildError(RunError):
+    """A component could not be built from its (valid-looking) spec section."""
+
+    def __init__(self, section: str, message: str):
+        self.section = section
+        super().__init__(f"{section}: {message}")
 
 
 def seed_everything(seed: int) -> None:
@@ -142,9 +152,10 @@ class Run:
         self.registry = get_registry()
         seed_everything(spec.seed)
 
-        build = self.registry.build
-        self.suite = build("env", spec.env)
+        build = self._build
+        self.suite = build("env", "env", spec.env)
         self.adapter = build(
+            "adapter",
             "adapter",
             spec.adapter,
             suite=self.suite,
@@ -153,16 +164,37 @@ class Run:
         )
         self.skill_cap = optional_member(self.adapter, "skill_cap", "HRLAdapter") or \
             optional_member(self.suite, "skill_cap", "EnvSuite")
-        self.detector = build("detector", self._resolve_max_duration(spec.detector))
-        self.decision_rule = build("decision_rule", spec.decision_rule)
+        self.detector = build("detector", "detector", self._resolve_max_duration(spec.detector))
+        self.decision_rule = build("decision_rule", "decision_rule", spec.decision_rule)
         set_run_length = optional_member(self.decision_rule, "set_run_length", "DecisionRule")
         if set_run_length is not None:
             set_run_length(spec.budget.iterations)
-        self.integrator = build("integrator", spec.integrator)
-        self.skill_factory = build("skill_factory", spec.skill_training)
-        check_members(self.suite, self.adapter)
+        self.integrator = build("integrator", "integrator", spec.integrator)
+        self.skill_factory = build("skill_training", "skill_factory", spec.skill_training)
+        ref = spec.reference_skill
+        if ref is not None:
+            names = sorted(self.suite.reference_skills())
+            if ref.name not in names:
+                raise BuildError("reference_skill.name", (
+                    f"the env suite {spec.env.kind!r} has no reference skill {ref.name!r}"
+                    f"{did_you_mean(ref.name, names)} (known: {', '.join(names)})"))
+        try:
+            check_members(self.suite, self.adapter)
+        except ContractError as exc:
+            raise BuildError("adapter", str(exc)) from None
         self.state = RunnerState(added_skills=[], timings={})
         self._tb = None
+
+    def _build(self, section: str, role: str, config: Any, **extra: Any) -> Any:
+        """``registry.build``; a factory's refusal (ValueError, TypeError, ImportError...)
+        becomes a :class:`BuildError` naming the spec section."""
+        try:
+            return self.registry.build(role, config, **extra)
+        except AsaError:
+            raise
+        except (ValueError, TypeError, ImportError, KeyError, AssertionError) as exc:
+            raise BuildError(section, f"{type(exc).__name__}: {exc}" if not str(exc) else str(exc)
+                             ) from exc
 
     def _resolve_max_duration(self, detector: Any) -> Any:
         """``detector.max_duration: t_max`` becomes the new skill's step limit in steps."""
@@ -602,15 +634,25 @@ def parse_budget_overrides(items: list[str] | None) -> dict[str, Any]:
     overrides: dict[str, Any] = {}
     for item in items or []:
         if "=" not in item:
-            raise RunError(f"--budget {item!r}: expected KEY=VALUE, e.g. --budget iterations=20")
+            raise RunError(f"--set {item!r}: expected KEY=VALUE, e.g. --set iterations=20")
         key, raw = item.split("=", 1)
         path = key.strip().split(".")
+        if not all(part.strip() for part in path):
+            raise RunError(f"--set {item!r}: {key!r} is not a field path (e.g. adapter.num_envs)")
         if len(path) == 1 and path[0] in BUDGET_KEYS:
             path = ["budget", path[0]]
         node = overrides
         for part in path[:-1]:
             node = node.setdefault(part, {})
-        node[path[-1]] = yaml.safe_load(raw)
+            if not isinstance(node, dict):
+                raise RunError(f"--set {item!r}: {part!r} was given a value already")
+        try:
+            node[path[-1]] = yaml.safe_load(raw)
+        except yaml.YAMLError as exc:
+            problem = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+            raise RunError(f"--set {item!r}: the value {raw!r} is not valid YAML ({problem}); "
+                           "quote lists and mappings in full, e.g. --set 'decision_rule."
+                           "iterations=[10, 40]'") from None
     return overrides
 
 
@@ -688,7 +730,7 @@ def prepare_run(
                 f"--resume {out_dir}: budget.iterations {spec.budget.iterations} is below the "
                 f"{done} iterations the run has done; a budget can only be extended"
             )
-        run = Run(spec, out_dir, show_progress=show_progress)
+        run = _build_run(spec, out_dir, resolved, show_progress)
         if overrides:  # a longer budget is part of the run from now on (a later resume keeps it)
             atomic_write_text(resolved, dump_resolved(spec))
         return run
@@ -701,7 +743,36 @@ def prepare_run(
             f"{out_dir} already holds a run; continue it with `asa run --resume {out_dir}`, "
             "or pick another directory with --out"
         )
-    run = Run(spec, out_dir, show_progress=show_progress)
+    run = _build_run(spec, out_dir, spec_path, show_progress)
     out_dir.mkdir(parents=True, exist_ok=True)
     atomic_write_text(out_dir / "spec.yaml", dump_resolved(spec))
     return run
+
+
+def check_run_spec(path: str | Path, overrides: list[dict] | None = None,
+                   where: str | None = None) -> Any:
+    """Validate a run spec and build its components (what ``asa validate`` does for a run
+    spec): every problem a run would meet before its first iteration, as :class:`SpecError`
+    lines. Nothing is written. Returns the validated spec."""
+    import tempfile
+
+    from asa_plugin.spec import load_spec
+
+    spec, _ = load_spec(path, overrides=overrides or None)
+    with tempfile.TemporaryDirectory() as tmp:
+        run = _build_run(spec, Path(tmp) / "run", path, show_progress=False)
+        close = getattr(getattr(run.adapter, "vec_env", None), "close", None)
+        if callable(close):
+            close()
+    return spec
+
+
+def _build_run(spec: Any, out_dir: Path, spec_path: str | Path, show_progress: bool) -> Run:
+    """``Run(...)``; a section that cannot be built is reported as ``file:LINE section: ...``."""
+    from asa_plugin.spec import SpecError, section_line
+
+    try:
+        return Run(spec, out_dir, show_progress=show_progress)
+    except BuildError as exc:
+        line = section_line(spec_path, exc.section)
+        raise SpecError([f"{spec_path}:{line} {exc}"]) from None

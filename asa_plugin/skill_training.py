@@ -36,6 +36,7 @@ from asa_plugin.protocols import (
 )
 from asa_plugin.records import Candidate
 from asa_plugin.skill_env import SkillLearningVecEnv, policy_observations
+from asa_plugin.spec_types import LayerSizes
 from asa_plugin.threads import torch_threads
 
 
@@ -47,7 +48,7 @@ class SB3SkillFactoryParams(BaseModel):
     algorithm: AlgorithmName = Field(
         "trpo", description="policy optimiser: sb3-contrib TRPO (paper) or SB3 PPO"
     )
-    net_arch: list[int] = Field(
+    net_arch: LayerSizes = Field(
         default_factory=lambda: [64, 64],
         description="hidden layer sizes of the policy and value MLPs",
     )

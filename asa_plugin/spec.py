@@ -40,15 +40,25 @@ from pathlib import Path
 from typing import Annotated, Any, Literal, Union
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, create_model
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    ValidationError,
+    create_model,
+    field_validator,
+    model_validator,
+)
 
 from asa_plugin.errors import AsaError
 from asa_plugin.plugins import Registration, Registry, get_registry
 from asa_plugin.spec_diagnostics import (
     DEFAULT_KINDS,
+    MAX_NODES,
     STRATEGY_FIELDS,
     duplicate_keys,
     spec_problems,
+    too_large,
 )
 
 
@@ -63,16 +73,46 @@ class SpecError(AsaError, ValueError):
         super().__init__("\n".join(self.problems))
 
 
+#: the largest int any field of a spec may hold: larger ones are typos (1e30 iterations) that
+#: would run forever or allocate beyond any machine
+MAX_INT = 10**9
+
+
 class _Strict(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+    """Every spec model: unknown fields refused, no coercion (``true`` is not 1, ``"5"`` is not
+    5, ``5.0`` is not an int), no inf/nan, no int beyond :data:`MAX_INT`."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
+
+    @model_validator(mode="after")
+    def _plausible_ints(self) -> _Strict:
+        for name in type(self).model_fields:
+            for value in _ints(getattr(self, name, None)):
+                if abs(value) > MAX_INT:
+                    raise ValueError(
+                        f"{name} = {value} is implausibly large (at most {MAX_INT:.0e}); check "
+                        "the value (a typo such as 1e30?)"
+                    )
+        return self
+
+
+def _ints(value: Any) -> list[int]:
+    if isinstance(value, bool):
+        return []
+    if isinstance(value, int):
+        return [value]
+    if isinstance(value, (list, tuple)):
+        return [i for item in value for i in _ints(item)]
+    return []
 
 
 class Budget(_Strict):
     """How long the high level trains."""
 
-    iterations: int = Field(ge=1, description="high-level training iterations")
+    iterations: int = Field(ge=1, le=10**6, description="high-level training iterations")
     steps_per_iteration: int = Field(
-        5000, ge=1, description="high-level steps sampled per iteration (the paper: 5000)"
+        5000, ge=1, le=10**7,
+        description="high-level steps sampled per iteration (the paper: 5000)",
     )
 
 
@@ -112,6 +152,22 @@ class SkillGoal(_Strict):
 
 class SpecBase(_Strict):
     """Base of the generated ``AsaSpec`` model."""
+
+    @field_validator("output_dir", check_fields=False)
+    @classmethod
+    def _placeholders(cls, value: str) -> str:
+        import string
+
+        try:
+            names = {field for _, field, _, _ in string.Formatter().parse(value) if field is not None}
+        except ValueError as exc:
+            raise ValueError(f"output_dir {value!r} is not a valid template ({exc}); write "
+                             "{{name}} / {{seed}} or no braces") from None
+        unknown = names - {"name", "seed"}
+        if unknown:
+            raise ValueError(f"output_dir {value!r} uses {sorted(unknown)}; only {{name}} and "
+                             "{seed} are filled in")
+        return value
 
 
 # ---- building the models from the registry -------------------------------------------------
@@ -164,7 +220,7 @@ def build_spec_model(registry: Registry) -> type[BaseModel]:
     """The ``AsaSpec`` model of every strategy in ``registry``."""
     fields: dict[str, Any] = {
         "name": (str, Field(description="run name (used in output_dir)")),
-        "seed": (int, Field(0, ge=0, description="seed of every RNG of the run")),
+        "seed": (int, Field(0, ge=0, le=2**32 - 1, description="seed of every RNG of the run")),
         "output_dir": (
             str,
             Field("runs/{name}", description="run directory; {name} and {seed} are filled in"),
@@ -302,6 +358,9 @@ def load_spec(path: str | Path, overrides: dict | list[dict] | None = None,
         raise SpecError([f"{file}: cannot read the spec: {exc}"]) from None
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
+        if too_large(root):
+            raise SpecError([f"{file}:1: the YAML expands to more than {MAX_NODES} values "
+                             "(through anchors and aliases?); a spec is a few dozen lines"])
         raw = yaml.safe_load(text)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark
@@ -321,6 +380,19 @@ def load_spec(path: str | Path, overrides: dict | list[dict] | None = None,
                 overridden |= _apply_overrides(raw, layer or {})
     spec = validate_spec(raw, file, root, overridden, registry)
     return spec, raw
+
+
+def section_line(path: str | Path, section: str) -> int:
+    """The line of ``section`` (a dotted path, e.g. ``reference_skill.name``) in a spec file
+    (1 when the file cannot be read or the section is not written in it)."""
+    from asa_plugin.spec_diagnostics import node_at
+
+    try:
+        root = yaml.compose(Path(path).read_text(encoding="utf-8"), Loader=yaml.SafeLoader)
+    except (OSError, yaml.YAMLError):
+        return 1
+    line, _ = node_at(root, section.split("."))
+    return line
 
 
 def _kind_first(value: Any) -> Any:

@@ -9,6 +9,7 @@ silently collapse, are reported too (:func:`duplicate_keys`).
 
 from __future__ import annotations
 
+import re
 import types
 from typing import Annotated, Any, ForwardRef, Union, get_args, get_origin
 
@@ -69,6 +70,29 @@ def node_at(root: yaml.Node | None, path: list[Any]) -> tuple[int, bool]:
         else:
             return line, False
     return line, True
+
+
+#: the most values a spec or experiment file may expand to (aliases counted as often as used)
+MAX_NODES = 10_000
+
+
+def too_large(root: yaml.Node | None, limit: int = MAX_NODES) -> bool:
+    """Whether the node tree expands (through anchors and aliases) to more than ``limit`` nodes:
+    a "billion laughs" document is refused before anything walks it."""
+    if root is None:
+        return False
+    stack, seen = [root], 0
+    while stack:
+        node = stack.pop()
+        seen += 1
+        if seen > limit:
+            return True
+        if isinstance(node, yaml.MappingNode):
+            for key, value in node.value:
+                stack += (key, value)
+        elif isinstance(node, yaml.SequenceNode):
+            stack += node.value
+    return False
 
 
 def duplicate_keys(node: yaml.Node, path: list[Any], out: list[tuple[int, str, str]]) -> None:
@@ -205,17 +229,46 @@ def _message(error: dict, path: list[Any], raw: Any, spec_model: type[BaseModel]
     if kind in ("model_type", "model_attributes_type", "dict_type"):
         return path, f"must be a mapping (key: value lines), not {_short(error.get('input'))}"
     if kind in ("value_error", "assertion_error"):
-        return path, error["msg"]
+        return path, re.sub(r"^(Value|Assertion) error, ", "", error["msg"])
     return path, f"{error['msg']} (got {_short(error.get('input'))})"
+
+
+#: pydantic's location parts naming a member of a union (``int``, ``literal['skill_cap']``)
+_UNION_TAG = re.compile(r"^(int|float|str|bool|none|list\[.*\]|dict\[.*\]|literal\[.*\]|"
+                        r"function-\w+\[.*\]|tagged-union\[.*\])$")
+
+
+def _join_alternatives(messages: list[str]) -> str:
+    """``Input should be a valid integer (got 'x')`` + ``Input should be 'a' (got 'x')`` ->
+    ``Input should be a valid integer or 'a' (got 'x')``."""
+    got = ""
+    wants = []
+    for text in messages:
+        match = re.match(r"^Input should be (.*?)( \(got .*\))?$", text)
+        if not match:
+            return "; or ".join(dict.fromkeys(messages))
+        wants.append(match.group(1))
+        got = match.group(2) or got
+    return "Input should be " + " or ".join(dict.fromkeys(wants)) + got
 
 
 def spec_problems(exc: ValidationError, raw: dict, root: yaml.Node | None, file: str,
               overridden: set[tuple], spec_model: type[BaseModel],
               registry: Registry) -> list[tuple[int, str]]:
     out: list[tuple[int, str]] = []
+    merged: dict[tuple, list[str]] = {}  # one line per field, the union members' messages joined
     for error in exc.errors(include_url=False):
         path = _raw_path(raw, tuple(error["loc"]))
+        while len(path) > 1 and isinstance(path[-1], str) and _UNION_TAG.match(path[-1]):
+            path = path[:-1]  # pydantic's name of a union member, not a key of the file
         path, message = _message(error, path, raw, spec_model, registry)
+        if tuple(path) in merged:
+            merged[tuple(path)].append(message)
+            continue
+        merged[tuple(path)] = [message]
+    for path_key, messages in merged.items():
+        path = list(path_key)
+        message = messages[0] if len(messages) == 1 else _join_alternatives(messages)
         if any(tuple(path[: len(o)]) == o for o in overridden):
             out.append((0, f"{file} (override) {dotted(path)}: {message}"))
             continue

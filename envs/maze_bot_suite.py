@@ -210,6 +210,9 @@ class MazeBotSuite:
     env_id = MAZE_BOT_ID
 
     def __init__(self, **params: Any):
+        from asa_plugin.envs.maze_bot import _require_mujoco
+
+        _require_mujoco()  # a clear message when asa-plugin[mujoco] is not installed
         p = MazeBotSuiteParams(**params)
         self.params = p
         self.skill_cap = p.skill_cap

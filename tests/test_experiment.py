@@ -109,7 +109,7 @@ def test_bad_experiment_files_name_the_field(tmp_path):
     with pytest.raises(ExperimentError, match=r"conditions.0.sede: Extra inputs"):
         load_experiment(path)
     path.write_text("name: x\noutput_dir: o\nconditions:\n  - {name: a, spec: nope.yaml}\n")
-    with pytest.raises(ExperimentError, match=r"conditions.a.spec: file .*nope.yaml not found"):
+    with pytest.raises(ExperimentError, match=r"e.yaml:4 conditions.0.spec: file .*nope.yaml not found"):
         run_experiment(path)
 
 

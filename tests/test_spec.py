@@ -91,8 +91,7 @@ def test_unknown_field_says_did_you_mean_with_line(tmp_path):
 def test_wrong_type_names_field_line_and_value(tmp_path):
     path = write(tmp_path, MINIMAL.replace("{iterations: 3}", "\n  iterations: lots"))
     [line] = problems(path)
-    assert line == (f"{path}:5 budget.iterations: Input should be a valid integer, unable to "
-                    f"parse string as an integer (got 'lots')")
+    assert line == f"{path}:5 budget.iterations: Input should be a valid integer (got 'lots')"
 
 
 def test_several_problems_are_sorted_by_line(tmp_path):

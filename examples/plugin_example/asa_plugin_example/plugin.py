@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from asa_plugin.detection import detect
 from asa_plugin.hookspecs import hookimpl
@@ -29,6 +29,13 @@ class LongestFrequentParams(BaseModel):
     null_model: Literal["empirical", "uniform"] = Field(
         "empirical", description="skill probabilities of the null policy"
     )
+
+    @model_validator(mode="after")
+    def _lengths(self) -> LongestFrequentParams:
+        if self.min_length > self.max_length:
+            raise ValueError(f"min_length ({self.min_length}) must be <= max_length "
+                             f"({self.max_length})")
+        return self
 
 
 class LongestFrequentDetector:

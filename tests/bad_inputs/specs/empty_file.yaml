@@ -1,0 +1,1 @@
+# expect: :1 \(top level\): the spec must be a mapping

@@ -1,0 +1,3 @@
+# expect: :2 budget: missing required field
+name: bad
+env: {kind: asa/CoinGatherer-v0}

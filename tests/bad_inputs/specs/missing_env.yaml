@@ -1,0 +1,3 @@
+# expect: :2 env: missing required section
+name: bad
+budget: {iterations: 2}

@@ -1,0 +1,2 @@
+# expect: :1 \(top level\): the spec must be a mapping
+- name: bad
