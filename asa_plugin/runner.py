@@ -42,8 +42,9 @@ from asa_plugin.files import (
     read_back,
     unlock_run_dir,
 )
-from asa_plugin.plugins import did_you_mean
-from asa_plugin.protocols import optional_member
+from asa_plugin.plugins import PluginError, did_you_mean
+from asa_plugin.protocols import TrainedSkill, optional_member
+from asa_plugin.records import Candidate
 
 METRIC_FIELDS = [
     "iteration",
@@ -74,6 +75,52 @@ def checkpoint_candidates(out_dir: Path) -> list[Path]:
         if (path / RUNNER_STATE).exists() and (not needs_marker or (path / COMPLETE).exists()):
             found.append(path)
     return found
+
+
+def plugin_failure(exc: BaseException, where: str | None = None) -> PluginError | None:
+    """A :class:`PluginError` naming the third-party plugin whose code raised ``exc`` (its
+    distribution, the roles it registered and the function), or None when no frame of the
+    traceback belongs to a plugin other than asa-plugin's own (with ``where``: always one)."""
+    import traceback
+
+    from asa_plugin.plugins import BUILTIN_DISTRIBUTION, get_plugin_manager, get_registry
+
+    modules: dict[str, tuple[str, str, set[str]]] = {}  # module -> (plugin, source, roles)
+    for reg in get_registry().registrations():
+        if reg.distribution == BUILTIN_DISTRIBUTION:
+            continue
+        module = getattr(reg.factory, "__module__", "") or ""
+        entry = modules.setdefault(module, (reg.plugin, reg.source, set()))
+        entry[2].add(f"{reg.role} {reg.name!r}")
+    pm = get_plugin_manager()
+    for name, plugin in pm.list_name_plugin():
+        module = getattr(plugin, "__name__", None) or type(plugin).__module__
+        if module and name not in ("asa_plugin.builtins", "asa_plugin.adapters", "asa_plugin.envs"):
+            modules.setdefault(module, (name, f"plugin {name}", set()))
+    objects = {id(plugin): name for name, plugin in pm.list_name_plugin()
+               if name not in ("asa_plugin.builtins", "asa_plugin.adapters", "asa_plugin.envs")}
+    culprit = None
+    for frame, line in traceback.walk_tb(exc.__traceback__):
+        owner = objects.get(id(frame.f_locals.get("self")))
+        if owner is not None:  # a method of a plugin object: that plugin
+            culprit = ((owner, f"plugin {owner}", set()), frame.f_code.co_filename, line,
+                       frame.f_code.co_name)
+            continue
+        module = frame.f_globals.get("__name__", "")
+        for prefix, entry in modules.items():
+            if prefix and (module == prefix or module.startswith(prefix + ".")):
+                culprit = (entry, frame.f_code.co_filename, line, frame.f_code.co_name)
+    if culprit is None:
+        if where is None:
+            return None
+        return PluginError(f"{where} failed: {type(exc).__name__}: {exc}")
+    (plugin, source, roles), filename, line, function = culprit
+    what = f" ({', '.join(sorted(roles))})" if roles else ""
+    place = f" in {where}" if where else ""
+    return PluginError(
+        f"plugin {plugin!r} ({source}){what} raised {type(exc).__name__}: {exc}{place}, at "
+        f"{filename}:{line} in {function}(); fix the plugin or leave its strategies out of the spec"
+    )
 
 
 def _unpickle(path: Path) -> Any:
@@ -377,6 +424,8 @@ class Run:
         started = time.perf_counter()
         try:
             trained = self.skill_factory(chosen, context)
+            self._returned("skill_factory", self.spec.skill_training, trained,
+                           isinstance(trained, TrainedSkill), "a TrainedSkill")
         finally:
             bar.close()
         self._hook("asa_skill_trained", iteration=iteration, trained=trained)
@@ -432,7 +481,23 @@ class Run:
     def _hook(self, name: str, **kwargs: Any) -> None:
         from asa_plugin.plugins import get_plugin_manager
 
-        getattr(get_plugin_manager().hook, name)(**kwargs)
+        try:
+            getattr(get_plugin_manager().hook, name)(**kwargs)
+        except AsaError:
+            raise
+        except Exception as exc:
+            raise plugin_failure(exc, f"lifecycle hook {name}") from exc
+
+    def _returned(self, role: str, section: Any, value: Any, ok: bool, wanted: str) -> Any:
+        """``value`` if ``ok``, else a :class:`PluginError` naming the strategy that returned it."""
+        if ok:
+            return value
+        reg = self.registry.get(role, section.kind)
+        raise PluginError(
+            f"{role} {reg.name!r} of plugin {reg.plugin!r} ({reg.source}) returned "
+            f"{type(value).__name__} {value!r:.80}; it must return {wanted} "
+            "(see asa_plugin.protocols)"
+        )
 
     def _time_adapter(self, metrics: dict[str, Any], seconds: float) -> None:
         """Split an iteration's time by the adapter's own ``time_sampling`` / ``time_update``."""
@@ -454,6 +519,13 @@ class Run:
             raise RunError(str(exc)) from None
         try:
             return self._run(resume)
+        except AsaError:
+            raise
+        except Exception as exc:
+            failure = plugin_failure(exc)
+            if failure is None:
+                raise  # not a plugin's: a bug of asa-plugin itself, with its traceback
+            raise failure from exc
         finally:
             unlock_run_dir(self.out_dir)
 
@@ -488,12 +560,19 @@ class Run:
                 self._time_adapter(metrics, trained_at - started)
                 batch.iteration = iteration
                 candidates = self.detector.detect(batch)
+                self._returned("detector", spec.detector, candidates,
+                               isinstance(candidates, list)
+                               and all(isinstance(c, Candidate) for c in candidates),
+                               "a list of Candidate, best first")
                 self._hook("asa_candidate_found", iteration=iteration, candidates=candidates)
                 self._event(
                     "candidates", iteration, top=[c.summary() for c in candidates[:5]],
                     n_candidates=len(candidates),
                 )
                 chosen = self.decision_rule.decide(iteration, candidates, self.state.n_added)
+                self._returned("decision_rule", spec.decision_rule, chosen,
+                               chosen is None or any(chosen is c for c in candidates),
+                               "None or one of the candidates it was given")
                 self._time("detection", time.perf_counter() - trained_at)
                 if chosen is not None:
                     self._event("decision", iteration, add=True, **chosen.summary())

@@ -268,3 +268,93 @@ def test_a_validated_spec_section_is_built_without_validating_it_again():
     assert detector.depth == 7 and calls == [7]  # the spec's validation was the only one
     registry.build("detector", {"kind": "counting", "depth": 5})  # a plain mapping is validated
     assert calls == [7, 5]
+
+
+FAULTY_PLUGIN = """
+from asa_plugin.hookspecs import hookimpl
+
+
+class RaisingDetector:
+    def __init__(self):
+        pass
+
+    def detect(self, batch):
+        raise ZeroDivisionError("boom in detect")
+
+
+class WrongRule:
+    def decide(self, iteration, candidates, n_added):
+        return "not a candidate"
+
+    def state_dict(self):
+        return {}
+
+    def load_state_dict(self, state):
+        pass
+
+
+@hookimpl
+def asa_register_detectors(register):
+    register("raising", RaisingDetector)
+
+
+@hookimpl
+def asa_register_decision_rules(register):
+    register("wrong", WrongRule)
+
+
+class Hooks:
+    @hookimpl
+    def asa_iteration_end(self, iteration, metrics):
+        raise RuntimeError("boom in a hook")
+"""
+
+
+@pytest.fixture()
+def faulty(tmp_path, monkeypatch):
+    (tmp_path / "faulty_plugin.py").write_text(FAULTY_PLUGIN)
+    monkeypatch.syspath_prepend(str(tmp_path))
+    import importlib
+
+    module = importlib.import_module("faulty_plugin")
+    get_plugin_manager().register(module, name="faulty-plugin")
+    yield module
+    sys.modules.pop("faulty_plugin", None)
+
+
+def _tiny_run(tmp_path, **sections):
+    from pathlib import Path
+
+    from asa_plugin.runner import Run
+    from asa_plugin.spec import load_spec
+
+    examples = Path(__file__).resolve().parents[1] / "examples"
+    overrides = {"budget": {"iterations": 2, "steps_per_iteration": 40},
+                 "adapter": {"num_envs": 4}, **sections}
+    spec, _ = load_spec(examples / "coin_gatherer_base.yaml", overrides=overrides)
+    return Run(spec, tmp_path / "run", show_progress=False)
+
+
+def test_a_plugin_that_raises_at_run_time_is_named(faulty, tmp_path):
+    run = _tiny_run(tmp_path, detector={"kind": "raising"})
+    with pytest.raises(PluginError) as info:
+        run.run()
+    text = str(info.value)
+    assert "plugin 'faulty-plugin'" in text and "detector 'raising'" in text
+    assert "ZeroDivisionError: boom in detect" in text and "in detect()" in text
+    assert "faulty_plugin.py:" in text
+
+
+def test_a_strategy_returning_the_wrong_type_is_named(faulty, tmp_path):
+    run = _tiny_run(tmp_path, decision_rule={"kind": "wrong"})
+    with pytest.raises(PluginError, match=r"decision_rule 'wrong' of plugin 'faulty-plugin' "
+                                          r"\(plugin faulty-plugin\) returned str"):
+        run.run()
+
+
+def test_a_lifecycle_hook_that_raises_is_named(faulty, tmp_path):
+    get_plugin_manager().register(faulty.Hooks(), name="faulty-hooks")
+    run = _tiny_run(tmp_path)
+    with pytest.raises(PluginError, match=r"plugin 'faulty-hooks'.*boom in a hook.*lifecycle "
+                                          r"hook asa_iteration_end"):
+        run.run()
