@@ -139,7 +139,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         raise CliError(f"{path} is a run spec, not an experiment file; run it with `asa run "
                        f"{path}` (an experiment file names conditions and seeds)")
     summary = run_experiment(Path(args.experiment), workers=args.workers,
-                             aggregate_only=args.aggregate_only)
+                             aggregate_only=args.aggregate_only, out=args.out)
     print(json.dumps({k: v for k, v in summary.items() if k != "statuses"}, indent=2))
     failed = [s for s in summary.get("statuses", []) if str(s[2]).startswith("failed")]
     for s in failed:
@@ -224,6 +224,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("experiment", help="run conditions x seeds of an experiment")
     p.add_argument("experiment", metavar="EXPERIMENT.yaml")
     p.add_argument("--workers", type=_positive_int, help="parallel runs (default: the file's)")
+    p.add_argument("--out", metavar="DIR", help="output directory (default: the file's "
+                   "output_dir, else runs/experiments/NAME); e.g. --out results/NAME")
     p.add_argument("--aggregate-only", action="store_true",
                    help="start no run; aggregate the finished runs (plots, summary) only")
     p.set_defaults(func=cmd_experiment)

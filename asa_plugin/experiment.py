@@ -87,7 +87,12 @@ class Figure(BaseModel):
 class ExperimentSpec(BaseModel):
     model_config = _STRICT
     name: str
-    output_dir: str = Field(description="where runs/ and the aggregate files go (relative to cwd)")
+    output_dir: str = Field(
+        "runs/experiments/{name}",
+        description="where runs/ and the aggregate files go (relative to the working directory; "
+        "{name} is the experiment's name). `asa experiment --out DIR` overrides it, e.g. "
+        "--out results/NAME to add to the committed results",
+    )
     seeds: list[Annotated[int, Field(ge=0, le=2**32 - 1)]] = Field(
         default_factory=lambda: [0, 1, 2], min_length=1)
     workers: int = Field(default=2, ge=1, le=256)
@@ -313,14 +318,17 @@ def _job(args: tuple) -> tuple[str, int, str]:
 
 
 def run_experiment(
-    path: Path, workers: int | None = None, aggregate_only: bool = False
+    path: Path, workers: int | None = None, aggregate_only: bool = False,
+    out: str | None = None,
 ) -> dict[str, Any]:
     """Run every missing (condition, seed), then aggregate. Returns the summary dict.
 
     ``aggregate_only``: start no run, only aggregate the runs that are already finished.
+    ``out``: the output directory instead of the file's ``output_dir``.
     """
     path = Path(path)
     exp = check_experiment(path)  # every condition's spec valid and buildable, before any run
+    exp.output_dir = out or exp.output_dir.format(name=exp.name)
     base_dir = path.parent
 
     if aggregate_only:
@@ -371,6 +379,10 @@ def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple
                 statuses.append((c.name, seed, "skipped (finished)"))
             else:
                 pending.append((c, seed))
+    total = len(statuses) + len(pending)
+    print(f"[experiment] {exp.name}: {total} runs, {len(statuses)} finished, {len(pending)} to "
+          f"run with {n_workers} worker(s); writing to {exp.output_dir}", flush=True)
+    started_at = time.perf_counter()
     if exp.order == "seed":  # stable: conditions keep the file's order within a seed
         seed_rank = {seed: i for i, seed in enumerate(dict.fromkeys(
             s for c in exp.conditions for s in condition_seeds(exp, c)))}
@@ -385,8 +397,10 @@ def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple
         return False if waiting else None
 
     def report(status: tuple[str, int, str]) -> None:
-        print(f"[experiment] {status[0]} seed {status[1]}: {status[2]}", flush=True)
         statuses.append(status)
+        minutes = (time.perf_counter() - started_at) / 60
+        print(f"[experiment] {len(statuses)}/{total} {status[0]} seed {status[1]}: {status[2]} "
+              f"({minutes:.1f} min)", flush=True)
 
     running: dict[tuple[str, int], Any] = {}
     pool = (mp.get_context("spawn").Pool(n_workers, initializer=_die_with_parent,

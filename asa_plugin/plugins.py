@@ -181,6 +181,12 @@ def reset_registry() -> None:
     _distributions.clear()
 
 
+def plugin_distribution(name: str) -> tuple[str, str]:
+    """``(distribution, version)`` that installed the plugin ``name`` (``("", "")`` if none)."""
+    get_plugin_manager()
+    return _distributions.get(name, ("", ""))
+
+
 def did_you_mean(word: str, choices: list[str] | tuple[str, ...]) -> str:
     """``"; did you mean 'x'?"`` for the closest choice, or ``""``."""
     close = difflib.get_close_matches(str(word), list(choices), n=1, cutoff=0.6)

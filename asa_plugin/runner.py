@@ -83,7 +83,12 @@ def plugin_failure(exc: BaseException, where: str | None = None) -> PluginError 
     traceback belongs to a plugin other than asa-plugin's own (with ``where``: always one)."""
     import traceback
 
-    from asa_plugin.plugins import BUILTIN_DISTRIBUTION, get_plugin_manager, get_registry
+    from asa_plugin.plugins import (
+        BUILTIN_DISTRIBUTION,
+        get_plugin_manager,
+        get_registry,
+        plugin_distribution,
+    )
 
     modules: dict[str, tuple[str, str, set[str]]] = {}  # module -> (plugin, source, roles)
     for reg in get_registry().registrations():
@@ -93,12 +98,13 @@ def plugin_failure(exc: BaseException, where: str | None = None) -> PluginError 
         entry = modules.setdefault(module, (reg.plugin, reg.source, set()))
         entry[2].add(f"{reg.role} {reg.name!r}")
     pm = get_plugin_manager()
-    for name, plugin in pm.list_name_plugin():
+    third_party = [(name, plugin) for name, plugin in pm.list_name_plugin()
+                   if plugin_distribution(name)[0] != BUILTIN_DISTRIBUTION]
+    for name, plugin in third_party:
         module = getattr(plugin, "__name__", None) or type(plugin).__module__
-        if module and name not in ("asa_plugin.builtins", "asa_plugin.adapters", "asa_plugin.envs"):
+        if module:
             modules.setdefault(module, (name, f"plugin {name}", set()))
-    objects = {id(plugin): name for name, plugin in pm.list_name_plugin()
-               if name not in ("asa_plugin.builtins", "asa_plugin.adapters", "asa_plugin.envs")}
+    objects = {id(plugin): name for name, plugin in third_party}
     culprit = None
     for frame, line in traceback.walk_tb(exc.__traceback__):
         owner = objects.get(id(frame.f_locals.get("self")))

@@ -3,7 +3,7 @@
 # lockstep sampler) rerun with the no-wait sampler and compiled skills on the same 3 seeds.
 #   asa experiment benchmarks/sampler_check_experiment.yaml
 name: sampler_check
-output_dir: results/sampler_check
+# results: asa experiment benchmarks/sampler_check_experiment.yaml --out results/sampler_check
 seeds: [0, 1, 2]
 workers: 2
 metrics: [avg_discounted_return, avg_return]

@@ -6,9 +6,9 @@
 #            moves) skill, each added at the iteration ASA chose on the same seed;
 #   HiPPO    from scratch at the original's settings (latent dimension 18, period U{2..23}),
 #            4 seeds.
-#   asa experiment examples/coin_gatherer_experiment.yaml
+#   asa experiment examples/coin_gatherer_experiment.yaml             (into runs/experiments/)
 name: coin_gatherer
-output_dir: results/coin_gatherer
+# results: asa experiment examples/coin_gatherer_experiment.yaml --out results/coin_gatherer
 seeds: [0, 1, 2, 3, 4, 5, 6, 7]
 workers: 2
 order: seed                   # every condition of seed 0, then of seed 1, ...: whole seeds land

@@ -3,7 +3,7 @@
 # HiPPO learning skills and manager from scratch with the same horizon.
 #   asa experiment examples/coin_gatherer_h25_experiment.yaml
 name: coin_gatherer_h25
-output_dir: results/coin_gatherer_h25
+# results: asa experiment examples/coin_gatherer_h25_experiment.yaml --out results/coin_gatherer_h25
 seeds: [0, 1, 2]
 workers: 2
 metrics: [avg_return, avg_discounted_return]

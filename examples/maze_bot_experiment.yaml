@@ -10,7 +10,7 @@
 #      and with ASA.
 #   asa experiment examples/maze_bot_experiment.yaml
 name: maze_bot
-output_dir: results/maze_bot
+# results: asa experiment examples/maze_bot_experiment.yaml --out results/maze_bot
 seeds: [0, 1, 2, 3, 4, 5, 6, 7]
 workers: 2
 order: seed                   # every condition of seed 0, then of seed 1, ...: whole seeds land

@@ -3,7 +3,7 @@
 # run on the earlier three-skill set (forward, backward, turn left) and the lockstep sampler.
 #   asa experiment examples/maze_bot_option_critic_sweep.yaml
 name: maze_bot_option_critic_sweep
-output_dir: results/maze_bot_option_critic_sweep
+# results: asa experiment examples/maze_bot_option_critic_sweep.yaml --out results/maze_bot_option_critic_sweep
 seeds: [0]
 workers: 2
 metrics: [avg_discounted_return, avg_return]
