@@ -5,6 +5,7 @@ import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+import pytest
 import torch
 
 torch.set_num_threads(1)
@@ -16,3 +17,11 @@ def untimed(metrics):
     if isinstance(metrics, list):
         return [untimed(m) for m in metrics]
     return {k: v for k, v in metrics.items() if not k.startswith("time_")}
+
+
+def assert_same_metrics(a, b):
+    """Two lists of per-iteration metric dicts are equal up to float rounding (NaN equals NaN).
+    Compared dict by dict: ``pytest.approx`` does not take a list of dicts."""
+    assert len(a) == len(b)
+    for i, (ma, mb) in enumerate(zip(a, b)):
+        assert ma == pytest.approx(mb, nan_ok=True), f"iteration {i}"

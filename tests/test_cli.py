@@ -104,8 +104,8 @@ def test_run_and_experiment_pass_their_arguments(tmp_path, monkeypatch):
         seen["run"] = (spec, kwargs)
         return FakeRun()
 
-    def fake_experiment(path, workers=None, aggregate_only=False):
-        seen["exp"] = (str(path), workers, aggregate_only)
+    def fake_experiment(path, workers=None, aggregate_only=False, out=None):
+        seen["exp"] = (str(path), workers, aggregate_only, out)
         return {"statuses": []}
 
     monkeypatch.setattr(runner, "prepare_run", fake_prepare)
@@ -119,7 +119,9 @@ def test_run_and_experiment_pass_their_arguments(tmp_path, monkeypatch):
     assert cli.main(["run", "s.yaml", "--set", "adapter.num_envs=8"]) == 0
     assert seen["run"][1]["budget"] == ["adapter.num_envs=8"]  # --set and --budget are one
     assert cli.main(["experiment", "e.yaml", "--workers", "2"]) == 0
-    assert seen["exp"] == ("e.yaml", 2, False)
+    assert seen["exp"] == ("e.yaml", 2, False, None)
+    assert cli.main(["experiment", "e.yaml", "--aggregate-only", "--out", "r"]) == 0
+    assert seen["exp"] == ("e.yaml", None, True, "r")
 
 
 def test_run_errors_exit_2_and_write_nothing(tmp_path, capsys):

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import assert_same_metrics
 from test_hierarchical_vec_env import Duration, Move, ToyBatch
 from test_options_adapter import ToySuite
 
@@ -281,7 +282,7 @@ def test_save_load_continues_identically(tmp_path):
     b.load(tmp_path / "ckpt")
     assert b.n_skills == 7 and b.iteration == 2 and b.vec_env.skills[6].name == "east1"
     mb = [b.train_iteration() for _ in range(2)]
-    assert ma == pytest.approx(mb, nan_ok=True)
+    assert_same_metrics(ma, mb)
     assert [t.skills.tolist() for t in batch_a.trajectories] == [
         t.skills.tolist() for t in b.collect_batch().trajectories]
     for pa, pb in zip(a.net.parameters(), b.net.parameters()):

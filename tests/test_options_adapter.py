@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
-from conftest import untimed
+from conftest import assert_same_metrics, untimed
 from test_hierarchical_vec_env import Duration, Move, ToyBatch, make_skills
 
 from asa_plugin.adapters.options import OptionsAdapter, OptionsAdapterParams
@@ -85,7 +85,7 @@ def test_train_iteration_returns_metrics_and_the_batch(algorithm):
 def test_same_seed_same_training():
     a, b = make_adapter(seed=3), make_adapter(seed=3)
     ma, mb = a.train_iteration(), b.train_iteration()
-    assert untimed(ma) == pytest.approx(untimed(mb), nan_ok=True)
+    assert_same_metrics(untimed(ma), untimed(mb))
     for pa, pb in zip(a.policy.parameters(), b.policy.parameters()):
         torch.testing.assert_close(pa, pb, rtol=0, atol=0)
 
@@ -166,7 +166,7 @@ def test_save_load_continues_identically(tmp_path):
     assert b.n_skills == 7 and b.iteration == 2
     mb = [b.train_iteration() for _ in range(2)]
     batch_b = b.collect_batch()
-    assert untimed(ma) == pytest.approx(untimed(mb), nan_ok=True)
+    assert_same_metrics(untimed(ma), untimed(mb))
     assert [t.skills.tolist() for t in batch_a.trajectories] == [
         t.skills.tolist() for t in batch_b.trajectories
     ]
@@ -255,7 +255,7 @@ def test_no_wait_collection_learns_exactly_what_sb3_learn_does(algorithm):
         metrics = [untimed(adapter.train_iteration()) for _ in range(3)]
         adapters[sampler] = (adapter, metrics)
     (a, ma), (b, mb) = adapters["lockstep"], adapters["no_wait"]
-    assert ma == pytest.approx(mb, nan_ok=True)
+    assert_same_metrics(ma, mb)
     buf_a, buf_b = a.model.rollout_buffer, b.model.rollout_buffer
     for name in ("observations", "actions", "rewards", "episode_starts", "values", "log_probs",
                  "advantages", "returns"):

@@ -23,6 +23,24 @@ def test_python_snippet_runs_and_finds_the_planted_sequence(monkeypatch, capsys)
     assert first.startswith("(2, 2, 5, 8, 8)")  # the sample's planted sequence ranks first
 
 
+def test_quick_look_command_detects_trains_and_integrates(tmp_path):
+    """The README's quick look adds a skill (detection, training, integration) in a short run."""
+    import json
+    import shlex
+
+    from asa_plugin import cli
+
+    (quick,) = _blocks("sh")
+    argv = shlex.split(quick.replace("\\\n", " "))
+    assert argv[:2] == ["asa", "run"]
+    argv = [str(ROOT / a) if a.startswith("examples/") else a for a in argv[1:]]
+    out = tmp_path / "quick"
+    argv[argv.index("--out") + 1] = str(out)
+    assert cli.main(argv + ["--quiet"]) == 0
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
+    assert [e["event"] for e in events].count("skill_added") == 1
+
+
 def test_yaml_snippet_validates(tmp_path):
     from asa_plugin.spec import load_spec
 
@@ -42,4 +60,7 @@ def test_ci_runs_the_readme_test_command_and_fails_on_no_tests():
     assert tests.endswith("python -m pytest -q")
     ci = (ROOT / ".ci" / "run").read_text()
     assert "torch==2.13.0" in ci and '-e ".[dev]"' in ci and "python -m pytest -q" in ci
+    # the README and CI install the same pinned versions
+    assert "-c constraints.txt" in main_job and "-c constraints.txt" in tests
+    assert "-c constraints.txt" in ci and (ROOT / "constraints.txt").exists()
     assert '"$rc" -eq 5' in ci  # pytest's "no tests collected" does not pass silently
