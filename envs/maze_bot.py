@@ -662,10 +662,24 @@ class MazeBotVectorEnv:
 
     def _advance_rollout(self, active: np.ndarray, ctrl: np.ndarray) -> None:
         """One ``mujoco.rollout`` call over the active copies (one model per copy)."""
+        spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        copies = [self._copies[i] for i in active]
+        control = np.repeat(ctrl[active][:, None, :], self.frame_skip, axis=1)
+        state = self._rollout_from_now(copies, control)
+        # rollout runs the same mj_step substeps as _Copy.step, but it does not return the
+        # solver warm start of its last substep, so later steps differ by solver tolerance
+        for row, c in enumerate(copies):
+            mujoco.mj_setState(c.model, c.data, state[row, -1], spec)
+            c.data.ctrl[:] = ctrl[active[row]]
+            c.elapsed += 1
+            c.sense()
+
+    def _rollout_from_now(self, copies: list, control: np.ndarray) -> np.ndarray:
+        """``mujoco.rollout`` of ``copies`` from their current states (and solver warm starts)
+        under ``control`` (copies, substeps, nu): the full-physics state after every substep."""
         from mujoco import rollout
 
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-        copies = [self._copies[i] for i in active]
         models = [c.physics for c in copies]
         initial = np.empty((len(copies), mujoco.mj_stateSize(models[0], spec)))
         warm = np.empty((len(copies), models[0].nv))
@@ -676,17 +690,10 @@ class MazeBotVectorEnv:
             threads = self._threads()
             self._rollout = rollout.Rollout(nthread=threads)
             self._rollout_datas = [mujoco.MjData(models[0]) for _ in range(threads)]
-        control = np.repeat(ctrl[active][:, None, :], self.frame_skip, axis=1)
         state, _ = self._rollout.rollout(
             models, self._rollout_datas, initial, control, initial_warmstart=warm
         )
-        # rollout runs the same mj_step substeps as _Copy.step, but it does not return the
-        # solver warm start of its last substep, so later steps differ by solver tolerance
-        for row, c in enumerate(copies):
-            mujoco.mj_setState(c.model, c.data, state[row, -1], spec)
-            c.data.ctrl[:] = ctrl[active[row]]
-            c.elapsed += 1
-            c.sense()
+        return state
 
     def _threads(self) -> int:
         import os
@@ -773,27 +780,13 @@ class MazeBotVectorEnv:
     def _run_rollout(self, rows, slots, ctrl, n, steps, rewards, terminated) -> None:
         """The rollout strategy of :meth:`run_commands`: one ``mujoco.rollout`` call over
         the longest command; each copy then takes the state of its last agent step."""
-        from mujoco import rollout
-
         spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
         fs = self.frame_skip
         copies = [self._copies[slots[j]] for j in rows]
-        models = [c.physics for c in copies]
-        initial = np.empty((len(copies), mujoco.mj_stateSize(models[0], spec)))
-        warm = np.empty((len(copies), models[0].nv))
-        for r, c in enumerate(copies):
-            mujoco.mj_getState(c.model, c.data, initial[r], spec)
-            warm[r] = c.data.qacc_warmstart
-        if self._rollout is None:
-            threads = self._threads()
-            self._rollout = rollout.Rollout(nthread=threads)
-            self._rollout_datas = [mujoco.MjData(models[0]) for _ in range(threads)]
         horizon = int(n[rows].max()) * fs
         control = np.repeat(ctrl[rows][:, None, :], horizon, axis=1)
-        state, _ = self._rollout.rollout(
-            models, self._rollout_datas, initial, control, initial_warmstart=warm
-        )
-        x_at = mujoco.mj_stateSize(models[0], mujoco.mjtState.mjSTATE_TIME)  # qpos[0]
+        state = self._rollout_from_now(copies, control)
+        x_at = mujoco.mj_stateSize(copies[0].physics, mujoco.mjtState.mjSTATE_TIME)  # qpos[0]
         penalty = float(np.float32(self.step_penalty))
         goal = float(np.float32(GOAL_REWARD))
         for r, (j, c) in enumerate(zip(rows, copies)):
