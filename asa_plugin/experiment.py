@@ -20,6 +20,7 @@ import multiprocessing as mp
 import os
 import signal
 import time
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
@@ -290,9 +291,8 @@ def _job(args: tuple) -> tuple[str, int, str]:
     import torch
 
     torch.set_num_threads(1)
-    from asa_plugin.runner import checkpoint_candidates, prepare_run
-
     from asa_plugin.files import RunLockedError, lock_run_dir, unlock_run_dir
+    from asa_plugin.runner import checkpoint_candidates, prepare_run
 
     run_dir = Path(run_dir)
     try:
@@ -365,70 +365,106 @@ def _job_args(exp: ExperimentSpec, base_dir: Path, c: Condition, seed: int) -> t
     return (str(base_dir / c.spec), overrides, str(run_dir_of(exp, c.name, seed)), c.name, seed)
 
 
+class RunPlan:
+    """The runs of an experiment left to do and which of them may start now: the scheduling
+    rules every backend shares.
+
+    Finished runs are skipped; the others start in the file's ``order``; a run that depends on
+    another condition's same-seed run (:func:`_depends`) starts as soon as that run has
+    finished, and is not run when that run did not finish or added no skill. A backend takes
+    the runs :meth:`startable` gives, runs each with :func:`_job` and hands its status to
+    :meth:`report`.
+    """
+
+    def __init__(self, exp: ExperimentSpec, base_dir: Path):
+        self.exp, self.base_dir = exp, base_dir
+        self.statuses: list[tuple[str, int, str]] = []  # every run decided, in that order
+        self.pending: list[tuple[Condition, int]] = []  # not started yet, in start order
+        self.running: set[tuple[str, int]] = set()  # started, not reported yet
+        for c in exp.conditions:
+            for seed in condition_seeds(exp, c):
+                if is_finished(run_dir_of(exp, c.name, seed)):
+                    self.statuses.append((c.name, seed, "skipped (finished)"))
+                else:
+                    self.pending.append((c, seed))
+        self.total = len(self.statuses) + len(self.pending)
+        if exp.order == "seed":  # stable: conditions keep the file's order within a seed
+            seed_rank = {seed: i for i, seed in enumerate(dict.fromkeys(
+                s for c in exp.conditions for s in condition_seeds(exp, c)))}
+            self.pending.sort(key=lambda item: seed_rank[item[1]])
+        self.started_at = time.perf_counter()
+
+    @property
+    def unfinished(self) -> bool:
+        return bool(self.pending or self.running)
+
+    def announce(self, how: str) -> None:
+        """Print the plan line: how many runs, how many finished, how the rest run."""
+        print(f"[experiment] {self.exp.name}: {self.total} runs, {len(self.statuses)} finished, "
+              f"{len(self.pending)} to run {how}; writing to {self.exp.output_dir}", flush=True)
+
+    def _ready(self, c: Condition, seed: int) -> bool | None:
+        """True: can start; False: wait; None: its dependency failed."""
+        dep = _depends(c)
+        if dep is None or is_finished(run_dir_of(self.exp, dep, seed)):
+            return True
+        waiting = (any(p.name == dep and s == seed for p, s in self.pending)
+                   or (dep, seed) in self.running)
+        return False if waiting else None
+
+    def startable(self, has_room: Callable[[], bool] = lambda: True) -> Iterator[tuple]:
+        """The arguments of :func:`_job` for each run that can start now, in order, while
+        ``has_room()``. A run given is counted as running until its status is reported; a run
+        that cannot run (its dependency did not finish or added no skill) is reported here."""
+        for c, seed in list(self.pending):
+            if not has_room():
+                return
+            state = self._ready(c, seed)
+            if state is False:
+                continue
+            self.pending.remove((c, seed))
+            args = _job_args(self.exp, self.base_dir, c, seed) if state else (
+                f"not run: {_depends(c)} seed {seed} did not finish")
+            if isinstance(args, str):
+                self.report((c.name, seed, args))
+            else:
+                self.running.add((c.name, seed))
+                yield args
+
+    def report(self, status: tuple[str, int, str]) -> None:
+        """Record a run's status and print the numbered progress line."""
+        self.running.discard((status[0], status[1]))
+        self.statuses.append(status)
+        minutes = (time.perf_counter() - self.started_at) / 60
+        print(f"[experiment] {len(self.statuses)}/{self.total} {status[0]} seed {status[1]}: "
+              f"{status[2]} ({minutes:.1f} min)", flush=True)
+
+
 def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple[str, int, str]]:
-    """Run every unfinished (condition, seed); a run that depends on another condition's
-    same-seed run starts as soon as that run has finished (not after a whole phase).
+    """Run every unfinished (condition, seed) by the rules of :class:`RunPlan` in a pool of
+    ``n_workers`` processes (in this process if 1).
 
     Runs are handed to the pool only when a worker is free, in the file's order, so a run whose
     dependency just finished is not queued behind every independent run listed after it."""
-    statuses: list[tuple[str, int, str]] = []
-    pending: list[tuple[Condition, int]] = []
-    for c in exp.conditions:
-        for seed in condition_seeds(exp, c):
-            if is_finished(run_dir_of(exp, c.name, seed)):
-                statuses.append((c.name, seed, "skipped (finished)"))
-            else:
-                pending.append((c, seed))
-    total = len(statuses) + len(pending)
-    print(f"[experiment] {exp.name}: {total} runs, {len(statuses)} finished, {len(pending)} to "
-          f"run with {n_workers} worker(s); writing to {exp.output_dir}", flush=True)
-    started_at = time.perf_counter()
-    if exp.order == "seed":  # stable: conditions keep the file's order within a seed
-        seed_rank = {seed: i for i, seed in enumerate(dict.fromkeys(
-            s for c in exp.conditions for s in condition_seeds(exp, c)))}
-        pending.sort(key=lambda item: seed_rank[item[1]])
-
-    def ready(c: Condition, seed: int) -> bool | None:
-        """True: can start; False: wait; None: its dependency failed."""
-        dep = _depends(c)
-        if dep is None or is_finished(run_dir_of(exp, dep, seed)):
-            return True
-        waiting = any(p.name == dep and s == seed for p, s in pending) or (dep, seed) in running
-        return False if waiting else None
-
-    def report(status: tuple[str, int, str]) -> None:
-        statuses.append(status)
-        minutes = (time.perf_counter() - started_at) / 60
-        print(f"[experiment] {len(statuses)}/{total} {status[0]} seed {status[1]}: {status[2]} "
-              f"({minutes:.1f} min)", flush=True)
-
-    running: dict[tuple[str, int], Any] = {}
+    plan = RunPlan(exp, base_dir)
+    plan.announce(f"with {n_workers} worker(s)")
+    results: dict[tuple[str, int], Any] = {}
     pool = (mp.get_context("spawn").Pool(n_workers, initializer=_die_with_parent,
                                          initargs=(os.getpid(),))
             if n_workers > 1 else None)
     previous = _exit_on_sigterm()
     try:
-        while pending or running:
-            for c, seed in list(pending):
-                if pool is not None and len(running) >= n_workers:
-                    break
-                state = ready(c, seed)
-                if state is False:
-                    continue
-                pending.remove((c, seed))
-                args = _job_args(exp, base_dir, c, seed) if state else (
-                    f"not run: {_depends(c)} seed {seed} did not finish")
-                if isinstance(args, str):
-                    report((c.name, seed, args))
-                elif pool is None:
-                    report(_job(args))
+        while plan.unfinished:
+            for args in plan.startable(lambda: pool is None or len(results) < n_workers):
+                if pool is None:
+                    plan.report(_job(args))
                 else:
-                    running[(c.name, seed)] = pool.apply_async(_job, (args,))
-            for key, result in list(running.items()):
+                    results[(args[3], args[4])] = pool.apply_async(_job, (args,))
+            for key, result in list(results.items()):
                 if result.ready():
-                    del running[key]
-                    report(result.get())
-            if running:
+                    del results[key]
+                    plan.report(result.get())
+            if results:
                 time.sleep(0.5)
     except BaseException:  # Ctrl-C or SIGTERM: stop the workers too (runs resume from checkpoints)
         if pool is not None:
@@ -440,7 +476,7 @@ def _schedule(exp: ExperimentSpec, base_dir: Path, n_workers: int) -> list[tuple
             pool.join()
         if previous is not None:
             signal.signal(signal.SIGTERM, previous)
-    return statuses
+    return plan.statuses
 
 
 def _die_with_parent(parent: int) -> None:
