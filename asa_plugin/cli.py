@@ -139,7 +139,8 @@ def cmd_experiment(args: argparse.Namespace) -> int:
         raise CliError(f"{path} is a run spec, not an experiment file; run it with `asa run "
                        f"{path}` (an experiment file names conditions and seeds)")
     summary = run_experiment(Path(args.experiment), workers=args.workers,
-                             aggregate_only=args.aggregate_only, out=args.out)
+                             aggregate_only=args.aggregate_only, out=args.out,
+                             backend=args.backend, address=args.address)
     print(json.dumps({k: v for k, v in summary.items() if k != "statuses"}, indent=2))
     failed = [s for s in summary.get("statuses", []) if str(s[2]).startswith("failed")]
     for s in failed:
@@ -223,7 +224,16 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("experiment", help="run conditions x seeds of an experiment")
     p.add_argument("experiment", metavar="EXPERIMENT.yaml")
-    p.add_argument("--workers", type=_positive_int, help="parallel runs (default: the file's)")
+    p.add_argument("--workers", type=_positive_int,
+                   help="parallel runs (default: the file's; on Ray: as many as the cluster's "
+                   "CPUs hold)")
+    p.add_argument("--backend", choices=["local", "ray"],
+                   help="local: worker processes on this machine; ray: one Ray task per run "
+                   "(pip install \"asa-plugin[ray]\"; docs/ray.md) (default: the file's "
+                   "backend, else local)")
+    p.add_argument("--address", metavar="ADDR",
+                   help="with --backend ray: the Ray cluster to join, e.g. HEAD:6379 (default: "
+                   "RAY_ADDRESS, else a new local Ray instance)")
     p.add_argument("--out", metavar="DIR", help="output directory (default: the file's "
                    "output_dir, else runs/experiments/NAME); e.g. --out results/NAME")
     p.add_argument("--aggregate-only", action="store_true",

@@ -2,11 +2,12 @@
 
 An experiment file names run specs (conditions) and seeds. Every (condition, seed) pair is one
 ``asa run`` in ``OUTPUT/runs/CONDITION/seedS``; finished runs are skipped, interrupted ones are
-resumed. Runs execute in parallel worker processes. At the end the experiment writes
-``aggregate.csv`` (every metric row of every run), ``summary.csv`` (final scores per condition),
-``summary.json`` (with the skill quality ``(asa - bad) / (ideal - bad)`` when the experiment
-names those conditions) and one plot per metric: the mean over seeds with a percentile band
-per condition (:mod:`asa_plugin.aggregate`).
+resumed. Runs execute in parallel worker processes on this machine, or as Ray tasks with
+``backend: ray`` (:mod:`asa_plugin.experiment_ray`); both follow one plan (:class:`RunPlan`).
+At the end the experiment writes ``aggregate.csv`` (every metric row of every run),
+``summary.csv`` (final scores per condition), ``summary.json`` (with the skill quality
+``(asa - bad) / (ideal - bad)`` when the experiment names those conditions) and one plot per
+metric: the mean over seeds with a percentile band per condition (:mod:`asa_plugin.aggregate`).
 
 A reference-skill condition can add its skill "at the iteration ASA chose": write
 ``reference_skill: {name: bad, at_iteration: asa}`` and it runs after condition ``asa`` of the
@@ -96,7 +97,18 @@ class ExperimentSpec(BaseModel):
     )
     seeds: list[Annotated[int, Field(ge=0, le=2**32 - 1)]] = Field(
         default_factory=lambda: [0, 1, 2], min_length=1)
-    workers: int = Field(default=2, ge=1, le=256)
+    workers: int = Field(default=2, ge=1, le=256, description="parallel runs of the local backend")
+    backend: Literal["local", "ray"] = Field(
+        default="local",
+        description="where the runs execute: `local` (a pool of `workers` processes on this "
+        "machine) or `ray` (one Ray task per run, on a local Ray instance or a cluster; "
+        'pip install "asa-plugin[ray]"; docs/ray.md). `asa experiment --backend` overrides it',
+    )
+    cpus_per_run: float = Field(
+        default=1.0, gt=0, le=256,
+        description="CPUs Ray reserves for each run (the ray backend; a run trains with one torch "
+        "thread, so more only leaves room for what an adapter or env runs besides)",
+    )
     metrics: list[str] = Field(default_factory=lambda: ["avg_return", "avg_discounted_return"])
     final_window: int = Field(default=10, ge=1, description="last iterations averaged for finals")
     overrides: dict[str, Any] = Field(default_factory=dict, description="applied to every condition")
@@ -239,7 +251,7 @@ def check_experiment(path: Path) -> ExperimentSpec:
 
 #: keys only an experiment file has (a run spec has none of them)
 EXPERIMENT_KEYS = {"conditions", "seeds", "workers", "metrics", "final_window", "quality",
-                   "figures", "order", "band"}
+                   "figures", "order", "band", "backend", "cpus_per_run"}
 
 
 def _top_keys(path: Path) -> set[str] | None:
@@ -319,21 +331,32 @@ def _job(args: tuple) -> tuple[str, int, str]:
 
 def run_experiment(
     path: Path, workers: int | None = None, aggregate_only: bool = False,
-    out: str | None = None,
+    out: str | None = None, backend: str | None = None, address: str | None = None,
 ) -> dict[str, Any]:
     """Run every missing (condition, seed), then aggregate. Returns the summary dict.
 
     ``aggregate_only``: start no run, only aggregate the runs that are already finished.
     ``out``: the output directory instead of the file's ``output_dir``.
+    ``backend``: ``local`` or ``ray`` instead of the file's ``backend``; ``address``: the Ray
+    cluster to join (default ``RAY_ADDRESS``, else a new local Ray instance). On Ray,
+    ``workers`` caps the runs at a time (default: as many as the cluster's CPUs hold).
     """
     path = Path(path)
     exp = check_experiment(path)  # every condition's spec valid and buildable, before any run
     exp.output_dir = out or exp.output_dir.format(name=exp.name)
+    backend = backend or exp.backend
+    if address is not None and backend != "ray":
+        raise ExperimentError(f"--address {address} is the Ray cluster to join; it needs "
+                              "--backend ray (or backend: ray in the experiment file)")
     base_dir = path.parent
 
     if aggregate_only:
         statuses = [(c.name, seed, "finished" if is_finished(run_dir_of(exp, c.name, seed))
                      else "not run") for c in exp.conditions for seed in condition_seeds(exp, c)]
+    elif backend == "ray":
+        from asa_plugin.experiment_ray import schedule_on_ray
+
+        statuses = schedule_on_ray(exp, base_dir, address=address, max_running=workers)
     else:
         statuses = _schedule(exp, base_dir, workers or exp.workers)
     from asa_plugin.aggregate import aggregate

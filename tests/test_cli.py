@@ -104,8 +104,10 @@ def test_run_and_experiment_pass_their_arguments(tmp_path, monkeypatch):
         seen["run"] = (spec, kwargs)
         return FakeRun()
 
-    def fake_experiment(path, workers=None, aggregate_only=False, out=None):
+    def fake_experiment(path, workers=None, aggregate_only=False, out=None, backend=None,
+                        address=None):
         seen["exp"] = (str(path), workers, aggregate_only, out)
+        seen["ray"] = (backend, address)
         return {"statuses": []}
 
     monkeypatch.setattr(runner, "prepare_run", fake_prepare)
@@ -122,6 +124,9 @@ def test_run_and_experiment_pass_their_arguments(tmp_path, monkeypatch):
     assert seen["exp"] == ("e.yaml", 2, False, None)
     assert cli.main(["experiment", "e.yaml", "--aggregate-only", "--out", "r"]) == 0
     assert seen["exp"] == ("e.yaml", None, True, "r")
+    assert seen["ray"] == (None, None)  # the file's backend
+    assert cli.main(["experiment", "e.yaml", "--backend", "ray", "--address", "head:6379"]) == 0
+    assert seen["ray"] == ("ray", "head:6379")
 
 
 def test_run_errors_exit_2_and_write_nothing(tmp_path, capsys):

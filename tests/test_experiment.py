@@ -315,3 +315,39 @@ def test_seed_order_starts_every_condition_of_a_seed_first(tmp_path, monkeypatch
                                                           (args[3], args[4], "done"))[1])
     experiment._schedule(load_experiment(path), tmp_path, n_workers=1)
     assert started == [("a", 0), ("b", 0), ("a", 1), ("b", 1)]
+
+
+def test_backend_and_cpus_per_run_are_checked_with_file_and_line(tmp_path):
+    path = _experiment(tmp_path)
+    spec = yaml.safe_load(path.read_text())
+    for key, value, problem in [("backend", "rey", "Input should be 'local' or 'ray'"),
+                                ("cpus_per_run", 0, "Input should be greater than 0")]:
+        path.write_text(yaml.safe_dump({**spec, key: value}, sort_keys=False))
+        line = next(i for i, text in enumerate(path.read_text().splitlines(), 1)
+                    if text.startswith(f"{key}:"))
+        with pytest.raises(ExperimentError) as info:
+            load_experiment(path)
+        assert str(info.value) == f"{path}:{line} {key}: {problem}"
+
+
+def test_the_ray_backend_without_ray_says_how_to_install_it_and_writes_nothing(
+        tmp_path, monkeypatch, capsys):
+    import sys
+
+    from asa_plugin import cli
+
+    monkeypatch.setitem(sys.modules, "ray", None)  # `import ray` fails as if Ray were absent
+    path = _experiment(tmp_path)
+    assert cli.main(["experiment", str(path), "--backend", "ray"]) == 2
+    captured = capsys.readouterr()
+    assert captured.err == ('You must install Ray to use --backend ray: pip install '
+                            '"asa-plugin[ray]"\n')
+    assert not (tmp_path / "out").exists()
+    spec = yaml.safe_load(path.read_text())
+    path.write_text(yaml.safe_dump({**spec, "backend": "ray"}))  # the file's backend
+    assert cli.main(["experiment", str(path)]) == 2
+    assert "You must install Ray" in capsys.readouterr().err
+    assert cli.main(["experiment", str(path), "--backend", "local", "--address", "h:6379"]) == 2
+    assert "--address h:6379 is the Ray cluster to join; it needs --backend ray" in (
+        capsys.readouterr().err)
+    assert not (tmp_path / "out").exists()
