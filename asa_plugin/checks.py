@@ -267,7 +267,7 @@ def check_adapter(make_adapter: Callable[[], Any], integrator: Any = None) -> No
         obs = batch.all_observations()[:2]
         candidate = Candidate(skills=(0,), count=len(obs), null_count=1.0, f_score=1.0,
                               start_observations=obs, end_observations=obs)
-        adapter.add_skill(TrainedSkill(skill=_StaySkill(list(skills)[0])),
+        adapter.add_skill(TrainedSkill(skill=_StaySkill(next(iter(skills)))),
                           integrator or RandomIntegrator(), candidate)
         if adapter.n_skills != n + 1:
             raise ContractError(f"HRLAdapter.add_skill: n_skills must grow from {n} to {n + 1}, "

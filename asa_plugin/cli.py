@@ -262,13 +262,13 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 def _silence_stdout() -> None:
     """Point stdout at /dev/null so the interpreter's final flush raises no second error."""
+    import contextlib
     import os
 
-    try:
+    # stdout without a file descriptor (any exception): nothing to flush, nothing to silence
+    with contextlib.suppress(Exception):
         devnull = os.open(os.devnull, os.O_WRONLY)
         os.dup2(devnull, sys.stdout.fileno())
-    except Exception:  # noqa: BLE001 - stdout without a file descriptor: nothing to flush
-        pass
 
 
 def _print_error(command: str, exc: Any) -> None:

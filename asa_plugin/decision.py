@@ -107,7 +107,7 @@ class FScoreJumpRule(DecisionRule):
                 "decision_rule.deadline is a share of the run's iterations, but the rule was "
                 "not told the run's length; call set_run_length(iterations) or give an iteration"
             )
-        return int(round(deadline * self.run_iterations))
+        return round(deadline * self.run_iterations)
 
     @property
     def previous_f_score(self) -> float | None:

@@ -592,7 +592,7 @@ class TrieDetector:
     def __init__(self, **params: Any):
         self.params = TrieDetectorParams(**params)
         if isinstance(self.params.max_duration, str):
-            raise ValueError(
+            raise ValueError(  # noqa: TRY004 - a valid value the detector alone cannot resolve
                 "detector.max_duration is 't_max', which only a run can resolve (from the stop "
                 "function's t_max); give a number of primitive steps to use the detector alone"
             )

@@ -94,7 +94,7 @@ def read_back(path: str | Path, load):
         return load(path)
     except FileNotFoundError:
         raise
-    except Exception as exc:  # noqa: BLE001 - every way a damaged file can fail to load
+    except Exception as exc:
         raise DamagedFileError(
             f"{path}: cannot be read back ({type(exc).__name__}: {exc}); the file is damaged "
             "(truncated, empty or overwritten) or was not written by this run"

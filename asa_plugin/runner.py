@@ -30,7 +30,6 @@ from typing import Any
 
 import numpy as np
 
-from asa_plugin.errors import AsaError
 from asa_plugin.checks import ContractError, check_iteration, check_members
 from asa_plugin.errors import AsaError
 from asa_plugin.files import (
@@ -759,7 +758,7 @@ def _iterations_done(out_dir: Path) -> int | None:
         try:
             with open(path / RUNNER_STATE, "rb") as f:
                 return int(pickle.load(f).next_iteration)
-        except Exception:  # noqa: BLE001 - damaged: the resume itself reports it
+        except Exception:  # noqa: BLE001, S112 - damaged: the resume itself reports it
             continue
     return None
 

@@ -61,7 +61,6 @@ from asa_plugin.spec_diagnostics import (
     too_large,
 )
 
-
 _NESTED_STOP = "StopFunctionSpec"  # forward reference of nested any_of / all_of items
 
 
@@ -359,8 +358,8 @@ def load_spec(path: str | Path, overrides: dict | list[dict] | None = None,
     try:
         root = yaml.compose(text, Loader=yaml.SafeLoader)
         if too_large(root):
-            raise SpecError([f"{file}:1: the YAML expands to more than {MAX_NODES} values "
-                             "(through anchors and aliases?); a spec is a few dozen lines"])
+            raise SpecError([(f"{file}:1: the YAML expands to more than {MAX_NODES} values "
+                              "(through anchors and aliases?); a spec is a few dozen lines")])
         raw = yaml.safe_load(text)
     except yaml.MarkedYAMLError as exc:
         mark = exc.problem_mark or exc.context_mark

@@ -16,7 +16,7 @@ import time
 
 import numpy as np
 
-from asa_plugin.envs.coin_gatherer import CoinGathererVectorEnv, CoinGathererEnv
+from asa_plugin.envs.coin_gatherer import CoinGathererEnv, CoinGathererVectorEnv
 from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
 
 

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from asa_plugin.envs.maze_bot import DEFAULT_FRAME_SKIP, MazeBotVectorEnv, MazeBotEnv
+from asa_plugin.envs.maze_bot import DEFAULT_FRAME_SKIP, MazeBotEnv, MazeBotVectorEnv
 
 
 def bench_single(steps: int, seed: int) -> float:

@@ -52,7 +52,7 @@ def grid_task(num_envs: int, seed: int):
 
 def coin_task(num_envs: int, seed: int):
     """Coin-gatherer: start tiles -> 20 random steps later."""
-    from asa_plugin.envs.coin_gatherer import CoinGathererVectorEnv, CoinGathererEnv
+    from asa_plugin.envs.coin_gatherer import CoinGathererEnv, CoinGathererVectorEnv
 
     def make_batch(n):
         return CoinGathererVectorEnv(n, seed=seed)

@@ -39,9 +39,9 @@ from asa_plugin.envs.coin_gatherer import (
     ACTION_NAMES,
     MOVES,
     N_ACTIONS,
-    CoinGathererVectorEnv,
     CoinGathererEnv,
     CoinGathererMap,
+    CoinGathererVectorEnv,
     load_map,
     plot_heatmap,
 )

@@ -95,7 +95,7 @@ def test_the_documented_factory_calls_are_the_ones_the_runner_makes(monkeypatch,
 
     table = (Path(__file__).resolve().parents[1] / "docs" / "architecture.md").read_text()
     documented = {}
-    for role, call in re.findall(r"^\| (\w+) \| `factory\((.*?)\)` \|", table, flags=re.M):
+    for role, call in re.findall(r"^\| (\w+) \| `factory\((.*?)\)` \|", table, flags=re.MULTILINE):
         documented[role] = {part.split("=")[0].strip() for part in call.split(",")
                             if part.strip() and not part.strip().startswith("**")}
     assert set(documented) == set(hookspecs.ROLES)

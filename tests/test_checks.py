@@ -154,11 +154,11 @@ def test_broken_suites_are_named():
 
 
 def test_the_runner_names_a_broken_adapter_after_its_first_iteration(tmp_path):
+    from pathlib import Path
+
     from asa_plugin.plugins import get_registry
     from asa_plugin.runner import Run
     from asa_plugin.spec import load_spec
-
-    from pathlib import Path
 
     examples = Path(__file__).resolve().parent.parent / "examples"
     spec, _ = load_spec(examples / "coin_gatherer_base.yaml",

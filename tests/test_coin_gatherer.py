@@ -11,14 +11,14 @@ import asa_plugin.envs  # noqa: F401  (registers the gymnasium ids)
 from asa_plugin.envs.coin_gatherer import (
     N_COINS,
     STATE_SIZE,
-    CoinGathererVectorEnv,
     CoinGathererEnv,
+    CoinGathererVectorEnv,
     load_map,
     parse_map,
     plot_heatmap,
     visitation_counts,
 )
-from asa_plugin.protocols import VectorEnv, StatefulEnv
+from asa_plugin.protocols import StatefulEnv, VectorEnv
 from asa_plugin.records import Trajectory
 
 N, E, S, W = 0, 1, 2, 3

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from asa_plugin.envs.coin_gatherer import N_COINS, CoinGathererVectorEnv, CoinGathererEnv, load_map
+from asa_plugin.envs.coin_gatherer import N_COINS, CoinGathererEnv, CoinGathererVectorEnv, load_map
 from asa_plugin.envs.coin_gatherer_suite import (
     IDEAL_TARGET,
     REGION_TARGETS,

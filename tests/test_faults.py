@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import csv
 import os
-import pickle
 import signal
 import subprocess
 import sys

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
-from asa_plugin.vec_env import HierarchicalVecEnv
 from asa_plugin.records import Trajectory
+from asa_plugin.vec_env import HierarchicalVecEnv
 
 MOVES = np.array([[0, -1], [1, 0], [0, 1], [-1, 0]])  # N, E, S, W as (dx, dy)
 

@@ -18,14 +18,14 @@ from asa_plugin.envs.maze_bot import (
     GOAL_REWARD,
     STEP_PENALTY,
     TILE,
-    MazeBotVectorEnv,
     MazeBotEnv,
+    MazeBotVectorEnv,
     load_mazes,
     parse_mazes,
     plot_trajectory,
 )
 from asa_plugin.envs.maze_bot_suite import MazeBotSuite, MazeBotSuiteParams
-from asa_plugin.protocols import VectorEnv, EnvSuite, Skill, StatefulEnv
+from asa_plugin.protocols import EnvSuite, Skill, StatefulEnv, VectorEnv
 
 
 def wrap(angle: float) -> float:

@@ -13,8 +13,8 @@ mujoco = pytest.importorskip("mujoco")
 
 from asa_plugin.envs.maze_bot import (
     TILE,
-    MazeBotVectorEnv,
     MazeBotEnv,
+    MazeBotVectorEnv,
     _Copy,
     load_mazes,
     physics_model,

@@ -19,7 +19,7 @@ PAGE = Path(__file__).resolve().parents[1] / "docs" / "writing_a_plugin.md"
 
 def page_files() -> dict[str, str]:
     """The page's code blocks that start with ``# file: NAME``."""
-    blocks = re.findall(r"```[a-z]*\n(.*?)```", PAGE.read_text(), flags=re.S)
+    blocks = re.findall(r"```[a-z]*\n(.*?)```", PAGE.read_text(), flags=re.DOTALL)
     files = {}
     for block in blocks:
         first, _, rest = block.partition("\n")
@@ -66,7 +66,7 @@ def test_every_role_registers_through_the_entry_point(installed):
 def test_the_pages_spec_runs_with_every_strategy(installed, tmp_path):
     from asa_plugin.runner import prepare_run
 
-    root, files = installed
+    _, files = installed
     spec = tmp_path / "my_spec.yaml"
     spec.write_text(files["my_spec.yaml"])
     run = prepare_run(spec, out=str(tmp_path / "run"), show_progress=False)
