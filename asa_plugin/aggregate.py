@@ -26,7 +26,7 @@ from asa_plugin.experiment import (
     run_dir_of,
 )
 from asa_plugin.files import atomic_write_text
-from asa_plugin.plotting import plot_conditions, read_metrics
+from asa_plugin.plotting import plot_conditions, read_metrics, skill_added_events
 
 
 def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
@@ -38,6 +38,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
     finals: dict[str, dict[str, list[float]]] = {m: {} for m in exp.metrics}
     wall: dict[str, list[float]] = {}
     seeds_of: dict[str, list[int]] = {}  # the seeds of each condition's finished runs, in order
+    added: list[dict[str, Any]] = []  # every skill a finished run added
     for c in exp.conditions:
         for seed in condition_seeds(exp, c):
             run_dir = run_dir_of(exp, c.name, seed)
@@ -49,6 +50,8 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                 rows.append({"condition": c.name, "seed": seed, **{k: metrics[k][i] for k in metrics}})
             wall.setdefault(c.name, []).append(float(metrics["wall_time"][-1]))
             seeds_of.setdefault(c.name, []).append(seed)
+            added += [added_skill(c.name, seed, record)
+                      for record in skill_added_events(run_dir / "events.jsonl")]
             for m in exp.metrics:
                 curves[m].setdefault(c.name, []).append(metrics[m])
                 finals[m].setdefault(c.name, []).append(float(np.nanmean(metrics[m][-exp.final_window:])))
@@ -73,6 +76,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                 }
     for name, w in wall.items():
         summary["conditions"].setdefault(name, {})["wall_time_s_median"] = float(np.median(w))
+    summary["skills_added"] = added
     by_condition: dict[str, dict[str, Any]] = {}
     for q in quality_trios(exp):
         for name in [q.asa, *q.also]:
@@ -116,6 +120,41 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
     return summary
 
 
+def added_skill(condition: str, seed: int, record: dict[str, Any]) -> dict[str, Any]:
+    """One row of the skills-added table from a ``skill_added`` event: when, what (the
+    sequence, by name where the run logged names), how clear (count, f-score) and how well the
+    new skill learned (last training success rate; replayed success where measured)."""
+    curve = record.get("curve") or []
+    info = record.get("training_info") or {}
+    return {
+        "condition": condition, "seed": seed, "iteration": int(record["iteration"]),
+        "name": record.get("name"), "source": record.get("source"),
+        "skills": record.get("skills"), "skill_names": record.get("skill_names"),
+        "count": record.get("count"), "f_score": record.get("f_score"),
+        "training_success_rate": curve[-1].get("success_rate") if curve else None,
+        "replay_success_rate": info.get("replay_success_rate"),
+    }
+
+
+def _skills_added_markdown(added: list[dict[str, Any]]) -> list[str]:
+    if not added:
+        return []
+    intro = ("Skills added (sequence: skill names where the run logged them, else indices; "
+             "success: the new skill's last training iteration / its replay):")
+    lines = ["", intro, "",
+             "| condition | seed | iteration | skill | sequence | count | f-score | success |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for a in added:
+        sequence = a["skill_names"] or a["skills"]
+        success = " / ".join(f"{100 * x:.1f}%" for x in (a["training_success_rate"],
+                                                         a["replay_success_rate"]) if x is not None)
+        f_score = f"{a['f_score']:.2f}" if a["f_score"] is not None else ""
+        lines.append(f"| {a['condition']} | {a['seed']} | {a['iteration']} | {a['name']} | "
+                     f"{', '.join(map(str, sequence)) if sequence else a['source']} | "
+                     f"{a['count'] if a['count'] is not None else ''} | {f_score} | {success} |")
+    return lines
+
+
 def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
     """A markdown table of the final scores (mean and per seed) and the skill quality."""
     window = summary["final_window"]
@@ -153,4 +192,5 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
                 parts.append(f"{m} {100 * q:.1f}%{note}")
             lines += ["", f"Skill quality ({name} - {bad}) / ({ideal} - {bad}), seeds {seeds}: "
                       + ", ".join(parts)]
+    lines += _skills_added_markdown(summary.get("skills_added", []))
     return "\n".join(lines) + "\n"

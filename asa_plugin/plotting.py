@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -30,16 +31,17 @@ def read_metrics(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
-def skill_added_iterations(events: Path | None) -> list[tuple[int, str]]:
+def skill_added_events(events: Path | None) -> list[dict[str, Any]]:
+    """The ``skill_added`` records of a run's ``events.jsonl``, in order ([] without the file)."""
     if events is None or not Path(events).exists():
         return []
-    found = []
-    for line in Path(events).read_text().splitlines():
-        if line.strip():
-            record = json.loads(line)
-            if record.get("event") == "skill_added":
-                found.append((int(record["iteration"]), str(record.get("name", "skill"))))
-    return found
+    records = (json.loads(line) for line in Path(events).read_text().splitlines() if line.strip())
+    return [r for r in records if r.get("event") == "skill_added"]
+
+
+def skill_added_iterations(events: Path | None) -> list[tuple[int, str]]:
+    """(iteration, name) of every skill a run added."""
+    return [(int(r["iteration"]), str(r.get("name", "skill"))) for r in skill_added_events(events)]
 
 
 def plot_run_curve(metrics_csv: Path, out_png: Path, events: Path | None = None) -> Path | None:

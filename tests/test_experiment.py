@@ -78,6 +78,17 @@ def test_grid_runs_dependencies_aggregates_and_skips_finished_runs(tmp_path):
     table = (out / "summary.md").read_text()
     assert "| asa |" in table and "Skill quality (asa - bad) / (ideal - bad)" in table
     assert "Skill quality (base - bad) / (ideal - bad)" in table
+    # what each run added: ASA's sequence by the skills' names, the references by source
+    by_condition = {a["condition"]: a for a in result["skills_added"]}
+    assert set(by_condition) == {"asa", "bad", "ideal"}
+    chosen = next(e for e in asa if e["event"] == "skill_added")
+    assert by_condition["asa"]["skills"] == chosen["skills"]
+    names = by_condition["asa"]["skill_names"]
+    assert len(names) == len(chosen["skills"]) and all(isinstance(n, str) for n in names)
+    assert by_condition["asa"]["training_success_rate"] == chosen["curve"][-1]["success_rate"]
+    assert by_condition["bad"]["source"] == "reference" and by_condition["bad"]["iteration"] == 0
+    assert f"| asa | 0 | 0 | asa_1 | {', '.join(names)} | {chosen['count']} |" in table
+    assert "| bad | 0 | 0 | bad | reference |" in table
     again = run_experiment(path)
     assert {st for _, _, st in again["statuses"]} == {"skipped (finished)"}
     (out / "summary.md").unlink()
@@ -178,6 +189,35 @@ def test_skill_quality_uses_only_seeds_with_all_three_runs(tmp_path):
     assert quality["avg_return_gap"] == {"ideal_minus_bad": 4.0, "seed_spread": 0.0}
     text = (tmp_path / "out" / "summary.md").read_text()
     assert "seeds 0: avg_return 50.0% (ideal - bad = 4.000, seed spread 0.000)" in text
+
+
+def test_skills_added_table_reads_old_and_new_events(tmp_path):
+    """Runs logged before skill names were recorded show the sequence's indices."""
+    exp = load_experiment(_experiment(tmp_path))
+    exp.metrics = ["avg_return"]
+    events = {
+        "asa": {"event": "skill_added", "iteration": 7, "name": "asa_1", "source": "asa",
+                "skills": [3, 3, 1], "count": 22, "null_count": 3.0, "f_score": 7.25,
+                "curve": [{"success_rate": 0.5}, {"success_rate": 0.875}],
+                "training_info": {"replay_success_rate": 1.0}},
+        "ideal": {"event": "skill_added", "iteration": 7, "name": "ideal", "source": "reference"},
+    }
+    for condition in ("asa", "ideal", "base"):
+        run = tmp_path / "out" / "runs" / condition / "seed0"
+        run.mkdir(parents=True)
+        (run / "metrics.csv").write_text("iteration,avg_return,wall_time\n0,1.0,1.0\n")
+        (run / "DONE").write_text("finished\n")
+        lines = [{"event": "candidates", "iteration": 0, "top": []}]
+        lines += [events[condition]] if condition in events else []
+        (run / "events.jsonl").write_text("".join(json.dumps(e) + "\n" for e in lines))
+    summary = aggregate(exp)
+    assert [(a["condition"], a["iteration"]) for a in summary["skills_added"]] == [
+        ("asa", 7), ("ideal", 7)]
+    asa = summary["skills_added"][0]
+    assert asa["skill_names"] is None and asa["training_success_rate"] == 0.875
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert "| asa | 0 | 7 | asa_1 | 3, 3, 1 | 22 | 7.25 | 87.5% / 100.0% |" in text
+    assert "| ideal | 0 | 7 | ideal | reference |  |  |  |" in text
 
 
 def test_several_quality_trios_and_a_gap_below_the_seed_spread(tmp_path):
