@@ -44,6 +44,7 @@ from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 from asa_plugin.algorithms import AlgorithmName, algorithm_class
 from asa_plugin.files import atomic_path, read_back
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
+from asa_plugin.numpy_policy import NumpyCategoricalPolicy
 from asa_plugin.protocols import (
     EnvSuite,
     IntegrationContext,
@@ -107,6 +108,12 @@ class OptionsAdapterParams(BaseModel):
         True,
         description="Let skills that can run to their end in one call (table walkers, fixed "
         "commands) do so; False ticks every skill (the reference path, same transitions).",
+    )
+    numpy_decide: bool = Field(
+        True,
+        description="no_wait sampler: evaluate the high-level policy in numpy for the "
+        "decisions (the same distribution and random stream as the torch forward, about 10x "
+        "cheaper per call); False: SB3's torch forward (the reference path).",
     )
     torch_threads: int | None = Field(
         1,
@@ -172,6 +179,7 @@ class OptionsAdapter:
         self.added_skills: list[Any] = []
         self._trajectories: list[Trajectory] = []
         self._batch_n_skills = 0
+        self._numpy_policy: NumpyCategoricalPolicy | None = None
         self._rng_states: tuple[Any, Any, Any] | None = None
 
         self.vec_env = self._make_vec_env(list(suite.skills()))
@@ -287,7 +295,10 @@ class OptionsAdapter:
                 sampling = float("nan")
             else:
                 self.policy.set_training_mode(False)
+                self._numpy_policy = (NumpyCategoricalPolicy.of(self.policy)
+                                      if self.params.numpy_decide else None)
                 rollout = self.vec_env.collect(self.n_steps, self._decide)
+                self._numpy_policy = None  # its weights are about to change
                 sampling = rollout.seconds
                 self._fill_rollout_buffer(rollout)
                 self.model.train()
@@ -322,7 +333,11 @@ class OptionsAdapter:
     # ------------------------------------------------------------------ sampling without waiting
     def _decide(self, observations: np.ndarray, copies: np.ndarray) -> tuple[np.ndarray, dict]:
         """The policy's skills, values and log-probabilities for the copies at a decision point
-        (what SB3's ``collect_rollouts`` computes per step, batched over the deciding copies)."""
+        (what SB3's ``collect_rollouts`` computes per step, batched over the deciding copies),
+        in numpy where the policy has the standard MLP layout (``numpy_decide``)."""
+        if self._numpy_policy is not None:
+            actions, values, log_probs = self._numpy_policy(observations)
+            return actions, {"values": values, "log_probs": log_probs}
         with torch.no_grad():
             actions, values, log_probs = self.policy(torch.as_tensor(observations))
         return actions.numpy(), {"values": values.numpy().reshape(-1),

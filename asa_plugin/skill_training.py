@@ -28,6 +28,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from asa_plugin.algorithms import AlgorithmName, algorithm_class
 from asa_plugin.demonstrations import Demonstrations, fit_policy, replay_candidate
+from asa_plugin.numpy_policy import numpy_actor, numpy_forward
 from asa_plugin.protocols import (
     SkillTrainingContext,
     StopFunction,
@@ -137,44 +138,6 @@ def _ignored_schedule(_progress: float) -> float:
     return 0.0
 
 
-def numpy_actor(policy: ActorCriticPolicy) -> list[tuple[np.ndarray, np.ndarray, str]] | None:
-    """The deterministic actor of a plain SB3 MLP policy as numpy layers, or ``None``.
-
-    Samplers call a skill once per low-level tick; a torch forward costs ~100 us of overhead
-    for a 64x64 MLP, numpy on the same float32 weights ~10 us. Only the standard layout
-    (flattened observations, ``Linear`` + ``Tanh``/``ReLU`` stacks, linear ``action_net``) is
-    converted; anything else keeps the torch path.
-    """
-    from stable_baselines3.common.torch_layers import FlattenExtractor
-
-    if not isinstance(policy.features_extractor, FlattenExtractor):
-        return None
-    modules = list(getattr(policy.mlp_extractor, "policy_net", torch.nn.Sequential()))
-    modules.append(policy.action_net)
-    layers: list[tuple[np.ndarray, np.ndarray, str]] = []
-    for module in modules:
-        if isinstance(module, torch.nn.Linear):
-            weight = module.weight.detach().cpu().numpy().astype(np.float32).T.copy()
-            bias = module.bias.detach().cpu().numpy().astype(np.float32).copy()
-            layers.append((weight, bias, "linear"))
-        elif isinstance(module, (torch.nn.Tanh, torch.nn.ReLU)) and layers:
-            weight, bias, _ = layers[-1]
-            layers[-1] = (weight, bias, "tanh" if isinstance(module, torch.nn.Tanh) else "relu")
-        else:
-            return None
-    return layers
-
-
-def _numpy_forward(layers: list[tuple[np.ndarray, np.ndarray, str]], x: np.ndarray) -> np.ndarray:
-    for weight, bias, activation in layers:
-        x = x @ weight + bias
-        if activation == "tanh":
-            np.tanh(x, out=x)
-        elif activation == "relu":
-            np.maximum(x, 0.0, out=x)
-    return x
-
-
 class LearnedSkill:
     """A trained SB3 actor-critic policy acting as a :class:`~asa_plugin.protocols.Skill`.
 
@@ -253,7 +216,7 @@ class LearnedSkill:
         deterministic = self.deterministic if deterministic is None else deterministic
         action_space = self.policy.action_space
         if deterministic and self._actor is not None:  # fast path: the same maths in numpy
-            out = _numpy_forward(self._actor, np.asarray(obs, dtype=np.float32).reshape(len(obs), -1))
+            out = numpy_forward(self._actor, np.asarray(obs, dtype=np.float32).reshape(len(obs), -1))
             if isinstance(action_space, spaces.Discrete):
                 return out.argmax(axis=1).astype(np.int64)
             if isinstance(action_space, spaces.MultiDiscrete):

@@ -264,3 +264,18 @@ def test_no_wait_collection_learns_exactly_what_sb3_learn_does(algorithm):
     for pa, pb in zip(a.policy.parameters(), b.policy.parameters()):
         torch.testing.assert_close(pb, pa, rtol=1e-4, atol=1e-5)
     assert a.model.num_timesteps == b.model.num_timesteps == 120
+
+
+def test_numpy_decisions_follow_the_torch_forward():
+    """``numpy_decide`` draws the same skills from the same generator as SB3's forward; the
+    buffers agree to float32 rounding."""
+    runs = {}
+    for numpy_decide in (True, False):
+        adapter = make_adapter(seed=3, numpy_decide=numpy_decide)
+        runs[numpy_decide] = (adapter, [untimed(adapter.train_iteration()) for _ in range(3)])
+    (a, ma), (b, mb) = runs[True], runs[False]
+    assert a._numpy_policy is None and b._numpy_policy is None  # never kept across an update
+    assert_same_metrics(ma, mb)
+    np.testing.assert_array_equal(a.model.rollout_buffer.actions, b.model.rollout_buffer.actions)
+    np.testing.assert_allclose(a.model.rollout_buffer.log_probs, b.model.rollout_buffer.log_probs,
+                               rtol=1e-5, atol=1e-6)
