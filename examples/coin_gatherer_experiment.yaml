@@ -17,6 +17,13 @@ final_window: 10
 conditions:
   - name: asa                 # first: ideal and bad wait for its decision iteration
     spec: coin_gatherer.yaml
+  - name: asa_paper_method    # the paper's method alone: the shared block without its extensions
+    spec: coin_gatherer.yaml
+    overrides:
+      detector: {max_duration: null}
+      decision_rule: {deadline: null}
+      skill_goal: {dims: all}
+      skill_training: {warm_start: none, time_feature: false, keep_best: false, early_stop_plateau: null}
   - name: base
     spec: coin_gatherer_base.yaml
   - name: ideal

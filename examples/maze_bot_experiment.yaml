@@ -21,6 +21,14 @@ conditions:
   # -- 2. well-posed (penalty per decision)
   - name: asa                 # listed first: ideal and bad wait for its decision iteration
     spec: maze_bot.yaml
+  - name: asa_paper_method    # the paper's method alone: the shared block without its extensions
+    spec: maze_bot.yaml
+    overrides:
+      detector: {max_duration: null}
+      decision_rule: {deadline: null}
+      skill_goal: {dims: all}
+      skill_training: {warm_start: none, time_feature: false, keep_best: false, early_stop_plateau: null}
+    seeds: [0, 1, 2, 3, 4]
   - name: base
     spec: maze_bot_base.yaml
   - name: ideal
