@@ -46,20 +46,23 @@ conditions:
     spec: maze_bot_base.yaml
     overrides: {env: {penalty_per: low_level_step}}
     seeds: [0, 1, 2, 3, 4]
+  # the paper-setting base collapses to turning in place and ASA then finds no candidate
+  # (f-scores near 1), so the reference skills are added at a fixed iteration: 20, where the
+  # shared rule's deadline (a quarter of the run) decides at the latest
   - name: paper_ideal
     spec: maze_bot_base.yaml
     overrides: {env: {penalty_per: low_level_step}}
-    reference_skill: {name: ideal, at_iteration: paper_asa}
+    reference_skill: {name: ideal, at_iteration: 20}
     seeds: [0, 1, 2, 3, 4]
   - name: paper_bad
     spec: maze_bot_base.yaml
     overrides: {env: {penalty_per: low_level_step}}
-    reference_skill: {name: bad, at_iteration: paper_asa}
+    reference_skill: {name: bad, at_iteration: 20}
     seeds: [0, 1, 2, 3, 4]
   - name: paper_stall
     spec: maze_bot_base.yaml
     overrides: {env: {penalty_per: low_level_step}}
-    reference_skill: {name: stall, at_iteration: paper_asa}
+    reference_skill: {name: stall, at_iteration: 20}
     seeds: [0, 1, 2, 3, 4]
   # -- 3. option-critic, well-posed
   - name: oc_asa
