@@ -39,6 +39,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
     wall: dict[str, list[float]] = {}
     seeds_of: dict[str, list[int]] = {}  # the seeds of each condition's finished runs, in order
     added: list[dict[str, Any]] = []  # every skill a finished run added
+    suite_names = SuiteSkillNames()
     for c in exp.conditions:
         for seed in condition_seeds(exp, c):
             run_dir = run_dir_of(exp, c.name, seed)
@@ -50,8 +51,10 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                 rows.append({"condition": c.name, "seed": seed, **{k: metrics[k][i] for k in metrics}})
             wall.setdefault(c.name, []).append(float(metrics["wall_time"][-1]))
             seeds_of.setdefault(c.name, []).append(seed)
-            added += [added_skill(c.name, seed, record)
-                      for record in skill_added_events(run_dir / "events.jsonl")]
+            events = skill_added_events(run_dir / "events.jsonl")
+            base = (suite_names(run_dir) if any(e.get("skill_names") is None for e in events)
+                    else None)
+            added += [added_skill(c.name, seed, record, base) for record in events]
             for m in exp.metrics:
                 curves[m].setdefault(c.name, []).append(metrics[m])
                 finals[m].setdefault(c.name, []).append(float(np.nanmean(metrics[m][-exp.final_window:])))
@@ -120,16 +123,52 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
     return summary
 
 
-def added_skill(condition: str, seed: int, record: dict[str, Any]) -> dict[str, Any]:
+class SuiteSkillNames:
+    """Names of a run's suite skills, read from its ``spec.yaml`` (for ``skill_added`` events
+    written before runs logged ``skill_names``). Suites are built once per env section."""
+
+    def __init__(self) -> None:
+        self._names: dict[str, list[str] | None] = {}
+
+    def __call__(self, run_dir: Path) -> list[str] | None:
+        """The suite's skill names in high-level action order, or None where the spec cannot
+        be read or the suite not built (the table then shows indices)."""
+        import yaml
+
+        from asa_plugin.plugins import get_registry
+
+        try:
+            env = yaml.safe_load((Path(run_dir) / "spec.yaml").read_text(encoding="utf-8"))["env"]
+            key = json.dumps(env, sort_keys=True, default=str)
+        except (OSError, yaml.YAMLError, KeyError, TypeError):
+            return None
+        if key not in self._names:
+            try:
+                skills = get_registry().build("env", env).skills()
+                names = [getattr(skill, "name", None) for skill in skills]
+                self._names[key] = names if all(isinstance(n, str) for n in names) else None
+            except Exception:  # noqa: BLE001 - any failure to build only costs the names
+                self._names[key] = None
+        return self._names[key]
+
+
+def added_skill(condition: str, seed: int, record: dict[str, Any],
+                suite_skill_names: list[str] | None = None) -> dict[str, Any]:
     """One row of the skills-added table from a ``skill_added`` event: when, what (the
-    sequence, by name where the run logged names), how clear (count, f-score) and how well the
-    new skill learned (last training success rate; replayed success where measured)."""
+    sequence, by name where the run logged names, else by ``suite_skill_names`` where every
+    index is a suite skill), how clear (count, f-score) and how well the new skill learned
+    (last training success rate; replayed success where measured)."""
     curve = record.get("curve") or []
     info = record.get("training_info") or {}
+    names = record.get("skill_names")
+    skills = record.get("skills")
+    if (names is None and skills and suite_skill_names is not None
+            and all(0 <= int(i) < len(suite_skill_names) for i in skills)):
+        names = [suite_skill_names[int(i)] for i in skills]
     return {
         "condition": condition, "seed": seed, "iteration": int(record["iteration"]),
         "name": record.get("name"), "source": record.get("source"),
-        "skills": record.get("skills"), "skill_names": record.get("skill_names"),
+        "skills": skills, "skill_names": names,
         "count": record.get("count"), "f_score": record.get("f_score"),
         "training_success_rate": curve[-1].get("success_rate") if curve else None,
         "replay_success_rate": info.get("replay_success_rate"),
@@ -139,7 +178,8 @@ def added_skill(condition: str, seed: int, record: dict[str, Any]) -> dict[str, 
 def _skills_added_markdown(added: list[dict[str, Any]]) -> list[str]:
     if not added:
         return []
-    intro = ("Skills added (sequence: skill names where the run logged them, else indices; "
+    intro = ("Skills added (sequence: skill names as the run logged them or as its env suite "
+             "names them, else indices; "
              "success: the new skill's last training iteration / its replay):")
     lines = ["", intro, "",
              "| condition | seed | iteration | skill | sequence | count | f-score | success |",

@@ -220,6 +220,29 @@ def test_skills_added_table_reads_old_and_new_events(tmp_path):
     assert "| ideal | 0 | 7 | ideal | reference |  |  |  |" in text
 
 
+def test_skills_added_table_names_old_events_by_the_runs_suite(tmp_path):
+    """An event without names is named from the run's spec.yaml (its env suite's skills);
+    a sequence with an index past the suite's skills (an added skill) keeps its indices."""
+    exp = load_experiment(_experiment(tmp_path))
+    exp.metrics = ["avg_return"]
+    sequences = {"asa": [3, 3, 15], "ideal": [3, 17]}
+    for condition, skills in sequences.items():
+        run = tmp_path / "out" / "runs" / condition / "seed0"
+        run.mkdir(parents=True)
+        (run / "metrics.csv").write_text("iteration,avg_return,wall_time\n0,1.0,1.0\n")
+        (run / "DONE").write_text("finished\n")
+        (run / "spec.yaml").write_text("name: x\nenv: {kind: asa/CoinGatherer-v0, skill_cap: 150}\n")
+        event = {"event": "skill_added", "iteration": 4, "name": "asa_1", "source": "asa",
+                 "skills": skills, "count": 20, "f_score": 3.0}
+        (run / "events.jsonl").write_text(json.dumps(event) + "\n")
+    summary = aggregate(exp)
+    names = {a["condition"]: a["skill_names"] for a in summary["skills_added"]}
+    assert names == {"asa": ["region_4", "region_4", "step_S"], "ideal": None}
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert "| asa | 0 | 4 | asa_1 | region_4, region_4, step_S | 20 | 3.00 |" in text
+    assert "| ideal | 0 | 4 | asa_1 | 3, 17 | 20 | 3.00 |" in text
+
+
 def test_several_quality_trios_and_a_gap_below_the_seed_spread(tmp_path):
     exp = load_experiment(_experiment(tmp_path))
     exp.seeds, exp.metrics = [0, 1], ["avg_return"]
