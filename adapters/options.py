@@ -112,8 +112,9 @@ class OptionsAdapterParams(BaseModel):
     numpy_decide: bool = Field(
         True,
         description="no_wait sampler: evaluate the high-level policy in numpy for the "
-        "decisions (the same distribution and random stream as the torch forward, about 10x "
-        "cheaper per call); False: SB3's torch forward (the reference path).",
+        "decisions (the same distribution, skills drawn from the same torch generator; values "
+        "and log-probs agree to float32 rounding, so runs part from the torch path's after a "
+        "few updates; 0.23 vs 0.8 ms per call measured); False: SB3's torch forward.",
     )
     torch_threads: int | None = Field(
         1,
@@ -209,7 +210,8 @@ class OptionsAdapter:
     def _make_model(self) -> OnPolicyAlgorithm:
         p = self.params
         # foreach Adam: one multi-tensor step instead of a Python loop over the parameters;
-        # the same arithmetic (bit-identical here), ~30% faster TRPO updates on this CPU
+        # the same arithmetic (bit-identical parameters after 6 Coin-gatherer iterations);
+        # faster on a loaded machine (update 0.60 -> 0.43 s), no measurable change alone
         policy_kwargs = {"net_arch": {"pi": list(p.net_arch), "vf": list(p.net_arch)},
                          "optimizer_kwargs": {"foreach": True}}
         batch_size = p.batch_size or _default_batch_size(self.steps_per_iteration)
