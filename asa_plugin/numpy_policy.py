@@ -11,8 +11,9 @@ returns ``None`` and callers keep the torch path.
 * :func:`numpy_forward`: run such layers;
 * :class:`NumpyCategoricalPolicy`: what ``policy(obs)`` returns for a discrete action space
   (sampled actions, values, log-probabilities), drawing the samples with ``torch.multinomial``
-  on torch's global generator exactly as SB3's ``Categorical.sample`` does, so a run keeps its
-  random stream.
+  on torch's global generator exactly as SB3's ``Categorical.sample`` does: the same draws
+  from the same generator state (a run still parts from the torch path's after a few updates,
+  since values and log-probabilities differ in float32 rounding).
 """
 
 from __future__ import annotations
@@ -82,8 +83,8 @@ class NumpyCategoricalPolicy:
     Built from the policy's current weights (rebuild it after every update). ``__call__``
     returns ``(actions int64 (k,), values float32 (k,), log_probs float32 (k,))`` like
     ``policy(torch.as_tensor(observations))`` in SB3's ``collect_rollouts``: the actions are
-    drawn by ``torch.multinomial`` from the same generator, so the random stream of a run is the
-    one of the torch path; values and log-probabilities agree to float32 rounding.
+    drawn by ``torch.multinomial`` from the same generator (the same draws for the same
+    generator state); values and log-probabilities agree to float32 rounding.
     """
 
     def __init__(self, actor: Layers, critic: Layers):
