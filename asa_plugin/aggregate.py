@@ -157,7 +157,7 @@ def added_skill(condition: str, seed: int, record: dict[str, Any],
     """One row of the skills-added table from a ``skill_added`` event: when, what (the
     sequence, by name where the run logged names, else by ``suite_skill_names`` where every
     index is a suite skill), how clear (count, f-score) and how well the new skill learned
-    (last training success rate; replayed success where measured)."""
+    (the kept iteration's training success rate; replayed success where measured)."""
     curve = record.get("curve") or []
     info = record.get("training_info") or {}
     names = record.get("skill_names")
@@ -170,7 +170,9 @@ def added_skill(condition: str, seed: int, record: dict[str, Any],
         "name": record.get("name"), "source": record.get("source"),
         "skills": skills, "skill_names": names,
         "count": record.get("count"), "f_score": record.get("f_score"),
-        "training_success_rate": curve[-1].get("success_rate") if curve else None,
+        # the skill the run kept: keep_best's restored iteration, else the last one
+        "training_success_rate": info.get("restored_success_rate",
+                                          curve[-1].get("success_rate") if curve else None),
         "replay_success_rate": info.get("replay_success_rate"),
     }
 
@@ -180,7 +182,8 @@ def _skills_added_markdown(added: list[dict[str, Any]]) -> list[str]:
         return []
     intro = ("Skills added (sequence: skill names as the run logged them or as its env suite "
              "names them, else indices; "
-             "success: the new skill's last training iteration / its replay):")
+             "success: the kept skill's training success rate, i.e. keep_best's restored "
+             "iteration or else the last one / its replay):")
     lines = ["", intro, "",
              "| condition | seed | iteration | skill | sequence | count | f-score | success |",
              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
