@@ -198,6 +198,19 @@ def _skills_added_markdown(added: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _gap_warning(gap: dict[str, float], conditions: dict[str, Any], ideal: str, bad: str,
+                 metric: str) -> str:
+    """Why a skill quality is not meaningful, if it is not: the ideal-bad gap is below the seed
+    spread, or within 1% of the scores themselves (a ratio over ~0)."""
+    diff = abs(gap["ideal_minus_bad"])
+    if diff < gap["seed_spread"]:
+        return "; the gap is below the seed spread, so this quality is not meaningful"
+    scale = max(abs(conditions.get(k, {}).get(metric, {}).get("mean", 0.0)) for k in (ideal, bad))
+    if diff <= 0.01 * scale:
+        return "; ideal and bad score within 1% of each other, so this quality is not meaningful"
+    return ""
+
+
 def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
     """A markdown table of the final scores (mean and per seed) and the skill quality."""
     window = summary["final_window"]
@@ -229,9 +242,7 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
                 if gap:
                     note = (f" (ideal - bad = {gap['ideal_minus_bad']:.3f}, seed spread "
                             f"{gap['seed_spread']:.3f}"
-                            + ("; the gap is below the seed spread, so this quality is not "
-                               "meaningful" if abs(gap["ideal_minus_bad"]) < gap["seed_spread"]
-                               else "") + ")")
+                            + _gap_warning(gap, summary["conditions"], ideal, bad, m) + ")")
                 parts.append(f"{m} {100 * q:.1f}%{note}")
             lines += ["", f"Skill quality ({name} - {bad}) / ({ideal} - {bad}), seeds {seeds}: "
                       + ", ".join(parts)]

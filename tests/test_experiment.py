@@ -268,6 +268,25 @@ def test_several_quality_trios_and_a_gap_below_the_seed_spread(tmp_path):
     assert "not meaningful" in (tmp_path / "out" / "summary.md").read_text()
 
 
+def test_a_quality_over_ideal_and_bad_within_one_percent_is_flagged(tmp_path):
+    """One seed has no spread; ideal -1.5000 and bad -1.4996 still make a ratio over ~0."""
+    exp = load_experiment(_experiment(tmp_path))
+    exp.metrics = ["avg_return"]
+    for condition, value in (("asa", -1.5), ("ideal", -1.5), ("bad", -1.4996), ("base", -1.5)):
+        run = tmp_path / "out" / "runs" / condition / "seed0"
+        run.mkdir(parents=True)
+        (run / "metrics.csv").write_text(f"iteration,avg_return,wall_time\n0,{value},1.0\n")
+        (run / "DONE").write_text("finished\n")
+    aggregate(exp)
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert "ideal and bad score within 1% of each other, so this quality is not meaningful" in text
+    for condition, value in (("ideal", -1.0), ("bad", -2.0)):  # a real gap: no warning
+        (tmp_path / "out" / "runs" / condition / "seed0" / "metrics.csv").write_text(
+            f"iteration,avg_return,wall_time\n0,{value},1.0\n")
+    aggregate(exp)
+    assert "not meaningful" not in (tmp_path / "out" / "summary.md").read_text()
+
+
 def test_pool_gets_a_run_only_when_a_worker_is_free(tmp_path, monkeypatch):
     from asa_plugin import experiment
 
