@@ -1,0 +1,68 @@
+"""How an added skill behaves inside the hierarchy of a finished run.
+
+Loads the run's last checkpoint (its adapter, with the added skills), trains one more iteration
+on a copy (nothing is written to the run) and reports, for every added skill, how often the high
+level chose it in that iteration's batch, its executions' median length and the share cut off
+at the skill cap (the stop function never fired).
+
+    python benchmarks/new_skill_in_hierarchy.py RUN_DIR [RUN_DIR ...]
+
+e.g. ``results/...`` has no checkpoints; point it at the run folders an ``asa experiment``
+wrote (``runs/experiments/NAME/runs/CONDITION/seedS``).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from asa_plugin.plugins import get_registry
+from asa_plugin.spec import load_spec
+
+
+def added_skill_use(run_dir: Path) -> list[dict]:
+    """One row per added skill of the run at ``run_dir``: uses, median length, share at cap."""
+    spec, _ = load_spec(run_dir / "spec.yaml")
+    registry = get_registry()
+    suite = registry.build("env", spec.env)
+    adapter = registry.build("adapter", spec.adapter, suite=suite, seed=spec.seed,
+                             steps_per_iteration=spec.budget.steps_per_iteration)
+    adapter.load(run_dir / "checkpoint" / "adapter")
+    n_base = len(suite.skills())
+    adapter.train_iteration()
+    batch = adapter.collect_batch()
+    steps = [s for t in batch.trajectories for s in t.steps]
+    cap = adapter.skill_cap
+    rows = []
+    for index in range(n_base, adapter.n_skills):
+        lengths = np.array([s.low_level_steps for s in steps if s.skill == index])
+        rows.append({
+            "skill": index, "uses": int(lengths.size), "decisions": len(steps),
+            "median_length": float(np.median(lengths)) if lengths.size else float("nan"),
+            "share_at_cap": float(np.mean(lengths >= cap)) if lengths.size else float("nan"),
+            "cap": cap,
+        })
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("runs", nargs="+", type=Path)
+    args = parser.parse_args()
+    for run_dir in args.runs:
+        if not (run_dir / "checkpoint" / "adapter").is_dir():
+            raise SystemExit(f"{run_dir}: no checkpoint/adapter folder; pass a run folder "
+                             "written by asa run / asa experiment")
+        name = yaml.safe_load((run_dir / "spec.yaml").read_text()).get("name", run_dir.name)
+        for row in added_skill_use(run_dir):
+            print(f"{run_dir} ({name}): skill {row['skill']} chosen {row['uses']} of "
+                  f"{row['decisions']} decisions, median {row['median_length']:.0f} low-level "
+                  f"steps, {100 * row['share_at_cap']:.1f}% cut off at the cap "
+                  f"({row['cap']})")
+
+
+if __name__ == "__main__":
+    main()
