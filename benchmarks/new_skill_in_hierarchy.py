@@ -7,8 +7,8 @@ at the skill cap (the stop function never fired).
 
     python benchmarks/new_skill_in_hierarchy.py RUN_DIR [RUN_DIR ...]
 
-e.g. ``results/...`` has no checkpoints; point it at the run folders an ``asa experiment``
-wrote (``runs/experiments/NAME/runs/CONDITION/seedS``).
+Pass run folders that still hold their checkpoint, as ``asa run`` / ``asa experiment`` wrote
+them (``runs/experiments/NAME/runs/CONDITION/seedS``); ``results/`` keeps none.
 """
 
 from __future__ import annotations
