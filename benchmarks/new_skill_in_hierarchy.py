@@ -28,7 +28,10 @@ def added_skill_use(run_dir: Path) -> list[dict]:
     spec, _ = load_spec(run_dir / "spec.yaml")
     registry = get_registry()
     suite = registry.build("env", spec.env)
-    adapter = registry.build("adapter", spec.adapter, suite=suite, seed=spec.seed,
+    adapter_spec = spec.adapter
+    if getattr(adapter_spec, "tensorboard_log", None) is not None:  # write nothing to the run
+        adapter_spec = adapter_spec.model_copy(update={"tensorboard_log": None})
+    adapter = registry.build("adapter", adapter_spec, suite=suite, seed=spec.seed,
                              steps_per_iteration=spec.budget.steps_per_iteration)
     adapter.load(run_dir / "checkpoint" / "adapter")
     n_base = len(suite.skills())
