@@ -54,6 +54,10 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             events = skill_added_events(run_dir / "events.jsonl")
             base = (suite_names(run_dir) if any(e.get("skill_names") is None for e in events)
                     else None)
+            # the suite's names fit only where the high level's actions are the suite's skills
+            # (the first added skill takes the next index); not, e.g., HiPPO's latent skills
+            if base is not None and min(int(e.get("skill_index", -1)) for e in events) != len(base):
+                base = None
             added += [added_skill(c.name, seed, record, base) for record in events]
             for m in exp.metrics:
                 curves[m].setdefault(c.name, []).append(metrics[m])

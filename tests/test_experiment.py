@@ -222,26 +222,28 @@ def test_skills_added_table_reads_old_and_new_events(tmp_path):
 
 def test_skills_added_table_names_old_events_by_the_runs_suite(tmp_path):
     """An event without names is named from the run's spec.yaml (its env suite's skills);
-    a sequence with an index past the suite's skills (an added skill) keeps its indices. The
-    success shown is the kept skill's (keep_best's restored iteration, else the last)."""
+    a sequence with an index past the suite's skills (an added skill) keeps its indices, and so
+    does a run whose high-level actions are not the suite's skills (its first added skill does
+    not take index 17, as with HiPPO's latent skills). The success shown is the kept skill's
+    (keep_best's restored iteration, else the last)."""
     exp = load_experiment(_experiment(tmp_path))
     exp.metrics = ["avg_return"]
-    sequences = {"asa": [3, 3, 15], "ideal": [3, 17]}
-    for condition, skills in sequences.items():
+    sequences = {"asa": ([3, 3, 15], 17), "ideal": ([3, 17], 17), "bad": ([1, 1], 3)}
+    for condition, (skills, index) in sequences.items():
         run = tmp_path / "out" / "runs" / condition / "seed0"
         run.mkdir(parents=True)
         (run / "metrics.csv").write_text("iteration,avg_return,wall_time\n0,1.0,1.0\n")
         (run / "DONE").write_text("finished\n")
         (run / "spec.yaml").write_text("name: x\nenv: {kind: asa/CoinGatherer-v0, skill_cap: 150}\n")
         event = {"event": "skill_added", "iteration": 4, "name": "asa_1", "source": "asa",
-                 "skills": skills, "count": 20, "f_score": 3.0,
+                 "skill_index": index, "skills": skills, "count": 20, "f_score": 3.0,
                  "curve": [{"success_rate": 1.0}, {"success_rate": 0.25}]}
         if condition == "asa":  # keep_best restored its first iteration
             event["training_info"] = {"restored_iteration": 0, "restored_success_rate": 1.0}
         (run / "events.jsonl").write_text(json.dumps(event) + "\n")
     summary = aggregate(exp)
     names = {a["condition"]: a["skill_names"] for a in summary["skills_added"]}
-    assert names == {"asa": ["region_4", "region_4", "step_S"], "ideal": None}
+    assert names == {"asa": ["region_4", "region_4", "step_S"], "ideal": None, "bad": None}
     text = (tmp_path / "out" / "summary.md").read_text()
     assert "| asa | 0 | 4 | asa_1 | region_4, region_4, step_S | 20 | 3.00 | 100.0% |" in text
     assert "| ideal | 0 | 4 | asa_1 | 3, 17 | 20 | 3.00 | 25.0% |" in text
