@@ -27,6 +27,7 @@ from asa_plugin.experiment import (
 )
 from asa_plugin.files import atomic_write_text
 from asa_plugin.plotting import plot_conditions, read_metrics, skill_added_events
+from asa_plugin.protocols import skill_names
 
 
 def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
@@ -148,9 +149,8 @@ class SuiteSkillNames:
             return None
         if key not in self._names:
             try:
-                skills = get_registry().build("env", env).skills()
-                names = [getattr(skill, "name", None) for skill in skills]
-                self._names[key] = names if all(isinstance(n, str) for n in names) else None
+                skills = list(get_registry().build("env", env).skills())
+                self._names[key] = skill_names(skills, range(len(skills)))
             except Exception:  # noqa: BLE001 - any failure to build only costs the names
                 self._names[key] = None
         return self._names[key]

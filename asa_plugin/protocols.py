@@ -27,7 +27,7 @@ All arrays are numpy unless stated; ``k`` is a number of env slots, ``d`` the ob
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Protocol, runtime_checkable
@@ -416,6 +416,15 @@ OPTIONAL_MEMBERS: dict[str, dict[str, Any]] = {
     "DecisionRule": {"set_run_length": None},
     "SkillReward": {"eps": 0.1},
 }
+
+
+def skill_names(skills: Sequence[Any] | None, sequence: Iterable[int]) -> list[str] | None:
+    """The names of the skills of ``sequence`` (indices into ``skills``), or None where the
+    skills are not known or one of them has no name."""
+    if skills is None:
+        return None
+    names = [getattr(skills[int(i)], "name", None) for i in sequence]
+    return None if any(not isinstance(n, str) for n in names) else names
 
 
 def optional_member(obj: Any, name: str, contract: str | None = None) -> Any:

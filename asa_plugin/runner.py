@@ -42,7 +42,7 @@ from asa_plugin.files import (
     unlock_run_dir,
 )
 from asa_plugin.plugins import PluginError, did_you_mean
-from asa_plugin.protocols import TrainedSkill, optional_member
+from asa_plugin.protocols import TrainedSkill, optional_member, skill_names
 from asa_plugin.records import Candidate
 
 METRIC_FIELDS = [
@@ -426,7 +426,7 @@ class Run:
             skills=_adapter_skills(self.adapter),
             skill_cap=self.skill_cap,
         )
-        skill_names = _skill_names(context.skills, chosen.skills)
+        sequence_names = skill_names(context.skills, chosen.skills)
         started = time.perf_counter()
         try:
             trained = self.skill_factory(chosen, context)
@@ -462,7 +462,7 @@ class Run:
             curve=trained.curve or curve,
             training_info=info,
             **chosen.summary(),
-            **({"skill_names": skill_names} if skill_names else {}),
+            **({"skill_names": sequence_names} if sequence_names else {}),
         )
 
     def _add_reference_skill(self, iteration: int, candidates: list) -> None:
@@ -662,15 +662,6 @@ def _adapter_skills(adapter: Any) -> list[Any] | None:
     """The adapter's executable skills in high-level action order (its ``skills``), or None."""
     skills = optional_member(adapter, "skills", "HRLAdapter")
     return None if skills is None else list(skills)
-
-
-def _skill_names(skills: list[Any] | None, sequence: Any) -> list[str] | None:
-    """The names of the skills of ``sequence`` (indices into ``skills``), or None where the
-    adapter does not expose its skills or a skill has no name."""
-    if skills is None:
-        return None
-    names = [getattr(skills[i], "name", None) for i in sequence]
-    return None if any(not isinstance(n, str) for n in names) else names
 
 
 def _truncate_logs(out_dir: Path, next_iteration: int, log: Any = None) -> None:
