@@ -44,6 +44,13 @@ conditions:
   - name: hippo
     spec: coin_gatherer_hippo.yaml
     seeds: [0, 1, 2, 3]
+  - name: paper_method_goal_changed   # ablation: the paper's method plus one extension, skill_goal {dims: changed}
+    spec: coin_gatherer.yaml
+    overrides:
+      detector: {max_duration: null}
+      decision_rule: {deadline: null}
+      skill_training: {warm_start: none, time_feature: false, keep_best: false, early_stop_plateau: null}
+    seeds: [0, 1, 2, 3]
 quality: {asa: asa, ideal: ideal, bad: bad}
 figures:                      # extra plots <name>_<metric>.png next to the all-conditions one
   - {name: fig2a, conditions: [base, asa, hippo]}
