@@ -4,7 +4,8 @@
 and writes ``aggregate.csv`` (every metric row of every run), ``summary.csv`` / ``summary.json``
 / ``summary.md`` (final scores: the mean over the last ``final_window`` iterations of each run,
 then over seeds; the skill quality ``(asa - bad) / (ideal - bad)`` of each quality trio, with
-its denominator against the seed spread) and the plots (mean over seeds with a percentile band,
+its denominator against the seed spread; the paired gains of ``gains:``, seed by seed, against
+the seed spread) and the plots (mean over seeds with a percentile band,
 one per metric and per ``figures:`` subset).
 """
 
@@ -105,6 +106,9 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                 spread = float(np.mean([np.std([finals[m][k][seeds_of[k].index(s)]
                                                 for s in common]) for k in trio]))
                 by_condition[name][f"{m}_gap"] = {"ideal_minus_bad": i - b, "seed_spread": spread}
+    gains = [paired_gain(g.condition, g.over, exp.metrics, finals, seeds_of) for g in exp.gains]
+    if gains:
+        summary["gains"] = gains
     if by_condition:
         first = quality_trios(exp)[0].asa
         summary["skill_quality"] = by_condition.get(first, {})
@@ -126,6 +130,50 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     atomic_write_text(out / "summary.md", summary_markdown(summary, exp.metrics))
     return summary
+
+
+def paired_gain(condition: str, over: str, metrics: list[str],
+                finals: dict[str, dict[str, list[float]]],
+                seeds_of: dict[str, list[int]]) -> dict[str, Any]:
+    """The gain of ``condition`` over ``over`` on the seeds both finished, per metric: the mean
+    of the per-seed differences, the differences, on how many seeds ``condition`` scores higher
+    and lower, and the seed spread (the mean of the two conditions' standard deviations over
+    those seeds, as for the skill quality), with ``larger_than_spread`` = |gain| > spread
+    (None on one seed: no spread to compare with)."""
+    seeds = [s for s in seeds_of.get(condition, []) if s in seeds_of.get(over, [])]
+    gain: dict[str, Any] = {"condition": condition, "over": over, "seeds": seeds}
+    if not seeds:
+        return gain
+    for m in metrics:
+        a, b = (np.array([finals[m][k][seeds_of[k].index(s)] for s in seeds]) for k in (condition, over))
+        diff = a - b
+        spread = float((np.std(a) + np.std(b)) / 2)
+        gain[m] = {"gain": float(diff.mean()), "per_seed": [float(x) for x in diff],
+                   "higher": int((diff > 0).sum()), "lower": int((diff < 0).sum()),
+                   "seed_spread": spread,
+                   "larger_than_spread": bool(abs(diff.mean()) > spread) if len(seeds) > 1 else None}
+    return gain
+
+
+def _gains_markdown(gains: list[dict[str, Any]], metric: str) -> list[str]:
+    """One line per gain, on ``metric`` (summary.json has every metric)."""
+    lines = []
+    for g in gains:
+        if not g["seeds"]:
+            lines += ["", f"Gain of {g['condition']} over {g['over']}: no seed has finished both."]
+            continue
+        x, n = g[metric], len(g["seeds"])
+        per_seed = " / ".join(f"{d:+.3f}" for d in x["per_seed"])
+        if x["larger_than_spread"] is None:
+            verdict = "one seed, no spread to compare with"
+        else:
+            verdict = (f"{'larger' if x['larger_than_spread'] else 'not larger'} than the seed "
+                       f"spread {x['seed_spread']:.3f}")
+        line = (f"Gain of {g['condition']} over {g['over']}, seed by seed (seeds "
+                f"{', '.join(map(str, g['seeds']))}): {metric} {x['gain']:+.3f} (per seed "
+                f"{per_seed}; higher on {x['higher']}, lower on {x['lower']} of {n}; {verdict})")
+        lines += ["", line]
+    return lines
 
 
 class SuiteSkillNames:
@@ -250,5 +298,6 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
                 parts.append(f"{m} {100 * q:.1f}%{note}")
             lines += ["", f"Skill quality ({name} - {bad}) / ({ideal} - {bad}), seeds {seeds}: "
                       + ", ".join(parts)]
+    lines += _gains_markdown(summary.get("gains", []), metrics[0])
     lines += _skills_added_markdown(summary.get("skills_added", []))
     return "\n".join(lines) + "\n"

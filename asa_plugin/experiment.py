@@ -80,6 +80,12 @@ class QualityChoice(BaseModel):
     )
 
 
+class GainChoice(BaseModel):
+    model_config = _STRICT
+    condition: str = Field(description="the condition scored, e.g. asa")
+    over: str = Field(description="the condition it is compared with seed by seed, e.g. base")
+
+
 class Figure(BaseModel):
     model_config = _STRICT
     name: str = Field(description="file stem: the figure is written as <name>_<metric>.png")
@@ -117,6 +123,11 @@ class ExperimentSpec(BaseModel):
         default=None,
         description="skill quality (asa - bad) / (ideal - bad) of one trio of conditions, or of "
         "several (e.g. one per task variant)",
+    )
+    gains: list[GainChoice] = Field(
+        default_factory=list,
+        description="paired comparisons: the gain of `condition` over `over` on the seeds both "
+        "finished (mean, per seed, seeds ahead), and whether it is larger than the seed spread",
     )
     order: Literal["condition", "seed"] = Field(
         default="condition",
@@ -192,6 +203,7 @@ def load_experiment(path: Path) -> ExperimentSpec:
         where = ["quality"] if not isinstance(exp.quality, list) else ["quality", j]
         used += [([*where, k], getattr(q, k)) for k in ("asa", "ideal", "bad")]
         used += [([*where, "also", i], n) for i, n in enumerate(q.also)]
+    used += [(["gains", i, k], getattr(g, k)) for i, g in enumerate(exp.gains) for k in ("condition", "over")]
     for where, name in used:
         if name not in names:
             close = difflib.get_close_matches(name, names, n=1)

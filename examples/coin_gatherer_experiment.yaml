@@ -52,6 +52,11 @@ conditions:
       skill_training: {warm_start: none, time_feature: false, keep_best: false, early_stop_plateau: null}
     seeds: [0, 1, 2, 3]
 quality: {asa: asa, ideal: ideal, bad: bad}
+gains:                        # paired, seed by seed, against the seed spread
+  - {condition: asa, over: base}
+  - {condition: asa_paper_method, over: base}
+  - {condition: paper_method_goal_changed, over: asa_paper_method}
+  - {condition: ideal, over: base}
 figures:                      # extra plots <name>_<metric>.png next to the all-conditions one
   - {name: fig2a, conditions: [base, asa, hippo]}
   - {name: fig2b, conditions: [base, asa_at_19, asa_at_79, asa_at_139]}

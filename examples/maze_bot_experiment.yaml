@@ -89,6 +89,15 @@ conditions:
 quality:
   - {asa: asa, ideal: ideal, bad: bad}
   - {asa: paper_asa, ideal: paper_ideal, bad: paper_bad, also: [paper_stall]}
+gains:                        # paired, seed by seed, against the seed spread
+  - {condition: asa, over: base}
+  - {condition: asa_paper_method, over: base}
+  - {condition: ideal, over: base}
+  - {condition: oc_asa, over: oc_base}
+  - {condition: paper_asa, over: paper_base}
+  - {condition: paper_ideal, over: paper_base}
+  - {condition: paper_stall, over: paper_base}
+  - {condition: hippo_asa, over: hippo}
 figures:                      # extra plots <name>_<metric>.png next to the all-conditions one
   - {name: fig3a, conditions: [base, asa, hippo]}
   - {name: fig3b, conditions: [base, asa_at_10, asa_at_40, asa]}

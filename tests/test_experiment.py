@@ -439,3 +439,40 @@ def test_the_ray_backend_without_ray_says_how_to_install_it_and_writes_nothing(
     assert "--address h:6379 is the Ray cluster to join; it needs --backend ray" in (
         capsys.readouterr().err)
     assert not (tmp_path / "out").exists()
+
+
+def test_paired_gains_seed_by_seed_against_the_spread(tmp_path):
+    """The gain is taken on the seeds both conditions finished (seed 2 of asa has no base), and
+    called larger than the seed spread only when it is."""
+    path = _experiment(tmp_path)
+    spec = yaml.safe_load(path.read_text())
+    spec["gains"] = [{"condition": "asa", "over": "base"}, {"condition": "ideal", "over": "base"}]
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    exp = load_experiment(path)
+    exp.seeds, exp.metrics = [0, 1, 2], ["avg_return"]
+    finals = {("asa", 0): 3.0, ("asa", 1): 5.0, ("asa", 2): 9.0, ("base", 0): 1.0, ("base", 1): 2.0,
+              ("ideal", 0): 0.0, ("ideal", 1): 4.0}
+    for (condition, seed), value in finals.items():
+        run = tmp_path / "out" / "runs" / condition / f"seed{seed}"
+        run.mkdir(parents=True)
+        (run / "metrics.csv").write_text(f"iteration,avg_return,wall_time\n0,{value},1.0\n")
+        (run / "DONE").write_text("finished\n")
+    summary = aggregate(exp)
+    asa, ideal = summary["gains"]
+    assert asa["seeds"] == [0, 1] and asa["avg_return"]["per_seed"] == [2.0, 3.0]
+    # spreads: asa std(3, 5) = 1.0, base std(1, 2) = 0.5 -> 0.75 < gain 2.5
+    assert asa["avg_return"]["gain"] == 2.5 and asa["avg_return"]["seed_spread"] == 0.75
+    assert asa["avg_return"]["larger_than_spread"] and asa["avg_return"]["higher"] == 2
+    # ideal: -1 and +2, gain 0.5 against a spread of (2.0 + 0.5) / 2
+    assert ideal["avg_return"]["gain"] == 0.5 and not ideal["avg_return"]["larger_than_spread"]
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert ("Gain of asa over base, seed by seed (seeds 0, 1): avg_return +2.500 (per seed "
+            "+2.000 / +3.000; higher on 2, lower on 0 of 2; larger than the seed spread 0.750)") in text
+    assert "Gain of ideal over base" in text and "not larger than the seed spread 1.250" in text
+    exp.seeds = [0]  # one seed: no spread to compare with
+    assert aggregate(exp)["gains"][0]["avg_return"]["larger_than_spread"] is None
+    assert "one seed, no spread to compare with" in (tmp_path / "out" / "summary.md").read_text()
+    spec["gains"] = [{"condition": "asa", "over": "bse"}]
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    with pytest.raises(ExperimentError, match=r"gains.0.over: 'bse' is not a condition; did you mean 'base'"):
+        load_experiment(path)
