@@ -69,18 +69,22 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             writer = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
             writer.writeheader()
             writer.writerows(rows)
-    summary: dict[str, Any] = {"experiment": exp.name, "final_window": exp.final_window, "conditions": {}}
+    summary: dict[str, Any] = {"experiment": exp.name, "final_window": exp.final_window,
+                               "band": list(exp.band), "conditions": {}}
     with open(out / "summary.csv", "w", newline="") as f:
         writer = csv.writer(f)
-        writer.writerow(["condition", "metric", "n_seeds", "final_mean", "final_p25", "final_p75", "per_seed", "wall_time_s_median"])
+        lo, hi = exp.band  # the plots' percentile band, also of the final scores over seeds
+        writer.writerow(["condition", "metric", "n_seeds", "final_mean", f"final_p{lo:g}",
+                         f"final_p{hi:g}", "per_seed", "wall_time_s_median"])
         for m in exp.metrics:
             for name, values in finals[m].items():
                 v = np.asarray(values)
-                writer.writerow([name, m, len(v), f"{v.mean():.4f}", f"{np.percentile(v, 25):.4f}",
-                                 f"{np.percentile(v, 75):.4f}", " ".join(f"{x:.4f}" for x in v),
+                band = [float(np.percentile(v, lo)), float(np.percentile(v, hi))]
+                writer.writerow([name, m, len(v), f"{v.mean():.4f}", f"{band[0]:.4f}",
+                                 f"{band[1]:.4f}", " ".join(f"{x:.4f}" for x in v),
                                  f"{np.median(wall[name]):.1f}"])
                 summary["conditions"].setdefault(name, {})[m] = {
-                    "mean": float(v.mean()), "per_seed": [float(x) for x in v],
+                    "mean": float(v.mean()), "band": band, "per_seed": [float(x) for x in v],
                     "seeds": list(seeds_of[name]),
                 }
     for name, w in wall.items():
@@ -266,18 +270,23 @@ def _gap_warning(gap: dict[str, float], conditions: dict[str, Any], ideal: str, 
 def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
     """A markdown table of the final scores (mean and per seed) and the skill quality."""
     window = summary["final_window"]
+    lo, hi = summary.get("band", [25.0, 75.0])
+    band_name = f"{lo:g}-{hi:g} percentile over seeds"
     lines = [
         (f"Final scores of `{summary['experiment']}`: mean over the last {window} iterations "
          "of each run, then over seeds."),
         "",
-        "| condition | " + " | ".join(metrics) + f" | per seed ({metrics[0]}) | wall time (s, median) |",
-        "| --- | " + " | ".join("---" for _ in metrics) + " | --- | --- |",
+        "| condition | " + " | ".join(metrics) + f" | {band_name} ({metrics[0]}) | "
+        f"per seed ({metrics[0]}) | wall time (s, median) |",
+        "| --- | " + " | ".join("---" for _ in metrics) + " | --- | --- | --- |",
     ]
     for name, scores in summary["conditions"].items():
         cells = [f"{scores[m]['mean']:.3f}" if m in scores else "" for m in metrics]
-        per_seed = " / ".join(f"{x:.3f}" for x in scores.get(metrics[0], {}).get("per_seed", []))
+        first = scores.get(metrics[0], {})
+        band = " to ".join(f"{x:.3f}" for x in first.get("band", []))
+        per_seed = " / ".join(f"{x:.3f}" for x in first.get("per_seed", []))
         wall = scores.get("wall_time_s_median")
-        lines.append(f"| {name} | " + " | ".join(cells) + f" | {per_seed} | "
+        lines.append(f"| {name} | " + " | ".join(cells) + f" | {band} | {per_seed} | "
                      + (f"{wall:.0f}" if wall is not None else "") + " |")
     by_condition = summary.get("skill_quality_by_condition") or (
         {"asa": summary["skill_quality"]} if summary.get("skill_quality") else {}

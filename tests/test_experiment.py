@@ -459,6 +459,9 @@ def test_paired_gains_seed_by_seed_against_the_spread(tmp_path):
         (run / "DONE").write_text("finished\n")
     summary = aggregate(exp)
     asa, ideal = summary["gains"]
+    # the final scores' percentile band over seeds is the plots' band (25-75 by default)
+    assert summary["conditions"]["asa"]["avg_return"]["band"] == [4.0, 7.0]
+    assert "| 25-75 percentile over seeds (avg_return) |" in (tmp_path / "out" / "summary.md").read_text()
     assert asa["seeds"] == [0, 1] and asa["avg_return"]["per_seed"] == [2.0, 3.0]
     # spreads: asa std(3, 5) = 1.0, base std(1, 2) = 0.5 -> 0.75 < gain 2.5
     assert asa["avg_return"]["gain"] == 2.5 and asa["avg_return"]["seed_spread"] == 0.75
