@@ -86,12 +86,19 @@ conditions:
   - name: hippo_asa
     spec: maze_bot_hippo_asa.yaml
     seeds: [0, 1, 2, 3]
+  - name: paper_method_goal_deadline   # ablation: the paper's method plus two extensions, skill_goal {dims: changed} and the deadline
+    spec: maze_bot.yaml
+    overrides:
+      detector: {max_duration: null}
+      skill_training: {warm_start: none, time_feature: false, keep_best: false, early_stop_plateau: null}
+    seeds: [0, 1, 2, 3]
 quality:
   - {asa: asa, ideal: ideal, bad: bad}
   - {asa: paper_asa, ideal: paper_ideal, bad: paper_bad, also: [paper_stall]}
 gains:                        # paired, seed by seed, against the seed spread
   - {condition: asa, over: base}
   - {condition: asa_paper_method, over: base}
+  - {condition: paper_method_goal_deadline, over: base}
   - {condition: ideal, over: base}
   - {condition: oc_asa, over: oc_base}
   - {condition: paper_asa, over: paper_base}
