@@ -55,6 +55,7 @@ quality: {asa: asa, ideal: ideal, bad: bad}
 gains:                        # paired, seed by seed, against the seed spread
   - {condition: asa, over: base}
   - {condition: asa_paper_method, over: base}
+  - {condition: paper_method_goal_changed, over: base}
   - {condition: paper_method_goal_changed, over: asa_paper_method}
   - {condition: ideal, over: base}
 figures:                      # extra plots <name>_<metric>.png next to the all-conditions one
