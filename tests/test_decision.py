@@ -193,3 +193,31 @@ def test_default_rules_do_not_add_at_iteration_zero():
     assert rule.decide(1, [cand(2.0)], 0) is not None
     assert ThresholdRule().decide(0, [cand(50.0)], 0) is None
     assert ThresholdRule().decide(1, [cand(50.0)], 0) is not None
+
+
+def test_replaying_a_logged_run_finds_the_rules_first_decision():
+    """benchmarks/replay_decision_rule.py feeds a base run's logged top candidates to the real
+    rule, and an optional (hypothetical) guard holds decisions back until a return is reached."""
+    import importlib.util
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location(
+        "replay_decision_rule", root / "benchmarks" / "replay_decision_rule.py")
+    replay = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(replay)
+    top = {"skills": [1, 2], "count": 20, "null_count": 5.0}
+    f_scores = {0: 4.0, 1: 4.0, 2: None, 3: 9.0, 4: 5.0, 5: 8.0}
+    tops = {i: None if f is None else {**top, "f_score": f} for i, f in f_scores.items()}
+    returns = [0.0, 0.0, 0.0, 0.5, 1.0, 2.0]
+    kw = {"factor": 1.5, "deadline": None, "min_return": None}
+    # iteration 2 had candidates: 9 > 1.5 x 4 at iteration 3
+    assert replay.first_decision({**tops, 2: {**top, "f_score": 4.0}}, returns, window=1, **kw) == 3
+    # iteration 2 empty: no baseline at 3; then 8 > 1.5 x 5 at 5, but not 1.5 x max(9, 5)
+    assert replay.first_decision(tops, returns, window=1, **kw) == 5
+    assert replay.first_decision(tops, returns, window=2, **kw) is None
+    # the guard holds iteration 3 back (return 0.5 < 1) but still records its f-score
+    guarded = {"factor": 1.5, "min_return": 1.0}
+    assert replay.first_decision({**tops, 2: {**top, "f_score": 4.0}}, returns, window=1,
+                                 deadline=None, **guarded) == 5
+    assert replay.first_decision(tops, returns, window=1, deadline=4, **guarded) == 4
