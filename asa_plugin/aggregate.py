@@ -142,8 +142,10 @@ def paired_gain(condition: str, over: str, metrics: list[str],
     """The gain of ``condition`` over ``over`` on the seeds both finished, per metric: the mean
     of the per-seed differences, the differences, on how many seeds ``condition`` scores higher
     and lower, and the seed spread (the mean of the two conditions' standard deviations over
-    those seeds, as for the skill quality), with ``larger_than_spread`` = |gain| > spread
-    (None on one seed: no spread to compare with)."""
+    those seeds, as for the skill quality), with ``larger_than_spread`` = |gain| > spread;
+    and the paired spread (the standard deviation of the per-seed differences: a seed that is
+    hard for both conditions widens the first spread, not this one), with
+    ``larger_than_paired_spread``. Both verdicts are None on one seed."""
     seeds = [s for s in seeds_of.get(condition, []) if s in seeds_of.get(over, [])]
     gain: dict[str, Any] = {"condition": condition, "over": over, "seeds": seeds}
     if not seeds:
@@ -152,10 +154,14 @@ def paired_gain(condition: str, over: str, metrics: list[str],
         a, b = (np.array([finals[m][k][seeds_of[k].index(s)] for s in seeds]) for k in (condition, over))
         diff = a - b
         spread = float((np.std(a) + np.std(b)) / 2)
+        paired = float(np.std(diff))
+        several = len(seeds) > 1
         gain[m] = {"gain": float(diff.mean()), "per_seed": [float(x) for x in diff],
                    "higher": int((diff > 0).sum()), "lower": int((diff < 0).sum()),
                    "seed_spread": spread,
-                   "larger_than_spread": bool(abs(diff.mean()) > spread) if len(seeds) > 1 else None}
+                   "larger_than_spread": bool(abs(diff.mean()) > spread) if several else None,
+                   "paired_spread": paired,
+                   "larger_than_paired_spread": bool(abs(diff.mean()) > paired) if several else None}
     return gain
 
 
@@ -172,7 +178,9 @@ def _gains_markdown(gains: list[dict[str, Any]], metric: str) -> list[str]:
             verdict = "one seed, no spread to compare with"
         else:
             verdict = (f"{'larger' if x['larger_than_spread'] else 'not larger'} than the seed "
-                       f"spread {x['seed_spread']:.3f}")
+                       f"spread {x['seed_spread']:.3f} of the scores, "
+                       f"{'larger' if x['larger_than_paired_spread'] else 'not larger'} than the "
+                       f"spread {x['paired_spread']:.3f} of the differences")
         line = (f"Gain of {g['condition']} over {g['over']}, seed by seed (seeds "
                 f"{', '.join(map(str, g['seeds']))}): {metric} {x['gain']:+.3f} (per seed "
                 f"{per_seed}; higher on {x['higher']}, lower on {x['lower']} of {n}; {verdict})")

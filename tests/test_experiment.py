@@ -470,8 +470,12 @@ def test_paired_gains_seed_by_seed_against_the_spread(tmp_path):
     assert ideal["avg_return"]["gain"] == 0.5 and not ideal["avg_return"]["larger_than_spread"]
     text = (tmp_path / "out" / "summary.md").read_text()
     assert ("Gain of asa over base, seed by seed (seeds 0, 1): avg_return +2.500 (per seed "
-            "+2.000 / +3.000; higher on 2, lower on 0 of 2; larger than the seed spread 0.750)") in text
+            "+2.000 / +3.000; higher on 2, lower on 0 of 2; larger than the seed spread 0.750 of the "
+            "scores, larger than the spread 0.500 of the differences)") in text
+    # ideal: differences -1 and +2 (std 1.5) around 0.5: below both spreads
     assert "Gain of ideal over base" in text and "not larger than the seed spread 1.250" in text
+    assert ideal["avg_return"]["paired_spread"] == 1.5
+    assert not ideal["avg_return"]["larger_than_paired_spread"]
     exp.seeds = [0]  # one seed: no spread to compare with
     assert aggregate(exp)["gains"][0]["avg_return"]["larger_than_spread"] is None
     assert "one seed, no spread to compare with" in (tmp_path / "out" / "summary.md").read_text()
