@@ -24,6 +24,15 @@ TINY = {
 }
 
 
+def _finished_runs(tmp_path: Path, finals: dict[tuple[str, int], float]) -> None:
+    """A finished one-iteration run per (condition, seed) whose avg_return is the value."""
+    for (condition, seed), value in finals.items():
+        run = tmp_path / "out" / "runs" / condition / f"seed{seed}"
+        run.mkdir(parents=True)
+        (run / "metrics.csv").write_text(f"iteration,avg_return,wall_time\n0,{value},1.0\n")
+        (run / "DONE").write_text("finished\n")
+
+
 def _experiment(tmp_path: Path, workers: int = 1) -> Path:
     for name in ("coin_gatherer.yaml", "coin_gatherer_base.yaml"):
         (tmp_path / name).write_text((EXAMPLES / name).read_text())
@@ -177,11 +186,7 @@ def test_skill_quality_uses_only_seeds_with_all_three_runs(tmp_path):
     exp = load_experiment(_experiment(tmp_path))
     exp.seeds, exp.metrics = [0, 1], ["avg_return"]
     finals = {("asa", 0): 3.0, ("asa", 1): 9.0, ("ideal", 0): 5.0, ("bad", 0): 1.0}
-    for (condition, seed), value in finals.items():  # ASA added no skill in seed 1: no ideal/bad
-        run = tmp_path / "out" / "runs" / condition / f"seed{seed}"
-        run.mkdir(parents=True)
-        (run / "metrics.csv").write_text(f"iteration,avg_return,wall_time\n0,{value},1.0\n")
-        (run / "DONE").write_text("finished\n")
+    _finished_runs(tmp_path, finals)  # ASA added no skill in seed 1: no ideal/bad
     summary = aggregate(exp)
     assert summary["conditions"]["asa"]["avg_return"]["seeds"] == [0, 1]
     quality = summary["skill_quality"]
@@ -258,11 +263,7 @@ def test_several_quality_trios_and_a_gap_below_the_seed_spread(tmp_path):
                    QualityChoice(asa="base", ideal="ideal", bad="bad")]
     finals = {("asa", 0): 3.0, ("asa", 1): 4.0, ("ideal", 0): 5.0, ("ideal", 1): 1.0,
               ("bad", 0): 1.0, ("bad", 1): 4.0, ("base", 0): 2.0, ("base", 1): 2.0}
-    for (condition, seed), value in finals.items():
-        run = tmp_path / "out" / "runs" / condition / f"seed{seed}"
-        run.mkdir(parents=True)
-        (run / "metrics.csv").write_text(f"iteration,avg_return,wall_time\n0,{value},1.0\n")
-        (run / "DONE").write_text("finished\n")
+    _finished_runs(tmp_path, finals)
     summary = aggregate(exp)
     assert set(summary["skill_quality_by_condition"]) == {"asa", "base"}
     # ideal 3.0 vs bad 2.5 on average: a gap of 0.5 below the seed spread (2.0 / 1.5 / 0.5)
@@ -452,11 +453,7 @@ def test_paired_gains_seed_by_seed_against_the_spread(tmp_path):
     exp.seeds, exp.metrics = [0, 1, 2], ["avg_return"]
     finals = {("asa", 0): 3.0, ("asa", 1): 5.0, ("asa", 2): 9.0, ("base", 0): 1.0, ("base", 1): 2.0,
               ("ideal", 0): 0.0, ("ideal", 1): 4.0}
-    for (condition, seed), value in finals.items():
-        run = tmp_path / "out" / "runs" / condition / f"seed{seed}"
-        run.mkdir(parents=True)
-        (run / "metrics.csv").write_text(f"iteration,avg_return,wall_time\n0,{value},1.0\n")
-        (run / "DONE").write_text("finished\n")
+    _finished_runs(tmp_path, finals)
     summary = aggregate(exp)
     asa, ideal = summary["gains"]
     # the final scores' percentile band over seeds is the plots' band (25-75 by default)
