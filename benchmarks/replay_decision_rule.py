@@ -17,13 +17,14 @@ are printed with the suite's skill names where the run's spec can build its env.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 from pathlib import Path
 
 import numpy as np
 
+from asa_plugin.aggregate import SuiteSkillNames
 from asa_plugin.decision import FScoreJumpRule
+from asa_plugin.plotting import read_metrics
 from asa_plugin.records import Candidate
 
 
@@ -57,12 +58,6 @@ def first_decision(tops: dict[int, dict | None], returns: list[float], *, factor
     return None
 
 
-def suite_names(run_dir: Path) -> list[str] | None:
-    from asa_plugin.aggregate import SuiteSkillNames
-
-    return SuiteSkillNames()(run_dir)
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("run_dirs", nargs="+", type=Path)
@@ -72,10 +67,10 @@ def main() -> None:
                         help="as decision_rule.deadline (a share < 1 or an iteration)")
     parser.add_argument("--min-return", type=float, nargs="+", default=[None])
     args = parser.parse_args()
+    suite_names = SuiteSkillNames()
     for run_dir in args.run_dirs:
         tops = logged_tops(run_dir)
-        with open(run_dir / "metrics.csv", newline="") as f:
-            returns = [float(r["avg_discounted_return"]) for r in csv.DictReader(f)]
+        returns = list(read_metrics(run_dir / "metrics.csv")["avg_discounted_return"])
         names = suite_names(run_dir)
         print(f"{run_dir} ({len(returns)} iterations, final return {np.mean(returns[-10:]):.3f})")
         for window in args.window:
