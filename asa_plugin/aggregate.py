@@ -103,12 +103,11 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             by_condition[name]["seeds"] = common
             by_condition[name]["ideal"], by_condition[name]["bad"] = q.ideal, q.bad
             for m in exp.metrics:
-                a, i, b = (float(np.mean([finals[m][k][seeds_of[k].index(s)] for s in common]))
-                           for k in trio)
+                scores = [finals_on(finals[m], seeds_of, k, common) for k in trio]
+                a, i, b = (float(x.mean()) for x in scores)
                 by_condition[name][m] = (a - b) / (i - b) if i != b else None
                 # the denominator, and how it compares with the spread between seeds
-                spread = float(np.mean([np.std([finals[m][k][seeds_of[k].index(s)]
-                                                for s in common]) for k in trio]))
+                spread = float(np.mean([np.std(x) for x in scores]))
                 by_condition[name][f"{m}_gap"] = {"ideal_minus_bad": i - b, "seed_spread": spread}
     gains = [paired_gain(g.condition, g.over, exp.metrics, finals, seeds_of) for g in exp.gains]
     if gains:
@@ -136,6 +135,12 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
     return summary
 
 
+def finals_on(finals: dict[str, list[float]], seeds_of: dict[str, list[int]], condition: str,
+              seeds: list[int]) -> np.ndarray:
+    """One metric's final scores of ``condition`` on ``seeds``, in that order."""
+    return np.array([finals[condition][seeds_of[condition].index(s)] for s in seeds])
+
+
 def paired_gain(condition: str, over: str, metrics: list[str],
                 finals: dict[str, dict[str, list[float]]],
                 seeds_of: dict[str, list[int]]) -> dict[str, Any]:
@@ -151,7 +156,7 @@ def paired_gain(condition: str, over: str, metrics: list[str],
     if not seeds:
         return gain
     for m in metrics:
-        a, b = (np.array([finals[m][k][seeds_of[k].index(s)] for s in seeds]) for k in (condition, over))
+        a, b = (finals_on(finals[m], seeds_of, k, seeds) for k in (condition, over))
         diff = a - b
         spread = float((np.std(a) + np.std(b)) / 2)
         paired = float(np.std(diff))
