@@ -782,6 +782,12 @@ class HippoAdapter:
             tau = np.where(self.z < self.latent_dim, tau, np.float32(0.0)).astype(np.float32)
         return tau
 
+    def action_probabilities(self, observations: np.ndarray) -> np.ndarray:
+        """The manager's skill (latent) probabilities at raw ``observations``, shape ``(k, n)``."""
+        obs_n = torch.as_tensor(self.scaler(np.asarray(observations, dtype=np.float32)))
+        with torch.no_grad():
+            return torch.softmax(self.manager(obs_n), dim=-1).numpy().astype(np.float64)
+
     def _state_value(self, obs_n: torch.Tensor) -> torch.Tensor:
         """Value of a state where the manager is about to decide.
 

@@ -19,6 +19,15 @@ Exact semantics (``top`` is ``candidates[0]``, the candidate with the highest f-
   the deadline if no jump has come by then: where a habit forms gradually from the first
   iterations (Maze-bot's two skills), its f-score never jumps. A deadline below 1 is a share
   of the run's iterations (the runner tells the rule its length), 1 or more an iteration.
+  With ``max_policy_entropy`` (this project's extension, off by default) the rule adds
+  nothing, neither on a jump nor at the deadline, while the high level is still undecided:
+  while its ``policy_entropy`` (the mean entropy of its skill probabilities at the batch's
+  decision points, divided by ``log n_skills``: 1 for the uniform initial policy, 0 for a
+  deterministic one) is above this value. A sequence frequent in the batch of a policy that
+  still chooses almost at random is a regularity of the skills, not a workaround the agent
+  has learned. A deadline passed while the guard held adds ``top`` at the first iteration
+  the guard lets through. The runner computes the metric from the adapter's
+  ``action_probabilities`` and passes it through ``observe(metrics)`` before each call.
 * ``threshold``: add ``top`` when ``top.f_score >= min_f_score``, ``iteration >=
   min_iteration`` and ``n_added < max_skills``.
 * ``manual``: add ``top`` at exactly the listed iterations (``None`` at a listed iteration
@@ -30,6 +39,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from asa_plugin.records import Candidate
@@ -53,6 +63,21 @@ class DecisionRule:
                 f"{type(self).__name__} keeps no state but got keys {sorted(state)}; pass the "
                 "state_dict() of the same rule kind."
             )
+
+
+def policy_entropy(probabilities: np.ndarray) -> float:
+    """Mean entropy of the rows of ``probabilities`` ``(k, n)`` divided by ``log n``: 1 when
+    every row is uniform, 0 when every row is deterministic (0 for ``n == 1``)."""
+    probs = np.asarray(probabilities, dtype=np.float64)
+    if probs.ndim != 2 or probs.shape[0] == 0:
+        raise ValueError(f"policy_entropy needs probabilities of shape (k >= 1, n), got {probs.shape}")
+    n = probs.shape[1]
+    if n < 2:
+        return 0.0
+    p = np.clip(probs, 0.0, 1.0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        terms = np.where(p > 0.0, -p * np.log(p), 0.0)
+    return float(terms.sum(axis=1).mean() / np.log(n))
 
 
 # ---- f_score_jump -----------------------------------------------------------------------------
@@ -81,6 +106,14 @@ class FScoreJumpParams(BaseModel):
         "(>= 1) or at this share of the run's iterations (< 1, e.g. 0.25); None: wait for a "
         "jump (the paper's rule)",
     )
+    max_policy_entropy: float | None = Field(
+        None,
+        gt=0.0,
+        le=1.0,
+        description="Add nothing while the high level's policy_entropy (mean normalised "
+        "entropy of its skill choice on the batch; 1 = uniform) is above this; None: no guard "
+        "(the paper's rule)",
+    )
 
 
 class FScoreJumpRule(DecisionRule):
@@ -90,6 +123,17 @@ class FScoreJumpRule(DecisionRule):
         self.params = FScoreJumpParams(**params)
         self.history: list[float | None] = []  # top f-score of the last `window` calls
         self.run_iterations: int | None = None
+        self.policy_entropy: float | None = None  # of the iteration being decided (observe)
+
+    @property
+    def required_metrics(self) -> tuple[str, ...]:
+        """The metrics :meth:`observe` must be given (the runner checks the adapter has them)."""
+        return ("policy_entropy",) if self.params.max_policy_entropy is not None else ()
+
+    def observe(self, metrics: dict[str, Any]) -> None:
+        """The iteration's metrics row, before :meth:`decide` (the guard reads policy_entropy)."""
+        value = metrics.get("policy_entropy")
+        self.policy_entropy = None if value is None else float(value)
 
     def set_run_length(self, iterations: int) -> None:
         """The run's number of iterations (what a fractional ``deadline`` refers to)."""
@@ -118,6 +162,7 @@ class FScoreJumpRule(DecisionRule):
 
     def decide(self, iteration: int, candidates: list[Candidate], n_added: int) -> Candidate | None:
         top = candidates[0] if candidates else None
+        entropy, self.policy_entropy = self.policy_entropy, None  # one reading per call
         previous = self.previous_f_score
         self.history = (self.history + [None if top is None else float(top.f_score)])[
             -self.params.window :
@@ -125,6 +170,15 @@ class FScoreJumpRule(DecisionRule):
         p = self.params
         if top is None or iteration < p.min_iteration or n_added >= p.max_skills:
             return None
+        if p.max_policy_entropy is not None:
+            if entropy is None:
+                raise ValueError(
+                    "decision_rule.max_policy_entropy is set, but the rule was not given the "
+                    "iteration's policy_entropy; call observe(metrics) with it before decide(), "
+                    "or remove max_policy_entropy"
+                )
+            if not entropy <= p.max_policy_entropy:  # NaN (no decision points) holds too
+                return None
         deadline = self.deadline_iteration
         if deadline is not None and iteration >= deadline:
             return top  # no jump by the deadline: the best candidate now

@@ -170,8 +170,11 @@ class Detector(Protocol):
 class DecisionRule(Protocol):
     """Decides after each iteration whether to add a skill now (the ``decision_rule:``).
 
-    Optional member: ``set_run_length(iterations)``, called once before the first iteration
-    with the run's budget (for rules that refer to a share of the run).
+    Optional members: ``set_run_length(iterations)``, called once before the first iteration
+    with the run's budget (for rules that refer to a share of the run); ``observe(metrics)``,
+    called before each :meth:`decide` with the iteration's metrics row (e.g.
+    ``policy_entropy``); ``required_metrics``, the metric names ``observe`` must find (the
+    host refuses to build a run whose adapter cannot report them).
     """
 
     def decide(self, iteration: int, candidates: list[Candidate], n_added: int) -> Candidate | None:
@@ -377,7 +380,10 @@ class HRLAdapter(Protocol):
 
     Optional members (defaults in :data:`OPTIONAL_MEMBERS`): ``skills`` (the executable skills
     in high-level action order, added ones last: lets the replay warm start replay a
-    candidate) and ``skill_cap`` (the primitive-step cap of one execution, else the suite's).
+    candidate), ``skill_cap`` (the primitive-step cap of one execution, else the suite's) and
+    ``action_probabilities(observations)`` (the high-level policy's skill probabilities, shape
+    ``(k, n_skills)``: the host logs their mean normalised entropy over the batch's decision
+    points as ``policy_entropy``).
     """
 
     n_skills: int
@@ -412,8 +418,8 @@ REQUIRED_METRICS = ("avg_discounted_return", "avg_return", "avg_episode_length",
 #: The optional members of each contract and what the host uses when an object has none.
 OPTIONAL_MEMBERS: dict[str, dict[str, Any]] = {
     "EnvSuite": {"skill_cap": None, "decision_reward": 0.0, "predicates": {}, "plot_batch": None},
-    "HRLAdapter": {"skills": None, "skill_cap": None},
-    "DecisionRule": {"set_run_length": None},
+    "HRLAdapter": {"skills": None, "skill_cap": None, "action_probabilities": None},
+    "DecisionRule": {"set_run_length": None, "observe": None, "required_metrics": ()},
     "SkillReward": {"eps": 0.1},
 }
 

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from asa_plugin.checks import ContractError, check_iteration, check_members
+from asa_plugin.decision import policy_entropy
 from asa_plugin.errors import AsaError
 from asa_plugin.files import (
     DamagedFileError,
@@ -51,6 +52,7 @@ METRIC_FIELDS = [
     "avg_return",
     "avg_episode_length",
     "termination_rate",
+    "policy_entropy",
     "n_episodes",
     "n_skills",
     "low_level_steps",
@@ -221,6 +223,7 @@ class Run:
         set_run_length = optional_member(self.decision_rule, "set_run_length", "DecisionRule")
         if set_run_length is not None:
             set_run_length(spec.budget.iterations)
+        self._check_required_metrics()
         self.integrator = build("integrator", "integrator", spec.integrator)
         self.skill_factory = build("skill_training", "skill_factory", spec.skill_training)
         ref = spec.reference_skill
@@ -236,6 +239,31 @@ class Run:
             raise BuildError("adapter", str(exc)) from None
         self.state = RunnerState(added_skills=[], timings={})
         self._tb = None
+
+    def _check_required_metrics(self) -> None:
+        """Refuse a decision rule that needs a metric this run cannot compute."""
+        needed = tuple(optional_member(self.decision_rule, "required_metrics", "DecisionRule") or ())
+        can = {"policy_entropy"} if optional_member(
+            self.adapter, "action_probabilities", "HRLAdapter") is not None else set()
+        missing = [m for m in needed if m not in can]
+        if missing:
+            raise BuildError("decision_rule", (
+                f"the rule needs the metric(s) {', '.join(missing)}, which the adapter "
+                f"{self.spec.adapter.kind!r} cannot report: policy_entropy needs an adapter with "
+                "action_probabilities(observations) (the bundled options, option_critic and "
+                "hippo adapters have it). Remove decision_rule.max_policy_entropy, or add "
+                "action_probabilities to the adapter"))
+
+    def _policy_entropy(self, batch: Any) -> float | None:
+        """The high level's mean normalised entropy at the batch's decision points (None when
+        the adapter has no action_probabilities; NaN when the batch has no decision)."""
+        probabilities = optional_member(self.adapter, "action_probabilities", "HRLAdapter")
+        if probabilities is None:
+            return None
+        parts = [t.observations[:-1] for t in batch.trajectories if len(t)]
+        if not parts:
+            return float("nan")
+        return policy_entropy(probabilities(np.concatenate(parts, axis=0)))
 
     def _build(self, section: str, role: str, config: Any, **extra: Any) -> Any:
         """``registry.build``; a factory's refusal (ValueError, TypeError, ImportError...)
@@ -566,6 +594,9 @@ class Run:
                                     require_states=spec.decision_rule.kind != "never")
                 self._time_adapter(metrics, trained_at - started)
                 batch.iteration = iteration
+                entropy = self._policy_entropy(batch)
+                if entropy is not None:
+                    metrics = {**metrics, "policy_entropy": round(entropy, 6)}
                 candidates = self.detector.detect(batch)
                 self._returned("detector", spec.detector, candidates,
                                isinstance(candidates, list)
@@ -576,6 +607,9 @@ class Run:
                     "candidates", iteration, top=[c.summary() for c in candidates[:5]],
                     n_candidates=len(candidates),
                 )
+                observe = optional_member(self.decision_rule, "observe", "DecisionRule")
+                if observe is not None:
+                    observe(metrics)
                 chosen = self.decision_rule.decide(iteration, candidates, self.state.n_added)
                 self._returned("decision_rule", spec.decision_rule, chosen,
                                chosen is None or any(chosen is c for c in candidates),

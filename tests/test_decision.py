@@ -16,6 +16,7 @@ from asa_plugin.decision import (
     NeverRule,
     ThresholdParams,
     ThresholdRule,
+    policy_entropy,
 )
 from asa_plugin.records import Candidate
 
@@ -98,6 +99,60 @@ def test_f_score_jump_deadline_adds_the_top_candidate_when_no_jump_came():
         FScoreJumpRule(deadline=0.5).decide(3, [cand(2.0)], 0)
 
 
+def run_observed(rule, tops, entropies, n_added_of=lambda i: 0):
+    """run() with ``observe({"policy_entropy": e})`` before every decide()."""
+    out = []
+    for i, (f, e) in enumerate(zip(tops, entropies)):
+        rule.observe({"policy_entropy": e})
+        candidates = [] if f is None else [cand(f, (i, i + 1))]
+        chosen = rule.decide(i, candidates, n_added_of(i))
+        out.append(None if chosen is None else chosen.f_score)
+    return out
+
+
+def test_policy_entropy_is_one_for_uniform_and_zero_for_deterministic_rows():
+    assert policy_entropy(np.full((5, 4), 0.25)) == pytest.approx(1.0)
+    assert policy_entropy(np.eye(3)) == pytest.approx(0.0)
+    # the mean over rows: one uniform row and one deterministic row of two skills
+    assert policy_entropy(np.array([[0.5, 0.5], [1.0, 0.0]])) == pytest.approx(0.5)
+    assert policy_entropy(np.ones((3, 1))) == 0.0
+    with pytest.raises(ValueError, match="shape"):
+        policy_entropy(np.zeros((0, 3)))
+
+
+def test_f_score_jump_entropy_guard_holds_jumps_and_the_deadline_back():
+    tops = [2.0, 2.0, 4.0, 2.0, 2.0, 2.0, 2.0, 2.1]
+    high = [1.0, 0.95, 0.95, 0.9, 0.9, 0.9, 0.6, 0.5]
+    # without the guard the jump at 2 decides; with it, the policy is still near-uniform there
+    assert run_observed(FScoreJumpRule(factor=1.5), tops, high)[2] == 4.0
+    guarded = FScoreJumpRule(factor=1.5, max_policy_entropy=0.7)
+    assert run_observed(guarded, tops, high) == [None] * 8  # no jump once the guard opens
+    # a deadline passed while the guard held: the first iteration the guard lets through
+    guarded = FScoreJumpRule(factor=1.5, deadline=3, max_policy_entropy=0.7)
+    assert run_observed(guarded, tops, high, lambda i: int(i > 6)) == [None] * 6 + [2.0, None]
+    # a jump after the guard opened still decides
+    late_jump = [2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 2.0, 4.0]
+    assert run_observed(FScoreJumpRule(factor=1.5, max_policy_entropy=0.7), late_jump, high)[7] == 4.0
+    # NaN (a batch without decision points) holds too
+    assert run_observed(FScoreJumpRule(deadline=1, max_policy_entropy=0.7), [2.0, 2.0],
+                        [float("nan")] * 2) == [None, None]
+
+
+def test_f_score_jump_entropy_guard_needs_the_metric():
+    rule = FScoreJumpRule(max_policy_entropy=0.5)
+    assert rule.required_metrics == ("policy_entropy",)
+    assert FScoreJumpRule().required_metrics == ()
+    with pytest.raises(ValueError, match="observe"):
+        rule.decide(3, [cand(2.0)], 0)
+    # a reading is used once: a second decide without observe() refuses as well
+    rule.observe({"policy_entropy": 0.1})
+    rule.decide(3, [cand(2.0)], 0)
+    with pytest.raises(ValueError, match="observe"):
+        rule.decide(4, [cand(2.0)], 0)
+    with pytest.raises(ValidationError):
+        FScoreJumpParams(max_policy_entropy=1.5)
+
+
 def test_f_score_jump_state_dict_round_trip_resumes_identically():
     tops = [2.0, 3.5, 3.0, 5.0, 4.0, 9.0]
     uninterrupted = run(FScoreJumpRule(max_skills=9, min_iteration=0), tops)
@@ -169,6 +224,7 @@ def test_param_models_defaults_and_validation():
         "min_iteration": 1,
         "window": 1,
         "deadline": None,
+        "max_policy_entropy": None,
     }
     assert ThresholdParams().model_dump() == {
         "min_f_score": 5.0,
@@ -221,3 +277,11 @@ def test_replaying_a_logged_run_finds_the_rules_first_decision():
     assert replay.first_decision({**tops, 2: {**top, "f_score": 4.0}}, returns, window=1,
                                  deadline=None, **guarded) == 5
     assert replay.first_decision(tops, returns, window=1, deadline=4, **guarded) == 4
+    # the rule's own entropy guard on a logged policy_entropy column
+    entropies = [1.0, 1.0, 1.0, 0.9, 0.5, 0.5]
+    assert replay.first_decision(tops, returns, window=1, entropies=entropies, max_entropy=0.6,
+                                 **kw) == 5
+    assert replay.first_decision(tops, returns, window=1, entropies=entropies, max_entropy=0.95,
+                                 **kw) == 5
+    assert replay.first_decision({**tops, 2: {**top, "f_score": 4.0}}, returns, window=1,
+                                 entropies=entropies, max_entropy=0.95, **kw) == 3

@@ -105,6 +105,23 @@ def test_asa_run_loop_adds_a_skill_checkpoints_and_resumes(installed, tmp_path):
         assert [int(r["iteration"]) for r in csv.DictReader(f)] == [0, 1, 2]
 
 
+def test_an_entropy_guard_on_an_adapter_without_probabilities_is_refused_before_any_work(
+        installed, tmp_path):
+    from asa_plugin.spec import SpecError
+
+    spec = write_spec(tmp_path / "spec.yaml")
+    text = spec.read_text().replace("decision_rule: {kind: manual, iterations: [0]}",
+                                    "decision_rule: {kind: f_score_jump, max_policy_entropy: 0.5}")
+    spec.write_text(text)
+    out = tmp_path / "run"
+    with pytest.raises(SpecError) as err:
+        prepare_run(spec, out=str(out), show_progress=False)
+    message = str(err.value)
+    assert f"{spec}:7 decision_rule:" in message and "policy_entropy" in message
+    assert "action_probabilities" in message and "linear_softmax" in message
+    assert not out.exists()
+
+
 def test_the_model_adapter_stays_short_enough_to_read():
     adapter = Path(__file__).resolve().parents[1] / "examples/minimal_adapter/asa_linear_softmax/adapter.py"
     assert len(adapter.read_text().splitlines()) < 150  # the guide promises "under 150 lines"

@@ -69,6 +69,23 @@ def test_full_pipeline_detect_train_integrate_continue(tmp_path):
     assert any((out / "tensorboard").iterdir())
 
 
+def test_policy_entropy_is_logged_and_the_guard_holds_an_undecided_policy_back(tmp_path):
+    """policy_entropy (1 = the near-uniform initial policy) is a metrics.csv column; with
+    max_policy_entropy below it the deadline adds nothing, with 1.0 it adds at the deadline."""
+    budget = [b for b in TINY if not b.startswith("decision_rule")] + [
+        "decision_rule.kind=f_score_jump", "decision_rule.deadline=1"]
+    added = {}
+    for guard in (0.5, 1.0):
+        out = tmp_path / f"guard{guard}"
+        prepare_run(EXAMPLES / "coin_gatherer.yaml", out=str(out), show_progress=False,
+                    budget=[*budget, f"decision_rule.max_policy_entropy={guard}"]).run()
+        rows = _rows(out / "metrics.csv")
+        entropies = [float(r["policy_entropy"]) for r in rows]
+        assert all(0.9 < e <= 1.0 for e in entropies), entropies  # SB3's small initial head
+        added[guard] = [int(r["n_skills"]) for r in rows]
+    assert added == {0.5: [17, 17, 17], 1.0: [17, 18, 18]}
+
+
 def test_resume_continues_where_the_checkpoint_left_off(tmp_path):
     out = tmp_path / "run"
     short = [b for b in TINY if not b.startswith("iterations=")] + ["iterations=2"]
@@ -159,6 +176,8 @@ def test_tensorboard_gets_the_adapters_diagnostics_too(tmp_path):
     assert {"adapter/manager_entropy", "adapter/clip_fraction", "adapter/value_loss"} <= tags
     assert [e.step for e in acc.Scalars("adapter/manager_entropy")] == [0, 1]
     assert "manager_entropy" not in _rows(out / "metrics.csv")[0]
+    # the host's policy_entropy column, from HiPPO's action_probabilities
+    assert all(0.0 <= float(r["policy_entropy"]) <= 1.0 for r in _rows(out / "metrics.csv"))
 
 
 def test_maze_bot_example_replays_its_candidate_to_warm_start_the_new_skill(tmp_path):
