@@ -17,11 +17,14 @@ final_window: 10
 conditions:
   - name: asa                 # first: ideal and bad wait for its decision iteration
     spec: coin_gatherer.yaml
+  - name: asa_without_guard   # the shared block before the entropy guard (results/coin_gatherer_block1/)
+    spec: coin_gatherer.yaml
+    overrides: {decision_rule: {max_policy_entropy: null}}
   - name: asa_paper_method    # the paper's method alone: the shared block without its extensions
     spec: coin_gatherer.yaml
     overrides:
       detector: {max_duration: null}
-      decision_rule: {deadline: null}
+      decision_rule: {deadline: null, max_policy_entropy: null}
       skill_goal: {dims: all}
       skill_training: {warm_start: none, time_feature: false, keep_best: false, early_stop_plateau: null}
   - name: base
@@ -48,12 +51,14 @@ conditions:
     spec: coin_gatherer.yaml
     overrides:
       detector: {max_duration: null}
-      decision_rule: {deadline: null}
+      decision_rule: {deadline: null, max_policy_entropy: null}
       skill_training: {warm_start: none, time_feature: false, keep_best: false, early_stop_plateau: null}
     seeds: [0, 1, 2, 3]
 quality: {asa: asa, ideal: ideal, bad: bad}
 gains:                        # paired, seed by seed, against the seed spread
   - {condition: asa, over: base}
+  - {condition: asa_without_guard, over: base}
+  - {condition: asa, over: asa_without_guard}
   - {condition: asa_paper_method, over: base}
   - {condition: paper_method_goal_changed, over: base}
   - {condition: paper_method_goal_changed, over: asa_paper_method}

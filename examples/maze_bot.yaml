@@ -40,6 +40,8 @@ decision_rule:
   factor: 1.5                 # the paper's rule: add when the top f-score jumps 1.5x ...
   max_skills: 1
   deadline: 0.25              # ... or, if it never jumps, at a quarter of the run (extension)
+  max_policy_entropy: 0.5     # but not while the high level is undecided: its policy_entropy is
+                              # above half the uniform policy's (extension)
 reward:
   kind: hypercube
   eps: 0.1

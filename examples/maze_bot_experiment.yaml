@@ -25,7 +25,7 @@ conditions:
     spec: maze_bot.yaml
     overrides:
       detector: {max_duration: null}
-      decision_rule: {deadline: null}
+      decision_rule: {deadline: null, max_policy_entropy: null}
       skill_goal: {dims: all}
       skill_training: {warm_start: none, time_feature: false, keep_best: false, early_stop_plateau: null}
     seeds: [0, 1, 2, 3, 4]
@@ -37,6 +37,16 @@ conditions:
   - name: bad
     spec: maze_bot_base.yaml
     reference_skill: {name: bad, at_iteration: asa}
+  # -- 3. option-critic, well-posed
+  - name: oc_asa
+    spec: maze_bot_option_critic.yaml
+  - name: oc_base
+    spec: maze_bot_option_critic.yaml
+    overrides: {decision_rule: {kind: never}}
+  # -- 2. (cont.) the shared block before the entropy guard (results/maze_bot_block1/)
+  - name: asa_without_guard
+    spec: maze_bot.yaml
+    overrides: {decision_rule: {max_policy_entropy: null}}
   # -- 1. as the paper ran it (penalty per low-level step)
   - name: paper_asa
     spec: maze_bot.yaml
@@ -47,8 +57,8 @@ conditions:
     overrides: {env: {penalty_per: low_level_step}}
     seeds: [0, 1, 2, 3, 4]
   # the paper-setting base collapses to turning in place and ASA then finds no candidate
-  # (f-scores near 1), so the reference skills are added at a fixed iteration: 20, where the
-  # shared rule's deadline (a quarter of the run) decides at the latest
+  # (f-scores near 1), so the reference skills are added at a fixed iteration: 20, the shared
+  # rule's deadline (a quarter of the run)
   - name: paper_ideal
     spec: maze_bot_base.yaml
     overrides: {env: {penalty_per: low_level_step}}
@@ -64,12 +74,6 @@ conditions:
     overrides: {env: {penalty_per: low_level_step}}
     reference_skill: {name: stall, at_iteration: 20}
     seeds: [0, 1, 2, 3, 4]
-  # -- 3. option-critic, well-posed
-  - name: oc_asa
-    spec: maze_bot_option_critic.yaml
-  - name: oc_base
-    spec: maze_bot_option_critic.yaml
-    overrides: {decision_rule: {kind: never}}
   # -- 2. (cont.) ASA added by hand
   - name: asa_at_10
     spec: maze_bot.yaml
@@ -90,6 +94,7 @@ conditions:
     spec: maze_bot.yaml
     overrides:
       detector: {max_duration: null}
+      decision_rule: {max_policy_entropy: null}
       skill_training: {warm_start: none, time_feature: false, keep_best: false, early_stop_plateau: null}
     seeds: [0, 1, 2, 3]
 quality:
@@ -97,6 +102,8 @@ quality:
   - {asa: paper_asa, ideal: paper_ideal, bad: paper_bad, also: [paper_stall]}
 gains:                        # paired, seed by seed, against the seed spread
   - {condition: asa, over: base}
+  - {condition: asa_without_guard, over: base}
+  - {condition: asa, over: asa_without_guard}
   - {condition: asa_paper_method, over: base}
   - {condition: paper_method_goal_deadline, over: base}
   - {condition: ideal, over: base}
