@@ -12,7 +12,7 @@ experiments' metric) and the mean undiscounted return, over ``--iterations`` sam
 iterations of the run's budget. The env copies are re-seeded the same way for the three
 policies, so they face the same start states.
 
-    python benchmarks/hippo_random_manager.py results/maze_bot/runs/hippo/seed0 [...] [--iterations 3]
+    python benchmarks/hippo_random_manager.py results/maze_bot_block1/runs/hippo/seed0 [...] [--iterations 3]
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Skills: 0 forward, 1 backward, 2 turn left. Reads runs/base/seed*/events.jsonl (
 top-5 candidates of every iteration) and counts, over iterations 40-79, the candidates holding
 three turn-lefts in a row and those holding a turn left next to a backward.
 
-    python results/maze_bot/count_workarounds.py
+    python results/maze_bot_backward/count_workarounds.py
 """
 
 import json
