@@ -520,8 +520,13 @@ def test_numpy_and_torch_samplers_give_the_same_rollout(kind):
             bufs.append(a._rollout())
     numpy_buf, torch_buf = bufs
     assert numpy_buf["z"].max() == 3  # the added skill ran too
-    for key in ("z", "decision", "latent_step", "episode_end", "obs", "tau", "rewards"):
+    for key in ("z", "decision", "latent_step", "episode_end", "tau"):
         np.testing.assert_array_equal(numpy_buf[key], torch_buf[key], err_msg=key)
+    for key in ("obs", "rewards"):
+        if kind == "continuous":  # they follow the actions, which agree to float32 rounding
+            np.testing.assert_allclose(numpy_buf[key], torch_buf[key], rtol=0, atol=1e-6, err_msg=key)
+        else:
+            np.testing.assert_array_equal(numpy_buf[key], torch_buf[key], err_msg=key)
     if kind == "continuous":
         np.testing.assert_allclose(numpy_buf["actions"], torch_buf["actions"], rtol=0, atol=1e-6)
     else:
