@@ -251,8 +251,8 @@ class Run:
                 f"the rule needs the metric(s) {', '.join(missing)}, which the adapter "
                 f"{self.spec.adapter.kind!r} cannot report: policy_entropy needs an adapter with "
                 "action_probabilities(observations) (the bundled options, option_critic and "
-                "hippo adapters have it). Remove decision_rule.max_policy_entropy, or add "
-                "action_probabilities to the adapter"))
+                "hippo adapters have it). Leave out the rule setting that needs it (for "
+                "f_score_jump: max_policy_entropy), or add action_probabilities to the adapter"))
 
     def _policy_entropy(self, batch: Any) -> float | None:
         """The high level's mean normalised entropy at the batch's decision points (None when
@@ -595,7 +595,7 @@ class Run:
                 self._time_adapter(metrics, trained_at - started)
                 batch.iteration = iteration
                 entropy = self._policy_entropy(batch)
-                if entropy is not None:
+                if entropy is not None:  # rounded: the rule sees the value metrics.csv keeps
                     metrics = {**metrics, "policy_entropy": round(entropy, 6)}
                 candidates = self.detector.detect(batch)
                 self._returned("detector", spec.detector, candidates,
