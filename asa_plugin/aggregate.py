@@ -127,6 +127,11 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                             band=tuple(exp.band))
         for fig in exp.figures:
             subset = {name: stacked[name] for name in fig.conditions if name in stacked}
+            if fig.common_seeds:
+                common = [s for s in seeds_of.get(fig.conditions[0], [])
+                          if all(s in seeds_of.get(name, []) for name in fig.conditions)]
+                subset = {name: values[[seeds_of[name].index(s) for s in common]]
+                          for name, values in subset.items()} if common else {}
             if subset:
                 plot_conditions(subset, out / f"{fig.name}_{m}.png", ylabel=m.replace("_", " "),
                                 title=f"{exp.name}: {', '.join(subset)}", band=tuple(exp.band))

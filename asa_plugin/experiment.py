@@ -90,6 +90,11 @@ class Figure(BaseModel):
     model_config = _STRICT
     name: str = Field(description="file stem: the figure is written as <name>_<metric>.png")
     conditions: list[str] = Field(min_length=1, description="conditions drawn, in this order")
+    common_seeds: bool = Field(
+        False,
+        description="draw only the seeds every drawn condition has finished (a paired figure, "
+        "e.g. ASA against the skills added at its iteration, which do not run where it added none)",
+    )
 
 
 class ExperimentSpec(BaseModel):

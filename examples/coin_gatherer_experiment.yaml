@@ -66,4 +66,4 @@ gains:                        # paired, seed by seed, against the seed spread
 figures:                      # extra plots <name>_<metric>.png next to the all-conditions one
   - {name: fig2a, conditions: [base, asa, hippo]}
   - {name: fig2b, conditions: [base, asa_at_19, asa_at_79, asa_at_139]}
-  - {name: fig4, conditions: [ideal, asa, bad]}
+  - {name: fig4, conditions: [ideal, asa, bad], common_seeds: true}   # seeds where ASA added a skill

@@ -380,6 +380,31 @@ def test_figures_plot_only_their_conditions(tmp_path, monkeypatch):
     assert drawn == {"avg_return.png": ["bad", "base", "asa"], "main_avg_return.png": ["asa", "base"]}
 
 
+def test_a_common_seeds_figure_draws_only_the_seeds_all_its_conditions_finished(tmp_path,
+                                                                               monkeypatch):
+    from asa_plugin import aggregate as aggregate_module
+    from asa_plugin import experiment
+
+    exp = load_experiment(_experiment(tmp_path))
+    exp.metrics, exp.seeds = ["avg_return"], [0, 1, 2]
+    exp.figures = [experiment.Figure(name="paired", conditions=["asa", "bad"], common_seeds=True),
+                   experiment.Figure(name="all", conditions=["asa", "bad"])]
+    for condition, seeds in (("asa", [0, 1, 2]), ("bad", [0, 2])):  # bad did not run on seed 1
+        for seed in seeds:
+            run = tmp_path / "out" / "runs" / condition / f"seed{seed}"
+            run.mkdir(parents=True)
+            value = 10 * seed + (condition == "bad")
+            (run / "metrics.csv").write_text(f"iteration,avg_return,wall_time\n0,{value},1.0\n")
+            (run / "DONE").write_text("finished\n")
+    drawn: dict[str, dict] = {}
+    monkeypatch.setattr(aggregate_module, "plot_conditions",
+                        lambda curves, out, **kw: drawn.setdefault(Path(out).name, curves))
+    aggregate(exp)
+    paired = drawn["paired_avg_return.png"]
+    assert paired["asa"][:, 0].tolist() == [0.0, 20.0] and paired["bad"][:, 0].tolist() == [1.0, 21.0]
+    assert drawn["all_avg_return.png"]["asa"][:, 0].tolist() == [0.0, 10.0, 20.0]
+
+
 def test_a_condition_can_have_its_own_seeds(tmp_path):
     spec = tmp_path / "s.yaml"
     spec.write_text((Path(__file__).parent.parent / "examples" / "coin_gatherer_base.yaml").read_text())
