@@ -21,7 +21,6 @@ import numpy as np
 from asa_plugin.experiment import (
     ExperimentSpec,
     condition_seeds,
-    condition_seeds_by_name,
     is_finished,
     quality_trios,
     run_dir_of,
@@ -96,8 +95,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             by_condition[name] = {}
             # only seeds all three have (an ideal/bad run is missing where ASA added no skill)
             trio = (name, q.ideal, q.bad)
-            common = [s for s in condition_seeds_by_name(exp, name)
-                      if all(s in seeds_of.get(k, []) for k in trio)]
+            common = seeds_in_common(seeds_of, trio)
             if not common:
                 continue
             by_condition[name]["seeds"] = common
@@ -128,8 +126,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
         for fig in exp.figures:
             subset = {name: stacked[name] for name in fig.conditions if name in stacked}
             if fig.common_seeds:
-                common = [s for s in seeds_of.get(fig.conditions[0], [])
-                          if all(s in seeds_of.get(name, []) for name in fig.conditions)]
+                common = seeds_in_common(seeds_of, fig.conditions)
                 subset = {name: values[[seeds_of[name].index(s) for s in common]]
                           for name, values in subset.items()} if common else {}
             if subset:
@@ -138,6 +135,12 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     atomic_write_text(out / "summary.md", summary_markdown(summary, exp.metrics))
     return summary
+
+
+def seeds_in_common(seeds_of: dict[str, list[int]], conditions: Any) -> list[int]:
+    """The seeds every one of ``conditions`` finished, in the first condition's order."""
+    first, *rest = conditions
+    return [s for s in seeds_of.get(first, []) if all(s in seeds_of.get(c, []) for c in rest)]
 
 
 def finals_on(finals: dict[str, list[float]], seeds_of: dict[str, list[int]], condition: str,
@@ -156,7 +159,7 @@ def paired_gain(condition: str, over: str, metrics: list[str],
     and the paired spread (the standard deviation of the per-seed differences: a seed that is
     hard for both conditions widens the first spread, not this one), with
     ``larger_than_paired_spread``. Both verdicts are None on one seed."""
-    seeds = [s for s in seeds_of.get(condition, []) if s in seeds_of.get(over, [])]
+    seeds = seeds_in_common(seeds_of, (condition, over))
     gain: dict[str, Any] = {"condition": condition, "over": over, "seeds": seeds}
     if not seeds:
         return gain
