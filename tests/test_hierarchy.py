@@ -175,3 +175,30 @@ def test_collect_rejects_bad_decisions():
         sampler.collect(1, lambda obs, copies: (np.full(len(copies), 9), {}))
     with pytest.raises(ValueError, match="one skill index per env"):
         sampler.collect(1, lambda obs, copies: (np.zeros(1, dtype=np.int64), {}))
+
+
+def test_added_skill_use_rows_count_uses_cap_hits_and_low_level_share():
+    """benchmarks/new_skill_in_hierarchy.py: per added skill, its uses, median length, share at
+    the cap and share of the batch's low-level steps."""
+    import importlib.util
+    from pathlib import Path
+
+    from asa_plugin.records import HighLevelStep
+
+    root = Path(__file__).resolve().parents[1]
+    spec = importlib.util.spec_from_file_location(
+        "new_skill_in_hierarchy", root / "benchmarks" / "new_skill_in_hierarchy.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    obs = np.zeros(2)
+    lengths = {0: [5, 5], 1: [3], 2: [20, 20, 7]}  # skill 2 is the added one; cap 20
+    steps = [HighLevelStep(skill=k, start_obs=obs, end_obs=obs, low_level_steps=n)
+             for k, ns in lengths.items() for n in ns]
+    (row,) = module.skill_use_rows(steps, first=2, n_skills=3, cap=20)
+    assert row["uses"] == 3 and row["decisions"] == 6
+    assert row["median_length"] == 20.0
+    assert row["share_at_cap"] == pytest.approx(2 / 3)
+    assert row["low_level_share"] == pytest.approx(47 / 60)
+    (unused,) = module.skill_use_rows(steps[:3], first=2, n_skills=3, cap=20)
+    assert unused["uses"] == 0 and np.isnan(unused["median_length"])
+    assert unused["low_level_share"] == 0.0
