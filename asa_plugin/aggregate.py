@@ -149,6 +149,24 @@ def finals_on(finals: dict[str, list[float]], seeds_of: dict[str, list[int]], co
     return np.array([finals[condition][seeds_of[condition].index(s)] for s in seeds])
 
 
+def sign_flip_p(differences: np.ndarray, exact_up_to: int = 16, samples: int = 100_000) -> float:
+    """Two-sided p-value of the paired sign-flip (permutation) test of a zero mean difference:
+    the share of the ``2**n`` ways to flip the signs of the per-seed ``differences`` whose mean
+    is at least as far from 0 as the observed one. Exact up to ``exact_up_to`` seeds, beyond
+    that estimated from ``samples`` sign patterns drawn with a fixed seed (same input, same p)."""
+    d = np.asarray(differences, dtype=np.float64).reshape(-1)
+    n = d.size
+    if n == 0:
+        return float("nan")
+    if n <= exact_up_to:
+        patterns = ((np.arange(2 ** n)[:, None] >> np.arange(n)) & 1) * 2 - 1
+    else:
+        patterns = np.random.default_rng(0).choice([-1, 1], size=(samples, n))
+    flipped = np.abs(patterns @ d)
+    observed = abs(d.sum())
+    return float(np.mean(flipped >= observed - 1e-12 * max(1.0, observed)))
+
+
 def paired_gain(condition: str, over: str, metrics: list[str],
                 finals: dict[str, dict[str, list[float]]],
                 seeds_of: dict[str, list[int]]) -> dict[str, Any]:
@@ -158,7 +176,8 @@ def paired_gain(condition: str, over: str, metrics: list[str],
     those seeds, as for the skill quality), with ``larger_than_spread`` = |gain| > spread;
     and the paired spread (the standard deviation of the per-seed differences: a seed that is
     hard for both conditions widens the first spread, not this one), with
-    ``larger_than_paired_spread``. Both verdicts are None on one seed."""
+    ``larger_than_paired_spread``. Both verdicts are None on one seed. ``sign_flip_p``: the
+    two-sided p-value of the paired sign-flip test (:func:`sign_flip_p`; 1.0 on one seed)."""
     seeds = seeds_in_common(seeds_of, (condition, over))
     gain: dict[str, Any] = {"condition": condition, "over": over, "seeds": seeds}
     if not seeds:
@@ -174,7 +193,8 @@ def paired_gain(condition: str, over: str, metrics: list[str],
                    "seed_spread": spread,
                    "larger_than_spread": bool(abs(diff.mean()) > spread) if several else None,
                    "paired_spread": paired,
-                   "larger_than_paired_spread": bool(abs(diff.mean()) > paired) if several else None}
+                   "larger_than_paired_spread": bool(abs(diff.mean()) > paired) if several else None,
+                   "sign_flip_p": sign_flip_p(diff)}
     return gain
 
 
@@ -194,6 +214,8 @@ def _gains_markdown(gains: list[dict[str, Any]], metric: str) -> list[str]:
                        f"spread {x['seed_spread']:.3f} of the scores, "
                        f"{'larger' if x['larger_than_paired_spread'] else 'not larger'} than the "
                        f"spread {x['paired_spread']:.3f} of the differences")
+            if "sign_flip_p" in x:  # summaries written before the test was added lack it
+                verdict += f"; paired sign-flip test p = {x['sign_flip_p']:.3f}"
         line = (f"Gain of {g['condition']} over {g['over']}, seed by seed (seeds "
                 f"{', '.join(map(str, g['seeds']))}): {metric} {x['gain']:+.3f} (per seed "
                 f"{per_seed}; higher on {x['higher']}, lower on {x['lower']} of {n}; {verdict})")

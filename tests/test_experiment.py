@@ -7,6 +7,7 @@ import json
 import shutil
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -467,6 +468,20 @@ def test_the_ray_backend_without_ray_says_how_to_install_it_and_writes_nothing(
     assert not (tmp_path / "out").exists()
 
 
+def test_sign_flip_p_is_the_share_of_sign_patterns_at_least_as_extreme():
+    from asa_plugin.aggregate import sign_flip_p
+
+    assert sign_flip_p(np.ones(8)) == 2 / 256  # only all-plus and all-minus reach |8|
+    assert sign_flip_p([1.0, 0.0]) == 1.0  # a zero difference flips to itself
+    assert sign_flip_p([3.0, -1.0, 2.0]) == 4 / 8  # |sums| 6, 4, 2, 0 (each twice); 6 and 4 reach 4
+    assert np.isnan(sign_flip_p([]))
+    rng = np.random.default_rng(3)
+    d = rng.normal(0.3, 1.0, size=10)
+    estimate = sign_flip_p(d, exact_up_to=5, samples=200_000)  # Monte Carlo path
+    assert estimate == sign_flip_p(d, exact_up_to=5, samples=200_000)  # seeded: reproducible
+    assert abs(estimate - sign_flip_p(d)) < 0.01
+
+
 def test_paired_gains_seed_by_seed_against_the_spread(tmp_path):
     """The gain is taken on the seeds both conditions finished (seed 2 of asa has no base), and
     called larger than the seed spread only when it is."""
@@ -493,7 +508,9 @@ def test_paired_gains_seed_by_seed_against_the_spread(tmp_path):
     text = (tmp_path / "out" / "summary.md").read_text()
     assert ("Gain of asa over base, seed by seed (seeds 0, 1): avg_return +2.500 (per seed "
             "+2.000 / +3.000; higher on 2, lower on 0 of 2; larger than the seed spread 0.750 of the "
-            "scores, larger than the spread 0.500 of the differences)") in text
+            "scores, larger than the spread 0.500 of the differences; paired sign-flip test "
+            "p = 0.500)") in text  # sign patterns of (2, 3): sums 5, 1, -1, -5; two reach |5|
+    assert asa["avg_return"]["sign_flip_p"] == 0.5
     # ideal: differences -1 and +2 (std 1.5) around 0.5: below both spreads
     assert "Gain of ideal over base" in text and "not larger than the seed spread 1.250" in text
     assert ideal["avg_return"]["paired_spread"] == 1.5
