@@ -63,6 +63,9 @@ gains:                        # paired, seed by seed, against the seed spread
   - {condition: paper_method_goal_changed, over: base}
   - {condition: paper_method_goal_changed, over: asa_paper_method}
   - {condition: ideal, over: base}
+  - {condition: asa_at_19, over: base}     # Fig. 2b, seed by seed
+  - {condition: asa_at_79, over: base}
+  - {condition: asa_at_139, over: base}
 figures:                      # extra plots <name>_<metric>.png next to the all-conditions one
   - {name: fig2a, conditions: [base, asa, hippo]}
   - {name: fig2b, conditions: [base, asa_at_19, asa_at_79, asa_at_139]}
