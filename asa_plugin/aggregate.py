@@ -213,9 +213,8 @@ def _gains_markdown(gains: list[dict[str, Any]], metric: str) -> list[str]:
             verdict = (f"{'larger' if x['larger_than_spread'] else 'not larger'} than the seed "
                        f"spread {x['seed_spread']:.3f} of the scores, "
                        f"{'larger' if x['larger_than_paired_spread'] else 'not larger'} than the "
-                       f"spread {x['paired_spread']:.3f} of the differences")
-            if "sign_flip_p" in x:  # summaries written before the test was added lack it
-                verdict += f"; paired sign-flip test p = {x['sign_flip_p']:.3f}"
+                       f"spread {x['paired_spread']:.3f} of the differences; paired sign-flip "
+                       f"test p = {x['sign_flip_p']:.3f}")
         line = (f"Gain of {g['condition']} over {g['over']}, seed by seed (seeds "
                 f"{', '.join(map(str, g['seeds']))}): {metric} {x['gain']:+.3f} (per seed "
                 f"{per_seed}; higher on {x['higher']}, lower on {x['lower']} of {n}; {verdict})")
