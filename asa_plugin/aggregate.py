@@ -127,8 +127,8 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             subset = {name: stacked[name] for name in fig.conditions if name in stacked}
             if fig.common_seeds:
                 common = seeds_in_common(seeds_of, fig.conditions)
-                subset = {name: values[[seeds_of[name].index(s) for s in common]]
-                          for name, values in subset.items()} if common else {}
+                subset = {name: finals_on(stacked, seeds_of, name, common)
+                          for name in subset} if common else {}
             if subset:
                 plot_conditions(subset, out / f"{fig.name}_{m}.png", ylabel=m.replace("_", " "),
                                 title=f"{exp.name}: {', '.join(subset)}", band=tuple(exp.band))
@@ -143,9 +143,10 @@ def seeds_in_common(seeds_of: dict[str, list[int]], conditions: Any) -> list[int
     return [s for s in seeds_of.get(first, []) if all(s in seeds_of.get(c, []) for c in rest)]
 
 
-def finals_on(finals: dict[str, list[float]], seeds_of: dict[str, list[int]], condition: str,
+def finals_on(finals: dict[str, Any], seeds_of: dict[str, list[int]], condition: str,
               seeds: list[int]) -> np.ndarray:
-    """One metric's final scores of ``condition`` on ``seeds``, in that order."""
+    """The per-seed entries of ``condition`` (final scores, or curves as rows) on ``seeds``, in
+    that order."""
     return np.array([finals[condition][seeds_of[condition].index(s)] for s in seeds])
 
 
