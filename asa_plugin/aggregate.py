@@ -104,6 +104,11 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                 scores = [finals_on(finals[m], seeds_of, k, common) for k in trio]
                 a, i, b = (float(x.mean()) for x in scores)
                 by_condition[name][m] = (a - b) / (i - b) if i != b else None
+                # seed by seed as well: a mean quality can hide seeds far above or below it
+                by_condition[name][f"{m}_per_seed"] = [
+                    float((sa - sb) / (si - sb)) + 0.0 if si != sb else None  # no -0.0
+                    for sa, si, sb in zip(*scores)
+                ]
                 # the denominator, and how it compares with the spread between seeds
                 spread = float(np.mean([np.std(x) for x in scores]))
                 by_condition[name][f"{m}_gap"] = {"ideal_minus_bad": i - b, "seed_spread": spread}
@@ -348,8 +353,13 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
                             f"{gap['seed_spread']:.3f}"
                             + _gap_warning(gap, summary["conditions"], ideal, bad, m) + ")")
                 parts.append(f"{m} {100 * q:.1f}%{note}")
+            per_seed = quality.get(f"{metrics[0]}_per_seed")
+            seed_note = ""
+            if per_seed:
+                seed_note = (f"; per seed ({metrics[0]}) "
+                             + " / ".join("-" if x is None else f"{100 * x:.0f}%" for x in per_seed))
             lines += ["", f"Skill quality ({name} - {bad}) / ({ideal} - {bad}), seeds {seeds}: "
-                      + ", ".join(parts)]
+                      + ", ".join(parts) + seed_note]
     lines += _gains_markdown(summary.get("gains", []), metrics[0])
     lines += _skills_added_markdown(summary.get("skills_added", []))
     return "\n".join(lines) + "\n"

@@ -77,7 +77,8 @@ def test_grid_runs_dependencies_aggregates_and_skips_finished_runs(tmp_path):
     result = json.loads((out / "summary.json").read_text())
     assert set(result["skill_quality"]) == {"avg_return", "avg_discounted_return", "seeds",
                                             "ideal", "bad", "avg_return_gap",
-                                            "avg_discounted_return_gap"}
+                                            "avg_discounted_return_gap", "avg_return_per_seed",
+                                            "avg_discounted_return_per_seed"}
     assert result["skill_quality"]["seeds"] == [0]
     assert result["skill_quality_by_condition"]["asa"] == result["skill_quality"]
     finals = {c: result["conditions"][c]["avg_discounted_return"]["mean"] for c in ("base", "ideal", "bad")}
@@ -269,7 +270,24 @@ def test_several_quality_trios_and_a_gap_below_the_seed_spread(tmp_path):
     assert set(summary["skill_quality_by_condition"]) == {"asa", "base"}
     # ideal 3.0 vs bad 2.5 on average: a gap of 0.5 below the seed spread (2.0 / 1.5 / 0.5)
     assert summary["skill_quality"]["avg_return"] == pytest.approx((3.5 - 2.5) / 0.5)
-    assert "not meaningful" in (tmp_path / "out" / "summary.md").read_text()
+    # seed by seed: (3 - 1) / (5 - 1) and (4 - 4) / (1 - 4); base (2 - 1) / 4 and (2 - 4) / -3
+    assert summary["skill_quality"]["avg_return_per_seed"] == pytest.approx([0.5, 0.0])
+    assert summary["skill_quality_by_condition"]["base"]["avg_return_per_seed"] == pytest.approx(
+        [0.25, 2 / 3])
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert "not meaningful" in text
+    assert "per seed (avg_return) 50% / 0%" in text and "per seed (avg_return) 25% / 67%" in text
+
+
+def test_per_seed_quality_is_none_where_ideal_equals_bad(tmp_path):
+    exp = load_experiment(_experiment(tmp_path))
+    exp.seeds, exp.metrics = [0, 1], ["avg_return"]
+    finals = {("asa", 0): 3.0, ("asa", 1): 2.0, ("ideal", 0): 5.0, ("ideal", 1): 1.0,
+              ("bad", 0): 1.0, ("bad", 1): 1.0}
+    _finished_runs(tmp_path, finals)
+    summary = aggregate(exp)
+    assert summary["skill_quality"]["avg_return_per_seed"] == [pytest.approx(0.5), None]
+    assert "per seed (avg_return) 50% / -" in (tmp_path / "out" / "summary.md").read_text()
 
 
 def test_a_quality_over_ideal_and_bad_within_one_percent_is_flagged(tmp_path):
