@@ -3,8 +3,8 @@
 :func:`aggregate` reads every finished run of an experiment (``OUTPUT/runs/CONDITION/seedS``)
 and writes ``aggregate.csv`` (every metric row of every run), ``summary.csv`` / ``summary.json``
 / ``summary.md`` (final scores: the mean over the last ``final_window`` iterations of each run,
-then over seeds; the skill quality ``(asa - bad) / (ideal - bad)`` of each quality trio, with
-its denominator against the seed spread; the paired gains of ``gains:``, seed by seed, against
+then over seeds; the skill quality ``(asa - bad) / (ideal - bad)`` of each quality trio, on the
+mean and seed by seed, with its denominator against the seed spread; the paired gains of ``gains:``, seed by seed, against
 the seed spread) and the plots (mean over seeds with a percentile band,
 one per metric and per ``figures:`` subset).
 """
