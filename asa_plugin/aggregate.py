@@ -4,9 +4,9 @@
 and writes ``aggregate.csv`` (every metric row of every run), ``summary.csv`` / ``summary.json``
 / ``summary.md`` (final scores: the mean over the last ``final_window`` iterations of each run,
 then over seeds; the skill quality ``(asa - bad) / (ideal - bad)`` of each quality trio, on the
-mean and seed by seed, with its denominator against the seed spread; the paired gains of ``gains:``, seed by seed, against
-the seed spread) and the plots (mean over seeds with a percentile band,
-one per metric and per ``figures:`` subset).
+mean and seed by seed, with its denominator against the seed spread; the paired gains of
+``gains:``, seed by seed, against the seed spread) and the plots (mean over seeds with a
+percentile band, one per metric and per ``figures:`` subset).
 """
 
 from __future__ import annotations
@@ -103,12 +103,9 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             for m in exp.metrics:
                 scores = [finals_on(finals[m], seeds_of, k, common) for k in trio]
                 a, i, b = (float(x.mean()) for x in scores)
-                by_condition[name][m] = (a - b) / (i - b) if i != b else None
+                by_condition[name][m] = skill_quality(a, i, b)
                 # seed by seed as well: a mean quality can hide seeds far above or below it
-                by_condition[name][f"{m}_per_seed"] = [
-                    float((sa - sb) / (si - sb)) + 0.0 if si != sb else None  # no -0.0
-                    for sa, si, sb in zip(*scores)
-                ]
+                by_condition[name][f"{m}_per_seed"] = [skill_quality(*s) for s in zip(*scores)]
                 # the denominator, and how it compares with the spread between seeds
                 spread = float(np.mean([np.std(x) for x in scores]))
                 by_condition[name][f"{m}_gap"] = {"ideal_minus_bad": i - b, "seed_spread": spread}
@@ -146,6 +143,13 @@ def seeds_in_common(seeds_of: dict[str, list[int]], conditions: Any) -> list[int
     """The seeds every one of ``conditions`` finished, in the first condition's order."""
     first, *rest = conditions
     return [s for s in seeds_of.get(first, []) if all(s in seeds_of.get(c, []) for c in rest)]
+
+
+def skill_quality(asa: float, ideal: float, bad: float) -> float | None:
+    """``(asa - bad) / (ideal - bad)``, or None where ideal and bad score the same."""
+    if ideal == bad:
+        return None
+    return float((asa - bad) / (ideal - bad)) + 0.0  # + 0.0: no -0.0 in the summaries
 
 
 def finals_on(finals: dict[str, Any], seeds_of: dict[str, list[int]], condition: str,
