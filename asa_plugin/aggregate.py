@@ -4,9 +4,10 @@
 and writes ``aggregate.csv`` (every metric row of every run), ``summary.csv`` / ``summary.json``
 / ``summary.md`` (final scores: the mean over the last ``final_window`` iterations of each run,
 then over seeds; the skill quality ``(asa - bad) / (ideal - bad)`` of each quality trio, on the
-mean and seed by seed, with its denominator against the seed spread; the paired gains of
-``gains:``, seed by seed, against the seed spread) and the plots (mean over seeds with a
-percentile band, one per metric and per ``figures:`` subset).
+mean and seed by seed, with its denominator against the seed spread (a seed whose ideal and bad
+score within 1% of each other is marked); the paired gains of ``gains:``, seed by seed, against
+the seed spread) and the plots (mean over seeds with a percentile band, one per metric and per
+``figures:`` subset).
 """
 
 from __future__ import annotations
@@ -106,6 +107,8 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                 by_condition[name][m] = skill_quality(a, i, b)
                 # seed by seed as well: a mean quality can hide seeds far above or below it
                 by_condition[name][f"{m}_per_seed"] = [skill_quality(*s) for s in zip(*scores)]
+                by_condition[name][f"{m}_per_seed_tiny_gap"] = [
+                    gap_is_tiny(i_s, b_s) for i_s, b_s in zip(scores[1], scores[2])]
                 # the denominator, and how it compares with the spread between seeds
                 spread = float(np.mean([np.std(x) for x in scores]))
                 by_condition[name][f"{m}_gap"] = {"ideal_minus_bad": i - b, "seed_spread": spread}
@@ -150,6 +153,11 @@ def skill_quality(asa: float, ideal: float, bad: float) -> float | None:
     if ideal == bad:
         return None
     return float((asa - bad) / (ideal - bad)) + 0.0  # + 0.0: no -0.0 in the summaries
+
+
+def gap_is_tiny(ideal: float, bad: float) -> bool:
+    """Whether ideal and bad score within 1% of each other: a quality is then a ratio over ~0."""
+    return bool(abs(ideal - bad) <= 0.01 * max(abs(ideal), abs(bad)))
 
 
 def finals_on(finals: dict[str, Any], seeds_of: dict[str, list[int]], condition: str,
@@ -310,11 +318,10 @@ def _gap_warning(gap: dict[str, float], conditions: dict[str, Any], ideal: str, 
                  metric: str) -> str:
     """Why a skill quality is not meaningful, if it is not: the ideal-bad gap is below the seed
     spread, or within 1% of the scores themselves (a ratio over ~0)."""
-    diff = abs(gap["ideal_minus_bad"])
-    if diff < gap["seed_spread"]:
+    if abs(gap["ideal_minus_bad"]) < gap["seed_spread"]:
         return "; the gap is below the seed spread, so this quality is not meaningful"
-    scale = max(abs(conditions.get(k, {}).get(metric, {}).get("mean", 0.0)) for k in (ideal, bad))
-    if diff <= 0.01 * scale:
+    means = [conditions.get(k, {}).get(metric, {}).get("mean", 0.0) for k in (ideal, bad)]
+    if gap_is_tiny(*means):
         return "; ideal and bad score within 1% of each other, so this quality is not meaningful"
     return ""
 
@@ -360,8 +367,12 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
             per_seed = quality.get(f"{metrics[0]}_per_seed")
             seed_note = ""
             if per_seed:
-                seed_note = (f"; per seed ({metrics[0]}) "
-                             + " / ".join("-" if x is None else f"{100 * x:.0f}%" for x in per_seed))
+                tiny = quality.get(f"{metrics[0]}_per_seed_tiny_gap") or [False] * len(per_seed)
+                cells = ["-" if x is None else "n/m" if t else f"{100 * x:.0f}%"
+                         for x, t in zip(per_seed, tiny)]
+                seed_note = f"; per seed ({metrics[0]}) " + " / ".join(cells)
+                if any(c == "n/m" for c in cells):
+                    seed_note += " (n/m: ideal and bad within 1% of each other on that seed)"
             lines += ["", f"Skill quality ({name} - {bad}) / ({ideal} - {bad}), seeds {seeds}: "
                       + ", ".join(parts) + seed_note]
     lines += _gains_markdown(summary.get("gains", []), metrics[0])

@@ -78,7 +78,9 @@ def test_grid_runs_dependencies_aggregates_and_skips_finished_runs(tmp_path):
     assert set(result["skill_quality"]) == {"avg_return", "avg_discounted_return", "seeds",
                                             "ideal", "bad", "avg_return_gap",
                                             "avg_discounted_return_gap", "avg_return_per_seed",
-                                            "avg_discounted_return_per_seed"}
+                                            "avg_discounted_return_per_seed",
+                                            "avg_return_per_seed_tiny_gap",
+                                            "avg_discounted_return_per_seed_tiny_gap"}
     assert result["skill_quality"]["seeds"] == [0]
     assert result["skill_quality_by_condition"]["asa"] == result["skill_quality"]
     finals = {c: result["conditions"][c]["avg_discounted_return"]["mean"] for c in ("base", "ideal", "bad")}
@@ -307,6 +309,21 @@ def test_a_quality_over_ideal_and_bad_within_one_percent_is_flagged(tmp_path):
             f"iteration,avg_return,wall_time\n0,{value},1.0\n")
     aggregate(exp)
     assert "not meaningful" not in (tmp_path / "out" / "summary.md").read_text()
+
+
+def test_a_per_seed_quality_over_ideal_and_bad_within_one_percent_is_flagged(tmp_path):
+    """Seed 1's ideal and bad differ by 0.0004 of 1.5: its ratio is reported as not meaningful."""
+    exp = load_experiment(_experiment(tmp_path))
+    exp.seeds, exp.metrics = [0, 1], ["avg_return"]
+    finals = {("asa", 0): 3.0, ("asa", 1): -1.5, ("ideal", 0): 5.0, ("ideal", 1): -1.5,
+              ("bad", 0): 1.0, ("bad", 1): -1.4996}
+    _finished_runs(tmp_path, finals)
+    quality = aggregate(exp)["skill_quality"]
+    assert quality["avg_return_per_seed"] == pytest.approx([0.5, 1.0])  # the raw ratio is kept
+    assert quality["avg_return_per_seed_tiny_gap"] == [False, True]
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert ("per seed (avg_return) 50% / n/m (n/m: ideal and bad within 1% of each other on that "
+            "seed)") in text
 
 
 def test_pool_gets_a_run_only_when_a_worker_is_free(tmp_path, monkeypatch):
