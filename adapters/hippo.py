@@ -948,7 +948,7 @@ class HippoAdapter:
                     tr = np.flatnonzero(truncated)
                     truncated_at.append((t, tr, self.scaler(next_obs[tr])))
                 if ended.any():
-                    self._reset_episodes(np.flatnonzero(ended))
+                    self._reset_episodes(np.flatnonzero(ended), terminated)
         self._env_time = env_time
         obs_last = self.scaler(self.obs)
         with torch.no_grad():
@@ -1021,7 +1021,9 @@ class HippoAdapter:
         ended = (finished & terminated) | truncated
         return ended, truncated
 
-    def _reset_episodes(self, idx: np.ndarray) -> None:
+    def _reset_episodes(self, idx: np.ndarray, terminated: np.ndarray) -> None:
+        """Record the episodes of ``idx`` (``terminated``: which reached a terminal state, for
+        every slot) and reset their slots."""
         for i in idx.tolist():
             self._episode_stats.append(
                 {
@@ -1029,6 +1031,7 @@ class HippoAdapter:
                     "discounted_return": float(self.episode_discounted[i]),
                     "length": int(self.decisions[i]),
                     "low_level_steps": int(self.episode_low_steps[i]),
+                    "terminated": bool(terminated[i]),
                 }
             )
             self._finished_trajectories.append(self.open_trajectories[i])
@@ -1167,7 +1170,9 @@ class HippoAdapter:
         """Sample ``low_level_steps_per_iteration`` primitive steps and do one PPO update.
 
         Returns ``avg_discounted_return`` (per finished episode, ``sum_k gamma^k R_k`` over
-        manager decisions), ``avg_return``, ``avg_episode_length`` (decisions), ``n_episodes``,
+        manager decisions), ``avg_return``, ``avg_episode_length`` (decisions),
+        ``termination_rate`` (the share of episodes that reached a terminal state, e.g. Maze-bot's
+        goal, rather than the horizon), ``n_episodes``,
         ``low_level_steps`` (this iteration), ``n_skills`` and loss diagnostics. Averages are NaN
         when no episode finished in this iteration.
 
@@ -1203,6 +1208,7 @@ class HippoAdapter:
             "avg_return": avg("return"),
             "avg_episode_length": avg("length"),
             "avg_episode_low_level_steps": avg("low_level_steps"),
+            "termination_rate": avg("terminated"),  # episodes that reached a terminal state
             "n_episodes": float(len(stats)),
             "low_level_steps": float(self.low_level_steps_per_iteration),
             "high_level_steps": float(buf["decision"].sum()),

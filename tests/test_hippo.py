@@ -221,6 +221,19 @@ def test_rollout_periods_and_horizon():
     assert all(2 * 4 <= s["low_level_steps"] <= 5 * 4 for s in stats)
 
 
+def test_termination_rate_is_the_share_of_episodes_that_reached_the_goal():
+    # a short corridor: some episodes reach its end (reward 1, terminal), the rest time out
+    a = make(suite=CorridorSuite(length=3), horizon=4, low_level_steps_per_iteration=400)
+    m = a.train_iteration()
+    stats = a.pop_episode_stats()
+    reached = [s["return"] > 0 for s in stats]  # the corridor pays 1 at its end, 0 elsewhere
+    assert 0 < sum(reached) < len(stats)
+    assert m["termination_rate"] == pytest.approx(np.mean(reached))
+    assert [s["terminated"] for s in stats] == reached
+    never = make(suite=CorridorSuite(terminal=False), horizon=4, low_level_steps_per_iteration=400)
+    assert never.train_iteration()["termination_rate"] == 0.0
+
+
 # --------------------------------------------------------------------------------------------
 # Loss
 # --------------------------------------------------------------------------------------------
