@@ -63,7 +63,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             added += [added_skill(c.name, seed, record, base) for record in events]
             for m in exp.metrics:
                 curves[m].setdefault(c.name, []).append(metrics[m])
-                finals[m].setdefault(c.name, []).append(float(np.nanmean(metrics[m][-exp.final_window:])))
+                finals[m].setdefault(c.name, []).append(final_score(metrics[m], exp.final_window))
     if rows:
         with open(out / "aggregate.csv", "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=list(rows[0].keys()))
@@ -79,6 +79,8 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
         for m in exp.metrics:
             for name, values in finals[m].items():
                 v = np.asarray(values)
+                if np.isnan(v).any():  # a run that does not log m (e.g. an older adapter's)
+                    continue
                 band = [float(np.percentile(v, lo)), float(np.percentile(v, hi))]
                 writer.writerow([name, m, len(v), f"{v.mean():.4f}", f"{band[0]:.4f}",
                                  f"{band[1]:.4f}", " ".join(f"{x:.4f}" for x in v),
@@ -103,6 +105,8 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             by_condition[name]["ideal"], by_condition[name]["bad"] = q.ideal, q.bad
             for m in exp.metrics:
                 scores = [finals_on(finals[m], seeds_of, k, common) for k in trio]
+                if any(np.isnan(x).any() for x in scores):
+                    continue
                 a, i, b = (float(x.mean()) for x in scores)
                 by_condition[name][m] = skill_quality(a, i, b)
                 # seed by seed as well: a mean quality can hide seeds far above or below it
@@ -124,7 +128,9 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
         stacked = {}
         for name, runs in curves[m].items():
             length = min(len(r) for r in runs)
-            stacked[name] = np.stack([r[:length] for r in runs])
+            rows_m = np.stack([r[:length] for r in runs]).astype(float)
+            if not np.isnan(rows_m).all():  # else m is not logged by these runs: no line
+                stacked[name] = rows_m
         if stacked:
             plot_conditions(stacked, out / f"{m}.png", ylabel=m.replace("_", " "), title=exp.name,
                             band=tuple(exp.band))
@@ -153,6 +159,14 @@ def skill_quality(asa: float, ideal: float, bad: float) -> float | None:
     if ideal == bad:
         return None
     return float((asa - bad) / (ideal - bad)) + 0.0  # + 0.0: no -0.0 in the summaries
+
+
+def final_score(values: list[float] | np.ndarray, window: int) -> float:
+    """The mean of the last ``window`` values that are not NaN (an iteration where no episode
+    ended has none); NaN where none is, e.g. a metric this run's adapter does not log."""
+    last = np.asarray(values[-window:], dtype=float)
+    finite = last[~np.isnan(last)]
+    return float(finite.mean()) if len(finite) else float("nan")
 
 
 def gap_is_tiny(ideal: float, bad: float) -> bool:
@@ -203,6 +217,8 @@ def paired_gain(condition: str, over: str, metrics: list[str],
     for m in metrics:
         a, b = (finals_on(finals[m], seeds_of, k, seeds) for k in (condition, over))
         diff = a - b
+        if np.isnan(diff).any():  # m is not logged by a run of either condition
+            continue
         spread = float((np.std(a) + np.std(b)) / 2)
         paired = float(np.std(diff))
         several = len(seeds) > 1

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import json
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -87,8 +88,10 @@ def plot_conditions(
     for name, values in curves.items():
         values = np.asarray(values, dtype=float)
         x = np.arange(values.shape[1])
-        mean = np.nanmean(values, axis=0)
-        lo, hi = np.nanpercentile(values, band, axis=0)
+        with warnings.catch_warnings():  # an iteration no seed finished an episode in: a gap
+            warnings.simplefilter("ignore", RuntimeWarning)
+            mean = np.nanmean(values, axis=0)
+            lo, hi = np.nanpercentile(values, band, axis=0)
         ax.plot(x, mean, label=f"{name} (n={values.shape[0]})", lw=1.4)
         ax.fill_between(x, lo, hi, alpha=0.2)
     ax.set_xlabel("iteration")

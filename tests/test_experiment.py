@@ -5,6 +5,7 @@ from __future__ import annotations
 import csv
 import json
 import shutil
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -324,6 +325,39 @@ def test_a_per_seed_quality_over_ideal_and_bad_within_one_percent_is_flagged(tmp
     text = (tmp_path / "out" / "summary.md").read_text()
     assert ("per seed (avg_return) 50% / n/m (n/m: ideal and bad within 1% of each other on that "
             "seed)") in text
+
+
+def test_a_metric_a_condition_does_not_log_is_left_out_not_written_as_nan(tmp_path):
+    """base's runs have an empty termination_rate column (an adapter that does not log it)."""
+    exp = load_experiment(_experiment(tmp_path))
+    exp.seeds, exp.metrics = [0, 1], ["avg_return", "termination_rate"]
+    from asa_plugin.experiment import GainChoice
+
+    exp.gains = [GainChoice(condition="asa", over="base")]
+    for (condition, seed), (ret, rate) in {("asa", 0): (3.0, "0.5"), ("asa", 1): (4.0, "0.25"),
+                                           ("base", 0): (2.0, ""), ("base", 1): (2.5, ""),
+                                           ("ideal", 0): (5.0, "1"), ("ideal", 1): (5.0, "1"),
+                                           ("bad", 0): (1.0, "0"), ("bad", 1): (1.0, "0")}.items():
+        run = tmp_path / "out" / "runs" / condition / f"seed{seed}"
+        run.mkdir(parents=True)
+        (run / "metrics.csv").write_text("iteration,avg_return,termination_rate,wall_time\n"
+                                         f"0,{ret},{rate},1.0\n")
+        (run / "DONE").write_text("finished\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)  # no "mean of empty slice"
+        summary = aggregate(exp)
+    assert summary["conditions"]["asa"]["termination_rate"]["mean"] == pytest.approx(0.375)
+    assert "termination_rate" not in summary["conditions"]["base"]
+    gain = summary["gains"][0]
+    assert gain["avg_return"]["gain"] == pytest.approx(1.25) and "termination_rate" not in gain
+    assert summary["skill_quality"]["termination_rate"] == pytest.approx((0.375 - 0) / 1)
+
+    def no_nan(token):
+        raise AssertionError(f"summary.json holds {token}")
+    json.loads((tmp_path / "out" / "summary.json").read_text(), parse_constant=no_nan)
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert "nan" not in text.lower() and "| base | 2.250 |  |" in text
+    assert (tmp_path / "out" / "termination_rate.png").exists()
 
 
 def test_pool_gets_a_run_only_when_a_worker_is_free(tmp_path, monkeypatch):
