@@ -7,7 +7,8 @@ then over seeds; the skill quality ``(asa - bad) / (ideal - bad)`` of each quali
 mean and seed by seed, with its denominator against the seed spread (a seed whose ideal and bad
 score within 1% of each other is marked); the paired gains of ``gains:``, seed by seed, against
 the seed spread) and the plots (mean over seeds with a percentile band, one per metric and per
-``figures:`` subset).
+``figures:`` subset). Each condition's code commit(s) come from its runs' ``provenance.json``;
+a gain whose two sides ran on different code says so.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ from asa_plugin.experiment import (
 from asa_plugin.files import atomic_write_text
 from asa_plugin.plotting import plot_conditions, read_metrics, skill_added_events
 from asa_plugin.protocols import skill_names
+from asa_plugin.provenance import run_commits
 
 
 def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
@@ -41,6 +43,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
     wall: dict[str, list[float]] = {}
     seeds_of: dict[str, list[int]] = {}  # the seeds of each condition's finished runs, in order
     added: list[dict[str, Any]] = []  # every skill a finished run added
+    commits_of: dict[str, list[str]] = {}  # the code commits of each condition's finished runs
     suite_names = SuiteSkillNames()
     for c in exp.conditions:
         for seed in condition_seeds(exp, c):
@@ -53,6 +56,8 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                 rows.append({"condition": c.name, "seed": seed, **{k: metrics[k][i] for k in metrics}})
             wall.setdefault(c.name, []).append(float(metrics["wall_time"][-1]))
             seeds_of.setdefault(c.name, []).append(seed)
+            commits = commits_of.setdefault(c.name, [])
+            commits += [x for x in (run_commits(run_dir) or ["unrecorded"]) if x not in commits]
             events = skill_added_events(run_dir / "events.jsonl")
             base = (suite_names(run_dir) if any(e.get("skill_names") is None for e in events)
                     else None)
@@ -91,6 +96,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                 }
     for name, w in wall.items():
         summary["conditions"].setdefault(name, {})["wall_time_s_median"] = float(np.median(w))
+        summary["conditions"][name]["commits"] = commits_of[name]
     summary["skills_added"] = added
     by_condition: dict[str, dict[str, Any]] = {}
     for q in quality_trios(exp):
@@ -117,6 +123,10 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                 spread = float(np.mean([np.std(x) for x in scores]))
                 by_condition[name][f"{m}_gap"] = {"ideal_minus_bad": i - b, "seed_spread": spread}
     gains = [paired_gain(g.condition, g.over, exp.metrics, finals, seeds_of) for g in exp.gains]
+    for g in gains:
+        sides = [commits_of.get(g["condition"], []), commits_of.get(g["over"], [])]
+        g["same_code"] = same_code(*sides)
+        g["commits"] = {"condition": sides[0], "over": sides[1]}
     if gains:
         summary["gains"] = gains
     if by_condition:
@@ -146,6 +156,12 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     atomic_write_text(out / "summary.md", summary_markdown(summary, exp.metrics))
     return summary
+
+
+def same_code(a: list[str], b: list[str]) -> bool:
+    """Whether two conditions' runs all ran on one and the same clean, recorded commit."""
+    return (len(a) == 1 and a == b and "dirty" not in a[0] and a[0] not in ("unknown",
+                                                                             "unrecorded"))
 
 
 def seeds_in_common(seeds_of: dict[str, list[int]], conditions: Any) -> list[int]:
@@ -252,6 +268,11 @@ def _gains_markdown(gains: list[dict[str, Any]], metric: str) -> list[str]:
         line = (f"Gain of {g['condition']} over {g['over']}, seed by seed (seeds "
                 f"{', '.join(map(str, g['seeds']))}): {metric} {x['gain']:+.3f} (per seed "
                 f"{per_seed}; higher on {x['higher']}, lower on {x['lower']} of {n}; {verdict})")
+        if g.get("same_code") is False:
+            sides = g.get("commits", {})
+            line += (" **The two sides did not all run on one clean commit** ("
+                     f"{g['condition']}: {', '.join(sides.get('condition', [])) or '?'}; "
+                     f"{g['over']}: {', '.join(sides.get('over', [])) or '?'}).")
         lines += ["", line]
     return lines
 
@@ -355,7 +376,10 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
         f"per seed ({metrics[0]}) | wall time (s, median) |",
         "| --- | " + " | ".join("---" for _ in metrics) + " | --- | --- | --- |",
     ]
+    code_lines: list[str] = []
     for name, scores in summary["conditions"].items():
+        if commits := scores.get("commits"):
+            code_lines.append(f"{name}: {', '.join(commits)}")
         cells = [f"{scores[m]['mean']:.3f}" if m in scores else "" for m in metrics]
         first = scores.get(metrics[0], {})
         band = " to ".join(f"{x:.3f}" for x in first.get("band", []))
@@ -363,6 +387,9 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
         wall = scores.get("wall_time_s_median")
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {band} | {per_seed} | "
                      + (f"{wall:.0f}" if wall is not None else "") + " |")
+    if code_lines:
+        lines += ["", "Code each condition ran on (git commits from the runs' provenance.json; "
+                  "`unrecorded`: runs from before it was kept): " + "; ".join(code_lines) + "."]
     by_condition = summary.get("skill_quality_by_condition") or (
         {"asa": summary["skill_quality"]} if summary.get("skill_quality") else {}
     )

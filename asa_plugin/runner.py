@@ -10,7 +10,8 @@ trajectories:
    function, train the skill (``skill_factory``), and integrate it (``adapter.add_skill``).
 
 A run directory holds the resolved spec, ``metrics.csv``, ``events.jsonl``, TensorBoard logs,
-``checkpoint/`` (the whole hierarchy, written atomically) and ``curve.png``. ``asa run --resume
+``checkpoint/`` (the whole hierarchy, written atomically), ``provenance.json`` (the code and
+library versions of each process that ran it) and ``curve.png``. ``asa run --resume
 DIR`` continues from the last checkpoint.
 """
 
@@ -44,6 +45,7 @@ from asa_plugin.files import (
 )
 from asa_plugin.plugins import PluginError, did_you_mean
 from asa_plugin.protocols import TrainedSkill, optional_member, skill_names
+from asa_plugin.provenance import record_provenance
 from asa_plugin.records import Candidate
 
 METRIC_FIELDS = [
@@ -574,6 +576,7 @@ class Run:
                     f"is below the {self.state.next_iteration} iterations the run has done; a "
                     "budget can only be extended"
                 )
+        record_provenance(self.out_dir, self.state.next_iteration)
         self._open_tensorboard()
         spec = self.spec
         iterations = range(self.state.next_iteration, spec.budget.iterations)
