@@ -31,7 +31,8 @@ Exact semantics (``top`` is ``candidates[0]``, the candidate with the highest f-
 * ``threshold``: add ``top`` when ``top.f_score >= min_f_score``, ``iteration >=
   min_iteration`` and ``n_added < max_skills``.
 * ``manual``: add ``top`` at exactly the listed iterations (``None`` at a listed iteration
-  without candidates); ``n_added`` is not limited.
+  without candidates); ``n_added`` is not limited. With ``skills`` it adds the candidate with
+  exactly that sequence instead (``None`` where the detector does not list it).
 * ``never``: never add (the baseline without ASA).
 """
 
@@ -237,6 +238,14 @@ class ManualParams(BaseModel):
         default_factory=list,
         description="Iterations after which the top candidate is added, e.g. [10, 40].",
     )
+    skills: list[int] | None = Field(
+        None,
+        min_length=1,
+        description="Add the candidate with exactly this skill sequence (high-level action "
+        "indices, e.g. [0, 1, 1, 1, 0]) instead of the top one, if the detector lists it at a "
+        "listed iteration (a reference skill trained by ASA for a chosen sequence); None: the "
+        "top candidate.",
+    )
 
     @field_validator("iterations")
     @classmethod
@@ -255,9 +264,12 @@ class ManualRule(DecisionRule):
         self._iterations = frozenset(self.params.iterations)
 
     def decide(self, iteration: int, candidates: list[Candidate], n_added: int) -> Candidate | None:
-        if iteration in self._iterations and candidates:
+        if iteration not in self._iterations or not candidates:
+            return None
+        if self.params.skills is None:
             return candidates[0]
-        return None
+        wanted = tuple(self.params.skills)
+        return next((c for c in candidates if tuple(c.skills) == wanted), None)
 
 
 # ---- never ------------------------------------------------------------------------------------

@@ -434,6 +434,7 @@ def detect(
     null_model: NullModel = "empirical",
     top_k: int | None = None,
     max_duration: int | None = None,
+    drop_last_step: bool = False,
 ) -> list[Candidate]:
     """Find the skill sequences that occur more often than a random policy would produce.
 
@@ -451,6 +452,9 @@ def detect(
             (median over occurrences of the summed ``HighLevelStep.low_level_steps``): a new
             skill stopped after ``t_max`` steps cannot do what a longer sequence did. ``None``
             keeps every candidate.
+        drop_last_step: count ``C(delta)`` without each trajectory's last high-level step, as
+            the original code's trie does (it kept no observation after the last skill); the
+            null count still takes the whole lengths ``|tau|``. ``False`` counts every window.
 
     Returns:
         Candidates best first. Each carries, for every occurrence (trajectory order, then start
@@ -478,8 +482,9 @@ def detect(
 
     trie = SubsequenceTrie(min_length, max_length)
     for j, skills in enumerate(skill_arrays):
-        if skills.size:
-            trie.add(skills, j)
+        counted = skills[:-1] if drop_last_step else skills
+        if counted.size:
+            trie.add(counted, j)
 
     # score every counted node, one vectorised pass per length m
     rows = []  # (m, node indices passing the filters, counts, null counts, f-scores)
@@ -571,6 +576,12 @@ class TrieDetectorParams(BaseModel):
         description="Drop candidates whose occurrences took more primitive steps than this "
         "(median over occurrences); 't_max': the new skill's step limit (the stop function's "
         "t_max), so every candidate can be done within it. None keeps every candidate.",
+    )
+    drop_last_step: bool = Field(
+        False,
+        description="Count sequences without each trajectory's last high-level step, as the "
+        "original code's trie does (it kept no observation after the last skill); the null "
+        "count still uses the whole lengths. False counts every window.",
     )
 
     @field_validator("max_duration")

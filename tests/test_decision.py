@@ -285,3 +285,18 @@ def test_replaying_a_logged_run_finds_the_rules_first_decision():
                                  **kw) == 5
     assert replay.first_decision({**tops, 2: {**top, "f_score": 4.0}}, returns, window=1,
                                  entropies=entropies, max_entropy=0.95, **kw) == 3
+
+
+def test_manual_rule_with_skills_adds_that_sequence_or_nothing():
+    from asa_plugin.decision import ManualRule
+
+    def cand(skills, f):
+        return Candidate(skills=skills, count=5, null_count=1.0, f_score=f,
+                         start_observations=np.zeros((1, 2)), end_observations=np.zeros((1, 2)))
+
+    candidates = [cand((1, 1), 9.0), cand((0, 1, 1, 1, 0), 3.0)]
+    rule = ManualRule(iterations=[4], skills=[0, 1, 1, 1, 0])
+    assert rule.decide(3, candidates, 0) is None
+    assert rule.decide(4, candidates, 0) is candidates[1]
+    assert rule.decide(4, candidates[:1], 0) is None  # not listed: nothing
+    assert ManualRule(iterations=[4]).decide(4, candidates, 0) is candidates[0]

@@ -470,3 +470,35 @@ def test_max_duration_drops_sequences_that_took_longer_than_a_new_skill_may_run(
     batch.trajectories.insert(3, Trajectory())
     assert [c.skills for c in detect(batch, min_count=5, min_f_score=0.0,
                                      max_duration=7)] == [c.skills for c in kept]
+
+
+# ---- asa_original: the original code's detector ----------------------------------------------
+
+
+def test_the_original_detector_settings_give_the_original_codes_f_scores():
+    """The original code's online detector (utils/path_trie.py of the original repository):
+    uniform null ``C_H = (N - E (m - 1)) / n**m`` over N steps in E trajectories, counts taken
+    without each trajectory's last skill. On this batch of two trajectories (N = 17, E = 2,
+    n = 2), by hand:
+      m = 3: C_H = 13 / 8;  [0, 0, 0] occurs twice in tau_1[:-1] -> f = 2 / 1.625 = 1.2308,
+             [0, 1, 0] once (in tau_2[:-1]; tau_1's is cut with its last skill) -> 0.6154;
+      m = 4: C_H = 11 / 16; [1, 0, 0, 0] twice -> 2.9091;
+      m = 5: C_H = 9 / 32;  [1, 1, 0, 0, 0] twice -> 7.1111."""
+    tau_1 = [1, 1, 0, 0, 0, 1, 1, 1, 0, 0, 0, 1, 0]
+    tau_2 = [0, 1, 0, 1]
+    batch = Batch([make_trajectory(tau_1, 0), make_trajectory(tau_2, 1)], n_skills=2)
+    detector = TrieDetector(min_length=3, max_length=5, min_count=1, min_f_score=0.0,
+                            null_model="uniform", drop_last_step=True)
+    f = {c.skills: c.f_score for c in detector.detect(batch)}
+    assert f[(0, 0, 0)] == pytest.approx(2 / (13 / 8))
+    assert f[(0, 1, 0)] == pytest.approx(1 / (13 / 8))
+    assert f[(1, 0, 0, 0)] == pytest.approx(2 / (11 / 16))
+    assert f[(1, 1, 0, 0, 0)] == pytest.approx(2 / (9 / 32))
+    # the last skills are not counted: [1, 0, 1] ends tau_2, [0, 1, 0] ends tau_1
+    assert (1, 0, 1) not in f
+    counted = {c.skills: c.count for c in detect(batch, 3, 5, 1, 0.0, "uniform")}
+    assert counted[(0, 1, 0)] == 2 and counted[(1, 0, 1)] == 1
+    # occurrences still point at the right observations: [0, 1, 0] starts at step 0 of tau_2
+    (candidate,) = [c for c in detector.detect(batch) if c.skills == (0, 1, 0)]
+    assert candidate.start_observations.tolist() == [[1, 0]]
+    assert candidate.end_observations.tolist() == [[1, 3]]
