@@ -3,12 +3,13 @@
 
 from __future__ import annotations
 
-from typing import Literal
-
 from stable_baselines3 import PPO
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
-AlgorithmName = Literal["trpo", "ppo"]
+# the names live with the other spec field types, so parameter models need no SB3 import
+from asa_plugin.spec_types import AlgorithmName
+
+__all__ = ["AlgorithmName", "algorithm_class"]
 
 
 def algorithm_class(name: str) -> type[OnPolicyAlgorithm]:
