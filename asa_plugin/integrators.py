@@ -31,8 +31,15 @@ import math
 from typing import Literal
 
 import torch
-from pydantic import BaseModel, ConfigDict, Field
 
+# the params models live in a module without torch (the registry imports only that one)
+from asa_plugin.integrator_params import (  # noqa: F401  (re-exported)
+    INTEGRATOR_PARAMS,
+    RandomBiasedParams,
+    RandomParams,
+    SubpathFirstParams,
+    SubpathSmoothAvgParams,
+)
 from asa_plugin.protocols import IntegrationContext
 
 
@@ -113,18 +120,6 @@ class HeadIntegrator:
 # -- random -------------------------------------------------------------------------------------
 
 
-class RandomParams(BaseModel):
-    """Parameters of the ``random`` integrator."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    init: Literal["default", "match"] = Field(
-        "default",
-        description="'default': U(-1/sqrt(h), 1/sqrt(h)) like torch.nn.Linear; 'match': normal "
-        "with the mean and std of the old rows (suits heads initialised with a small gain)",
-    )
-
-
 def _random_row(weight: torch.Tensor, init: str, gen: torch.Generator) -> torch.Tensor:
     h = weight.shape[1]
     if init == "default":
@@ -149,17 +144,6 @@ class RandomIntegrator(HeadIntegrator):
 
     def __repr__(self) -> str:
         return f"RandomIntegrator(init={self.init!r})"
-
-
-class RandomBiasedParams(RandomParams):
-    """Parameters of the ``random_biased`` integrator."""
-
-    bonus: float = Field(
-        1.0,
-        ge=0,
-        description="new bias = max(old biases) + bonus: at equal weight terms the new skill is "
-        "exp(bonus) times as likely as the most preferred old skill, so it gets explored",
-    )
 
 
 class RandomBiasedIntegrator(RandomIntegrator):
@@ -238,20 +222,6 @@ class SubpathAvgIntegrator(HeadIntegrator):
         return mix @ weight, mix @ bias
 
 
-class SubpathSmoothAvgParams(BaseModel):
-    """Parameters of the ``subpath_smooth_avg`` integrator."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    decay: float = Field(
-        0.5,
-        gt=0,
-        le=1,
-        description="position j of the sequence gets weight decay**j (first skill heaviest); "
-        "1 equals subpath_avg",
-    )
-
-
 class SubpathSmoothAvgIntegrator(HeadIntegrator):
     """Weighted mean of the sequence's rows: position ``j`` has weight ``decay**j``.
 
@@ -275,16 +245,6 @@ class SubpathSmoothAvgIntegrator(HeadIntegrator):
 
     def __repr__(self) -> str:
         return f"SubpathSmoothAvgIntegrator(decay={self.decay})"
-
-
-class SubpathFirstParams(BaseModel):
-    """Parameters of the ``subpath_first`` integrator."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    noise: float = Field(
-        0.0, ge=0, description="std of Gaussian noise added to the copied row and bias"
-    )
 
 
 class SubpathFirstIntegrator(HeadIntegrator):
@@ -323,16 +283,6 @@ INTEGRATORS: dict[str, type[HeadIntegrator]] = {
     "subpath_avg": SubpathAvgIntegrator,
     "subpath_smooth_avg": SubpathSmoothAvgIntegrator,
     "subpath_first": SubpathFirstIntegrator,
-}
-
-#: kind -> params model (``None``: no parameters), for the registry in builtins.py
-INTEGRATOR_PARAMS: dict[str, type[BaseModel] | None] = {
-    "random": RandomParams,
-    "random_biased": RandomBiasedParams,
-    "start_obs_avg": None,
-    "subpath_avg": None,
-    "subpath_smooth_avg": SubpathSmoothAvgParams,
-    "subpath_first": SubpathFirstParams,
 }
 
 
