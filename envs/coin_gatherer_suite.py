@@ -29,10 +29,9 @@ from __future__ import annotations
 
 import functools
 from collections import deque
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
 
 from asa_plugin.envs import COIN_GATHERER_ID
 from asa_plugin.envs.coin_gatherer import (
@@ -45,6 +44,7 @@ from asa_plugin.envs.coin_gatherer import (
     load_map,
     plot_heatmap,
 )
+from asa_plugin.envs.coin_gatherer_params import STEP_LENGTH, CoinGathererSuiteParams
 from asa_plugin.stop_functions import StopFunctionBase
 
 #: Targets of the 13 region skills, in high-level action order.
@@ -55,7 +55,6 @@ REGION_TARGETS: tuple[tuple[int, int], ...] = (
 )
 #: Target of the ideal reference skill (inside the drop-off area).
 IDEAL_TARGET = (43, 54)
-STEP_LENGTH = 7
 BAD_DURATION = 25
 
 
@@ -426,27 +425,6 @@ def ideal_skill(kind: str = "original") -> TableSkill:
 # --------------------------------------------------------------------------------------------
 # Suite
 # --------------------------------------------------------------------------------------------
-
-
-class CoinGathererSuiteParams(BaseModel):
-    """Parameters of the ``asa/CoinGatherer-v0`` env suite."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    skill_cap: int = Field(
-        150, ge=1, description="maximum primitive steps of one skill execution in the hierarchy"
-    )
-    step_length: int = Field(
-        STEP_LENGTH,
-        ge=1,
-        description="tiles a step skill moves (7 by default; 1 makes them the atomic actions, "
-        "as the paper's text describes its four step skills)",
-    )
-    skills: Literal["original", "shortest_path"] = Field(
-        "original",
-        description="region skills: 'original', the original experiment's crude walkers (stop "
-        "on the target or when blocked), or 'shortest_path', breadth-first shortest-path walkers",
-    )
 
 
 class CoinGathererSuite:

@@ -24,23 +24,23 @@ ticking them with ``act`` and the stop function; on any other env ``run`` return
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 from asa_plugin.envs import MAZE_BOT_ID
 from asa_plugin.envs.maze_bot import STEP_PENALTY
+from asa_plugin.envs.maze_bot_params import (  # noqa: F401  (re-exported)
+    DEFAULT_SKILLS,
+    MazeBotSuiteParams,
+    SkillName,
+)
 from asa_plugin.stop_functions import FixedDuration
 
 FORWARD_STEPS = 5
 TURN_STEPS = 3
 BAD_STEPS = 5
 STALL_STEPS = 1
-
-#: names the suite's ``skills`` parameter accepts
-SkillName = Literal["forward", "backward", "turn_left", "turn_right"]
-DEFAULT_SKILLS: tuple[str, ...] = ("forward", "turn_left")
 
 #: (left, right) wheel commands of each open-loop skill
 COMMANDS: dict[str, tuple[float, float]] = {
@@ -135,60 +135,6 @@ def make_skill(name: str, discrete_actions: bool = False) -> OpenLoopSkill:
         raise ValueError(f"unknown Maze-bot skill {name!r}; choose one of {sorted(COMMANDS)}")
     duration = TURN_STEPS if name.startswith("turn") else FORWARD_STEPS
     return OpenLoopSkill(name, COMMANDS[name], duration, discrete_actions)
-
-
-class MazeBotSuiteParams(BaseModel):
-    """Parameters of the ``asa/MazeBot-v0`` env suite."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    lidar_rays: int = Field(16, ge=1, description="number of horizontal LIDAR rays")
-    frame_skip: int = Field(
-        20, ge=1, description="physics substeps (0.01 s each) per agent step; the skills are "
-        "calibrated for 20 (0.2 s agent steps); fewer, longer substeps would be cheaper but "
-        "change what the skills do (benchmarks/bench_maze_physics.txt)"
-    )
-    skill_cap: int = Field(
-        20, ge=1, description="maximum primitive steps of one skill execution in the hierarchy"
-    )
-    discrete_actions: bool = Field(
-        False, description="MultiDiscrete([3, 3]) wheel commands {-1, 0, 1} instead of Box([-1, 1]^2)"
-    )
-    max_episode_steps: int | None = Field(
-        None, ge=1, description="primitive-step time limit of the single env (None: no limit; "
-        "the hierarchy's horizon ends episodes)"
-    )
-    penalty_per: Literal["low_level_step", "decision"] = Field(
-        "decision", description="what the -0.05 time penalty is charged per: 'decision' (one "
-        "high-level step, whatever its length; the env pays 0 per primitive step) or "
-        "'low_level_step' (the flat env's reward, summed over a skill's primitive steps; "
-        "'agent_step' is accepted as an alias)",
-    )
-    skills: list[SkillName] = Field(
-        default_factory=lambda: list(DEFAULT_SKILLS), min_length=1,
-        description="the agent's skill set in high-level action order, from forward, backward, "
-        "turn_left, turn_right (default: the original experiment's [forward, turn_left])",
-    )
-    batch_strategy: str = Field(
-        "loop", pattern="^(loop|threads|rollout)$",
-        description="how MazeBotVectorEnv steps its copies: loop, threads or rollout "
-        "(see benchmarks/bench_maze_bot.py and bench_maze_physics.py)",
-    )
-
-    @field_validator("penalty_per", mode="before")
-    @classmethod
-    def _agent_step_alias(cls, value: Any) -> Any:
-        return "low_level_step" if value == "agent_step" else value
-
-    @field_validator("skills")
-    @classmethod
-    def _distinct_skills(cls, value: list[str]) -> list[str]:
-        repeated = sorted({name for name in value if value.count(name) > 1})
-        if repeated:
-            raise ValueError(
-                f"skills must be distinct, but {', '.join(repeated)} appears more than once"
-            )
-        return value
 
 
 class MazeBotSuite:

@@ -1,0 +1,36 @@
+"""Parameters of the ``asa/CoinGatherer-v0`` env suite, in a module that imports only pydantic.
+
+The plugin registry imports this module to validate specs and list strategies; the suite itself
+(:mod:`asa_plugin.envs.coin_gatherer_suite`, with numba and gymnasium) is imported only when a
+run builds it. ``asa_plugin.envs.coin_gatherer_suite`` re-exports both names defined here.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field
+
+#: tiles a step skill moves by default
+STEP_LENGTH = 7
+
+
+class CoinGathererSuiteParams(BaseModel):
+    """Parameters of the ``asa/CoinGatherer-v0`` env suite."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    skill_cap: int = Field(
+        150, ge=1, description="maximum primitive steps of one skill execution in the hierarchy"
+    )
+    step_length: int = Field(
+        STEP_LENGTH,
+        ge=1,
+        description="tiles a step skill moves (7 by default; 1 makes them the atomic actions, "
+        "as the paper's text describes its four step skills)",
+    )
+    skills: Literal["original", "shortest_path"] = Field(
+        "original",
+        description="region skills: 'original', the original experiment's crude walkers (stop "
+        "on the target or when blocked), or 'shortest_path', breadth-first shortest-path walkers",
+    )

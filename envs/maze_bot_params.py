@@ -1,0 +1,70 @@
+"""Parameters of the ``asa/MazeBot-v0`` env suite, in a module that imports only pydantic.
+
+The plugin registry imports this module to validate specs and list strategies; the suite itself
+(:mod:`asa_plugin.envs.maze_bot_suite`, with the MuJoCo env behind it) is imported only when a
+run builds it. ``asa_plugin.envs.maze_bot_suite`` re-exports every name defined here.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator
+
+#: names the suite's ``skills`` parameter accepts
+SkillName = Literal["forward", "backward", "turn_left", "turn_right"]
+DEFAULT_SKILLS: tuple[str, ...] = ("forward", "turn_left")
+
+
+class MazeBotSuiteParams(BaseModel):
+    """Parameters of the ``asa/MazeBot-v0`` env suite."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    lidar_rays: int = Field(16, ge=1, description="number of horizontal LIDAR rays")
+    frame_skip: int = Field(
+        20, ge=1, description="physics substeps (0.01 s each) per agent step; the skills are "
+        "calibrated for 20 (0.2 s agent steps); fewer, longer substeps would be cheaper but "
+        "change what the skills do (benchmarks/bench_maze_physics.txt)"
+    )
+    skill_cap: int = Field(
+        20, ge=1, description="maximum primitive steps of one skill execution in the hierarchy"
+    )
+    discrete_actions: bool = Field(
+        False, description="MultiDiscrete([3, 3]) wheel commands {-1, 0, 1} instead of Box([-1, 1]^2)"
+    )
+    max_episode_steps: int | None = Field(
+        None, ge=1, description="primitive-step time limit of the single env (None: no limit; "
+        "the hierarchy's horizon ends episodes)"
+    )
+    penalty_per: Literal["low_level_step", "decision"] = Field(
+        "decision", description="what the -0.05 time penalty is charged per: 'decision' (one "
+        "high-level step, whatever its length; the env pays 0 per primitive step) or "
+        "'low_level_step' (the flat env's reward, summed over a skill's primitive steps; "
+        "'agent_step' is accepted as an alias)",
+    )
+    skills: list[SkillName] = Field(
+        default_factory=lambda: list(DEFAULT_SKILLS), min_length=1,
+        description="the agent's skill set in high-level action order, from forward, backward, "
+        "turn_left, turn_right (default: the original experiment's [forward, turn_left])",
+    )
+    batch_strategy: str = Field(
+        "loop", pattern="^(loop|threads|rollout)$",
+        description="how MazeBotVectorEnv steps its copies: loop, threads or rollout "
+        "(see benchmarks/bench_maze_bot.py and bench_maze_physics.py)",
+    )
+
+    @field_validator("penalty_per", mode="before")
+    @classmethod
+    def _agent_step_alias(cls, value: Any) -> Any:
+        return "low_level_step" if value == "agent_step" else value
+
+    @field_validator("skills")
+    @classmethod
+    def _distinct_skills(cls, value: list[str]) -> list[str]:
+        repeated = sorted({name for name in value if value.count(name) > 1})
+        if repeated:
+            raise ValueError(
+                f"skills must be distinct, but {', '.join(repeated)} appears more than once"
+            )
+        return value
