@@ -84,6 +84,25 @@ STEP_PENALTY = -0.05
 
 BatchStrategy = Literal["loop", "threads", "rollout"]
 
+# ------------------------------------------------------------------------- the planar robot
+#: the robots a Maze-bot env can simulate: ``wheels`` (two torque-limited wheel servos on a
+#: free-floating body, wheel-floor contacts, 20 substeps of 0.01 s) and ``planar`` (the body on
+#: slide x, slide y and yaw hinge joints, its velocities set from the two motor powers by the
+#: original Maze-bot's kinematics, contacts with walls only, a few long substeps)
+Robot = Literal["wheels", "planar"]
+ROBOTS: tuple[str, ...] = ("wheels", "planar")
+#: the original's kinematics in this world's units: full power on both motors moves 0.2 tile
+#: per agent step, and the robot is 2.4/pi tiles wide, so +1/-1 turns 30 degrees per step
+ORIGINAL_STEP = 0.2 * TILE
+ORIGINAL_WIDTH = 2.4 / math.pi * TILE
+#: the agent step is 0.2 s of simulated time for both robots (wheels: 20 x 0.01 s)
+AGENT_STEP_SECONDS = TIMESTEP * DEFAULT_FRAME_SKIP
+#: the planar robot's substeps per agent step (0.05 s each); fewer let the robot sink further
+#: into a wall within a substep before the contact pushes it out, more cost more
+#: (``benchmarks/bench_maze_robot.py``)
+PLANAR_FRAME_SKIP = 4
+PLANAR_MASS = 2.5
+
 
 #: mjDSBL_MIDPHASE where this MuJoCo has it (see :func:`physics_model`)
 _MIDPHASE_OFF = int(getattr(getattr(mujoco, "mjtDisableBit", None), "mjDSBL_MIDPHASE", 0))
@@ -197,8 +216,13 @@ def wall_boxes(maze: Maze) -> list[tuple[float, float, float, float]]:
 
 
 # ------------------------------------------------------------------------------- MJCF model
-def maze_xml(maze: Maze, lidar_rays: int, timestep: float = TIMESTEP) -> str:
-    """MJCF of one maze with the robot on its start tile facing north."""
+def maze_xml(
+    maze: Maze, lidar_rays: int, timestep: float = TIMESTEP, robot: str = "wheels"
+) -> str:
+    """MJCF of one maze with the robot (``wheels`` or ``planar``) on its start tile facing
+    north. Both robots carry the same LIDAR (rangefinder sites at the same height) and the
+    same bumper sphere, the only geom that touches walls."""
+    _check_robot(robot)
     boxes = wall_boxes(maze)
     if len(boxes) > WALL_SLOTS:
         raise ValueError(f"maze {maze.index} needs {len(boxes)} wall boxes > WALL_SLOTS={WALL_SLOTS}")
@@ -228,12 +252,18 @@ def maze_xml(maze: Maze, lidar_rays: int, timestep: float = TIMESTEP) -> str:
     gx, gy = maze.tile_center(*maze.goal)
     yaw = math.pi / 2  # north
     quat = f"{math.cos(yaw / 2):.9f} 0 0 {math.sin(yaw / 2):.9f}"
-    caster = CHASSIS_RADIUS - 0.03
-    r_c = 0.02
     nl = "\n      "
+    if robot == "wheels":
+        option = f'<option timestep="{timestep}" integrator="implicitfast"/>'
+        body, actuators = _wheels_xml(sx, sy, quat, nl.join(sites))
+    else:
+        # no gravity (the body has no vertical or tilting freedom) and no velocity-dependent
+        # forces, so explicit Euler integrates the set velocities exactly
+        option = f'<option timestep="{timestep}" integrator="Euler" gravity="0 0 0"/>'
+        body, actuators = _planar_xml(sx, sy, yaw, quat, nl.join(sites)), ""
     return f"""<mujoco model="maze_bot_{maze.index}">
   <compiler angle="radian"/>
-  <option timestep="{timestep}" integrator="implicitfast"/>
+  {option}
   <visual><global offwidth="640" offheight="640"/></visual>
   <asset>
     <texture name="grid" type="2d" builtin="checker" rgb1=".82 .82 .8" rgb2=".74 .74 .72"
@@ -249,7 +279,20 @@ def maze_xml(maze: Maze, lidar_rays: int, timestep: float = TIMESTEP) -> str:
           size="{width / 2 + TILE} {height / 2 + TILE} 0.1" material="floor"/>
     {nl.join(walls)}
     <site name="goal" type="sphere" pos="{gx} {gy} 0.15" size="0.12" rgba=".1 .9 .2 .7"/>
-    <body name="robot" pos="{sx} {sy} {WHEEL_RADIUS}" quat="{quat}">
+    {body}
+  </worldbody>
+{actuators}  <sensor>
+    {nl.join(sensors)}
+  </sensor>
+</mujoco>
+"""
+
+
+def _wheels_xml(sx: float, sy: float, quat: str, sites: str) -> tuple[str, str]:
+    """The wheeled robot's body and its two wheel servos."""
+    caster = CHASSIS_RADIUS - 0.03
+    r_c = 0.02
+    body = f"""<body name="robot" pos="{sx} {sy} {WHEEL_RADIUS}" quat="{quat}">
       <freejoint name="root"/>
       <geom name="chassis" type="cylinder" size="{CHASSIS_RADIUS} 0.03" pos="0 0 0.03"
             contype="0" conaffinity="0" mass="2.0" rgba=".85 .3 .2 1"/>
@@ -261,7 +304,7 @@ def maze_xml(maze: Maze, lidar_rays: int, timestep: float = TIMESTEP) -> str:
             condim="1" priority="1" mass="0.05"/>
       <geom name="caster_front" type="sphere" size="{r_c}"
             pos="{caster} 0 {r_c - WHEEL_RADIUS}" condim="1" priority="1" mass="0.05"/>
-      {nl.join(sites)}
+      {sites}
       <body name="left_wheel" pos="0 {WHEEL_BASE / 2} 0">
         <joint name="left" type="hinge" axis="0 1 0" damping="0.001"/>
         <geom type="cylinder" size="{WHEEL_RADIUS} {WHEEL_HALF_WIDTH}" zaxis="0 1 0"
@@ -272,33 +315,67 @@ def maze_xml(maze: Maze, lidar_rays: int, timestep: float = TIMESTEP) -> str:
         <geom type="cylinder" size="{WHEEL_RADIUS} {WHEEL_HALF_WIDTH}" zaxis="0 1 0"
               mass="0.2" friction="1.5 0.005 0.0001" rgba=".1 .1 .1 1"/>
       </body>
-    </body>
-  </worldbody>
-  <actuator>
+    </body>"""
+    actuators = f"""  <actuator>
     <velocity name="left" joint="left" kv="{WHEEL_KV}" forcerange="{-WHEEL_TORQUE} {WHEEL_TORQUE}"
               ctrlrange="{-MAX_WHEEL_SPEED} {MAX_WHEEL_SPEED}"/>
     <velocity name="right" joint="right" kv="{WHEEL_KV}" forcerange="{-WHEEL_TORQUE} {WHEEL_TORQUE}"
               ctrlrange="{-MAX_WHEEL_SPEED} {MAX_WHEEL_SPEED}"/>
   </actuator>
-  <sensor>
-    {nl.join(sensors)}
-  </sensor>
-</mujoco>
 """
+    return body, actuators
+
+
+def _planar_xml(sx: float, sy: float, yaw: float, quat: str, sites: str) -> str:
+    """The planar robot: one body on slide x, slide y and a yaw hinge, ordered so that
+    ``qpos`` is the world pose (x, y, yaw). The body frame faces north, so world x is its -y
+    axis; each joint's ``ref`` is the start pose, so ``qpos0`` is the start and
+    ``qpos - ref`` the displacement from it. Its mass sits on the hinge axis (no centrifugal
+    forces on the slides); the frictionless bumper (``condim 1``, ``priority`` over the walls'
+    condim) slides along walls as the original robot does; the chassis, nose and wheels are
+    drawn only."""
+    wheel = (
+        f'type="cylinder" size="{WHEEL_RADIUS} {WHEEL_HALF_WIDTH}" zaxis="0 1 0" contype="0" '
+        'conaffinity="0" mass="0" rgba=".1 .1 .1 1"'
+    )
+    return f"""<body name="robot" pos="{sx} {sy} {WHEEL_RADIUS}" quat="{quat}">
+      <joint name="x" type="slide" axis="0 -1 0" ref="{sx}"/>
+      <joint name="y" type="slide" axis="1 0 0" ref="{sy}"/>
+      <joint name="yaw" type="hinge" axis="0 0 1" ref="{yaw}"/>
+      <inertial pos="0 0 0" mass="{PLANAR_MASS}" diaginertia="0.03 0.03 0.03"/>
+      <geom name="chassis" type="cylinder" size="{CHASSIS_RADIUS} 0.03" pos="0 0 0.03"
+            contype="0" conaffinity="0" mass="0" rgba=".85 .3 .2 1"/>
+      <geom name="bumper" type="sphere" size="{BUMPER_RADIUS}" contype="2" conaffinity="0"
+            condim="1" priority="1" group="3" mass="0" rgba="0 0 0 0"/>
+      <geom name="nose" type="box" size="0.03 0.02 0.005" pos="{CHASSIS_RADIUS - 0.04} 0 0.065"
+            contype="0" conaffinity="0" mass="0" rgba="1 1 1 1"/>
+      <geom name="left_wheel" pos="0 {WHEEL_BASE / 2} 0" {wheel}/>
+      <geom name="right_wheel" pos="0 {-WHEEL_BASE / 2} 0" {wheel}/>
+      {sites}
+    </body>"""
+
+
+def _check_robot(robot: str) -> None:
+    if robot not in ROBOTS:
+        raise ValueError(f"robot must be one of {', '.join(ROBOTS)}, not {robot!r}")
 
 
 @cache
-def maze_model(index: int, lidar_rays: int, timestep: float = TIMESTEP) -> Any:
+def maze_model(
+    index: int, lidar_rays: int, timestep: float = TIMESTEP, robot: str = "wheels"
+) -> Any:
     """The compiled ``MjModel`` of maze ``index`` (cached; treat it as read-only)."""
     _require_mujoco()
     mazes = load_mazes()
     if not 0 <= index < len(mazes):
         raise ValueError(f"maze index must be in [0, {len(mazes) - 1}], not {index}")
-    return mujoco.MjModel.from_xml_string(maze_xml(mazes[index], lidar_rays, timestep))
+    return mujoco.MjModel.from_xml_string(maze_xml(mazes[index], lidar_rays, timestep, robot))
 
 
 @cache
-def physics_model(index: int, lidar_rays: int, timestep: float = TIMESTEP) -> Any:
+def physics_model(
+    index: int, lidar_rays: int, timestep: float = TIMESTEP, robot: str = "wheels"
+) -> Any:
     """:func:`maze_model` with sensors and the collision midphase disabled, for the substeps.
 
     The LIDAR is read once per agent step, so evaluating its rays in every substep would be
@@ -307,15 +384,20 @@ def physics_model(index: int, lidar_rays: int, timestep: float = TIMESTEP) -> An
     boxes and planes against the robot's 5 geoms it costs more than it saves, and turning it off
     leaves every state bitwise the same and a substep ~10% cheaper
     (``benchmarks/bench_maze_physics.py``; checked in ``tests/test_maze_bot_physics.py``).
+    The planar robot's model is treated the same way.
     """
-    model = copy.copy(maze_model(index, lidar_rays, timestep))
+    model = copy.copy(maze_model(index, lidar_rays, timestep, robot))
     model.opt.disableflags |= int(mujoco.mjtDisableBit.mjDSBL_SENSOR) | _MIDPHASE_OFF
     return model
 
 
 # ------------------------------------------------------------------------------ simulation
 class _Copy:
-    """One simulated robot: its current maze, one MjData per visited maze, its episode step."""
+    """One simulated robot: its current maze, one MjData per visited maze, its episode step.
+
+    This class is the wheeled robot; :class:`_PlanarCopy` the planar one."""
+
+    robot = "wheels"
 
     def __init__(self, lidar_rays: int, timestep: float):
         self.lidar_rays = lidar_rays
@@ -327,13 +409,15 @@ class _Copy:
 
     def _data(self, maze: int) -> Any:
         if maze not in self.datas:
-            self.datas[maze] = mujoco.MjData(maze_model(maze, self.lidar_rays, self.timestep))
+            self.datas[maze] = mujoco.MjData(
+                maze_model(maze, self.lidar_rays, self.timestep, self.robot)
+            )
         return self.datas[maze]
 
     def switch(self, maze: int) -> None:
         self.maze = maze
-        self.model = maze_model(maze, self.lidar_rays, self.timestep)
-        self.physics = physics_model(maze, self.lidar_rays, self.timestep)
+        self.model = maze_model(maze, self.lidar_rays, self.timestep, self.robot)
+        self.physics = physics_model(maze, self.lidar_rays, self.timestep, self.robot)
         self.data = self._data(maze)
         layout = load_mazes()[maze]
         self._rows = layout.rows
@@ -367,6 +451,14 @@ class _Copy:
             )
         self.switch(int(state["maze"]))
         d = self.data
+        if np.shape(state["qpos"]) != (self.model.nq,):
+            kinds = {7 + 2: "wheels", 3: "planar"}
+            other = kinds.get(int(np.size(state["qpos"])), "another")
+            raise ValueError(
+                f"Maze-bot state has qpos of size {np.size(state['qpos'])} (the {other} robot's), "
+                f"but this env simulates the {self.robot} robot (qpos size {self.model.nq}); "
+                f"restore it into an env built with robot={other!r}"
+            )
         mujoco.mj_resetData(self.model, d)
         d.qpos[:] = state["qpos"]
         d.qvel[:] = state["qvel"]
@@ -434,6 +526,82 @@ class _Copy:
         }
 
 
+class _PlanarCopy(_Copy):
+    """The planar robot: the original Maze-bot's kinematics in MuJoCo, walls by contacts.
+
+    Every substep sets the body's velocities to those that move it, within the substep, along
+    the chord of the arc the two motor powers drive (the original's differential drive:
+    ``ORIGINAL_STEP`` per agent step at full power, track ``ORIGINAL_WIDTH``); ``mj_step``
+    then integrates them, and a wall contact removes the part of the motion into the wall
+    (the frictionless bumper slides along it). Chords end on the arc, so in free space every
+    substep, and so every agent step, ends exactly on the original's pose. Nothing carries
+    over between agent steps but the pose: the robot has no momentum, as the original.
+
+    ``ctrl`` is what the wheels robot receives (target wheel speeds, ``MAX_WHEEL_SPEED`` per
+    unit command); the planar robot reads ``ctrl / MAX_WHEEL_SPEED`` as its motor powers.
+    """
+
+    robot = "planar"
+
+    def __init__(self, lidar_rays: int, timestep: float):
+        self._motion_key: tuple | None = None
+        super().__init__(lidar_rays, timestep)
+
+    def _substep_motion(self, ctrl: np.ndarray, frame_skip: int) -> tuple[float, float, float]:
+        """Velocities (forward, leftward, yaw rate) in the body frame at a substep's start."""
+        key = (float(ctrl[0]), float(ctrl[1]), frame_skip)
+        if key != self._motion_key:
+            left, right = (c / MAX_WHEEL_SPEED * ORIGINAL_STEP / frame_skip for c in key[:2])
+            turn = (right - left) / ORIGINAL_WIDTH  # radians per substep
+            arc = (left + right) / 2
+            chord = arc if turn == 0.0 else arc * math.sin(turn / 2) / (turn / 2)
+            h = self.physics.opt.timestep
+            self._motion = (
+                chord * math.cos(turn / 2) / h, chord * math.sin(turn / 2) / h, turn / h
+            )
+            self._motion_key = key
+        return self._motion
+
+    def advance(self, ctrl: np.ndarray, frame_skip: int) -> None:
+        """One agent step without reading the LIDAR: ``frame_skip`` substeps, each with the
+        velocities of its chord set from the heading at its start."""
+        forward, left, turn = self._substep_motion(ctrl, frame_skip)
+        m, d = self.physics, self.data
+        q, v = d.qpos, d.qvel
+        for _ in range(frame_skip):
+            c, s = math.cos(q[2]), math.sin(q[2])
+            v[0] = forward * c - left * s
+            v[1] = forward * s + left * c
+            v[2] = turn
+            mujoco.mj_step(m, d)
+        self.elapsed += 1
+
+    def pose(self) -> tuple[float, float, float]:
+        """True (x, y, yaw) of the robot, yaw wrapped to [-pi, pi) (diagnostics only)."""
+        q = self.data.qpos
+        return float(q[0]), float(q[1]), (float(q[2]) + math.pi) % (2 * math.pi) - math.pi
+
+
+def _make_copy(robot: str, lidar_rays: int, timestep: float) -> _Copy:
+    _check_robot(robot)
+    return (_PlanarCopy if robot == "planar" else _Copy)(lidar_rays, timestep)
+
+
+def _robot_defaults(
+    robot: str, frame_skip: int | None, timestep: float | None
+) -> tuple[int, float]:
+    """``frame_skip`` and ``timestep`` with ``None`` replaced by the robot's own: wheels 20
+    substeps of 0.01 s; planar ``PLANAR_FRAME_SKIP`` substeps of ``AGENT_STEP_SECONDS /
+    frame_skip`` (its motion per agent step is fixed; the substeps only split it)."""
+    _check_robot(robot)
+    if frame_skip is None:
+        frame_skip = DEFAULT_FRAME_SKIP if robot == "wheels" else PLANAR_FRAME_SKIP
+    _check_frame_skip(frame_skip)
+    if timestep is None:
+        timestep = TIMESTEP if robot == "wheels" else AGENT_STEP_SECONDS / int(frame_skip)
+    return int(frame_skip), float(timestep)
+
+
 def _action_to_ctrl(actions: np.ndarray, discrete: bool) -> np.ndarray:
     """Wheel commands in [-1, 1] (rows of two) -> target wheel speeds (rad/s)."""
     a = np.asarray(actions, dtype=np.float64)
@@ -466,17 +634,18 @@ class MazeBotEnv(gym.Env):
     def __init__(
         self,
         lidar_rays: int = 16,
-        frame_skip: int = DEFAULT_FRAME_SKIP,
+        frame_skip: int | None = None,
         discrete_actions: bool = False,
         max_episode_steps: int | None = None,
         render_mode: str | None = None,
         mazes: list[int] | None = None,
         timestep: float | None = None,
         step_penalty: float = STEP_PENALTY,
+        robot: Robot = "wheels",
     ):
         _require_mujoco()
-        _check_frame_skip(frame_skip)
-        timestep = TIMESTEP if timestep is None else timestep
+        frame_skip, timestep = _robot_defaults(robot, frame_skip, timestep)
+        self.robot = robot
         self.step_penalty = float(step_penalty)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', not {render_mode!r}")
@@ -487,7 +656,7 @@ class MazeBotEnv(gym.Env):
         self.render_mode = render_mode
         self.mazes = list(range(len(load_mazes()))) if mazes is None else list(mazes)
         self.observation_space, self.action_space = _spaces(self.lidar_rays, discrete_actions)
-        self._sim = _Copy(self.lidar_rays, timestep)
+        self._sim = _make_copy(robot, self.lidar_rays, timestep)
         self._renderer = None
 
     # -- gymnasium API
@@ -569,7 +738,7 @@ class MazeBotVectorEnv:
         seed: int | None = None,
         *,
         lidar_rays: int = 16,
-        frame_skip: int = DEFAULT_FRAME_SKIP,
+        frame_skip: int | None = None,
         discrete_actions: bool = False,
         max_episode_steps: int | None = None,
         strategy: BatchStrategy = "loop",
@@ -577,15 +746,21 @@ class MazeBotVectorEnv:
         mazes: list[int] | None = None,
         timestep: float | None = None,
         step_penalty: float = STEP_PENALTY,
+        robot: Robot = "wheels",
     ):
         _require_mujoco()
-        _check_frame_skip(frame_skip)
-        timestep = TIMESTEP if timestep is None else timestep
+        frame_skip, timestep = _robot_defaults(robot, frame_skip, timestep)
+        self.robot = robot
         self.step_penalty = float(step_penalty)
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, not {num_envs}")
         if strategy not in ("loop", "threads", "rollout"):
             raise ValueError(f"strategy must be 'loop', 'threads' or 'rollout', not {strategy!r}")
+        if strategy == "rollout" and robot != "wheels":
+            raise ValueError(
+                "strategy 'rollout' needs robot='wheels': the planar robot sets its velocities "
+                "before every substep, which mujoco.rollout cannot do; use 'loop' or 'threads'"
+            )
         self.num_envs = int(num_envs)
         self.lidar_rays = int(lidar_rays)
         self.frame_skip = int(frame_skip)
@@ -594,7 +769,9 @@ class MazeBotVectorEnv:
         self.strategy = strategy
         self.mazes = list(range(len(load_mazes()))) if mazes is None else list(mazes)
         self.observation_space, self.action_space = _spaces(self.lidar_rays, discrete_actions)
-        self._copies = [_Copy(self.lidar_rays, timestep) for _ in range(self.num_envs)]
+        self._copies = [
+            _make_copy(robot, self.lidar_rays, timestep) for _ in range(self.num_envs)
+        ]
         self._obs = np.ones((self.num_envs, self.lidar_rays), dtype=np.float32)
         self._pool: ThreadPoolExecutor | None = None
         self._num_threads = num_threads

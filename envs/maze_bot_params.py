@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 #: names the suite's ``skills`` parameter accepts
 SkillName = Literal["forward", "backward", "turn_left", "turn_right"]
@@ -22,10 +22,19 @@ class MazeBotSuiteParams(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     lidar_rays: int = Field(16, ge=1, description="number of horizontal LIDAR rays")
-    frame_skip: int = Field(
-        20, ge=1, description="physics substeps (0.01 s each) per agent step; the skills are "
-        "calibrated for 20 (0.2 s agent steps); fewer, longer substeps would be cheaper but "
-        "change what the skills do (benchmarks/bench_maze_physics.txt)"
+    robot: Literal["wheels", "planar"] = Field(
+        "wheels", description="the simulated robot: 'wheels' (two wheel servos, wheel-floor "
+        "contacts, 20 x 0.01 s substeps per agent step: the model of the first Maze-bot "
+        "results) or 'planar' (slide/slide/hinge joints moved by the original Maze-bot's "
+        "kinematics, contacts with walls only, 4 x 0.05 s substeps; benchmarks/"
+        "bench_maze_robot.py compares both with the original)",
+    )
+    frame_skip: int | None = Field(
+        None, ge=1, description="physics substeps per agent step (null: the robot's own, "
+        "wheels 20, planar 4). wheels: 0.01 s substeps; its skills are calibrated for 20 "
+        "(0.2 s agent steps) and other values change what they do (benchmarks/"
+        "bench_maze_physics.txt). planar: the agent step's motion is fixed and split into this "
+        "many substeps of 0.2 s / frame_skip"
     )
     skill_cap: int = Field(
         20, ge=1, description="maximum primitive steps of one skill execution in the hierarchy"
@@ -53,6 +62,16 @@ class MazeBotSuiteParams(BaseModel):
         description="how MazeBotVectorEnv steps its copies: loop, threads or rollout "
         "(see benchmarks/bench_maze_bot.py and bench_maze_physics.py)",
     )
+
+    @model_validator(mode="after")
+    def _rollout_needs_wheels(self) -> MazeBotSuiteParams:
+        if self.batch_strategy == "rollout" and self.robot != "wheels":
+            raise ValueError(
+                "batch_strategy 'rollout' needs robot: wheels (the planar robot sets its "
+                "velocities before every substep, which mujoco.rollout cannot); use "
+                "batch_strategy: loop or threads, or robot: wheels"
+            )
+        return self
 
     @field_validator("penalty_per", mode="before")
     @classmethod

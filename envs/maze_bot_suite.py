@@ -168,6 +168,7 @@ class MazeBotSuite:
         p = self.params
         return {
             "lidar_rays": p.lidar_rays,
+            "robot": p.robot,
             "frame_skip": p.frame_skip,
             "discrete_actions": p.discrete_actions,
             "max_episode_steps": p.max_episode_steps,
