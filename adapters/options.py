@@ -163,10 +163,24 @@ class OptionsAdapter:
         }
         if p.algorithm == "trpo":
             specific = {"n_critic_updates": p.n_critic_updates, "target_kl": p.target_kl,
-                        "cg_max_steps": p.cg_max_steps}
+                        "cg_max_steps": p.cg_max_steps, **self._trpo_update_options()}
         else:
             specific = {"n_epochs": p.n_epochs, "clip_range": p.clip_range}
-        return algorithm_class(p.algorithm)("MlpPolicy", **specific, **common)
+        return self._algorithm_class()("MlpPolicy", **specific, **common)
+
+    def _trpo_update_options(self) -> dict[str, Any]:
+        """The options of :class:`asa_plugin.trpo.TRPO`'s update, or ``{}`` when the params
+        keep sb3-contrib's update (then sb3-contrib's class itself is used, bit for bit)."""
+        p = self.params
+        if p.fisher == "autograd" and p.fvp_sub_sampling == 1 and p.critic_fit == "minibatch":
+            return {}
+        return {"fisher": p.fisher, "fvp_sub_sampling": p.fvp_sub_sampling,
+                "critic_fit": p.critic_fit, "critic_steps": p.critic_steps,
+                "critic_batch_size": p.critic_batch_size}
+
+    def _algorithm_class(self) -> type[OnPolicyAlgorithm]:
+        own = self.params.algorithm == "trpo" and bool(self._trpo_update_options())
+        return algorithm_class(self.params.algorithm, own_trpo=own)
 
     def _make_logger(self) -> Logger:
         """SB3 logger: TensorBoard output when ``tensorboard_log`` is set, else no output."""
@@ -421,8 +435,11 @@ class OptionsAdapter:
         self.vec_env = self._make_vec_env(base + list(added))
         self.vec_env.load_state_dict(state["vec_env"])
         with self._own_rngs():
-            self.model = read_back(directory / MODEL_FILE, lambda path: algorithm_class(
-                self.params.algorithm).load(path, env=self.vec_env, device="cpu"))
+            self.model = read_back(directory / MODEL_FILE, lambda path: self._algorithm_class(
+                ).load(path, env=self.vec_env, device="cpu"))
+        if self.params.algorithm == "trpo":  # the params choose the update, not the zip
+            for name, value in self._trpo_update_options().items():
+                setattr(self.model, name, value)
         self.model.set_logger(self._make_logger())
         self.model._last_obs = self.vec_env.current_observations
         self.model._last_episode_starts = np.array(state["last_episode_starts"], dtype=bool)

@@ -45,6 +45,37 @@ class OptionsAdapterParams(BaseModel):
     n_critic_updates: int = Field(10, ge=1, description="TRPO: value-function epochs per update.")
     target_kl: float = Field(0.01, gt=0.0, description="TRPO: KL trust-region size.")
     cg_max_steps: int = Field(15, ge=1, description="TRPO: conjugate-gradient iterations.")
+    fisher: Literal["autograd", "analytic"] = Field(
+        "autograd",
+        description="TRPO: Fisher-vector products of the conjugate gradient. autograd: "
+        "sb3-contrib's double backward through the KL (the committed results); analytic: the "
+        "exact product J^T (diag p - p p^T) J v, one Jacobian-vector and one vector-Jacobian "
+        "product of the logits (asa_plugin.trpo; the same step to float rounding, about half "
+        "the time per product).",
+    )
+    fvp_sub_sampling: int = Field(
+        1,
+        ge=1,
+        description="TRPO: the Fisher-vector products use every k-th sample of the batch (the "
+        "gradient and the line search keep all of it); 1: every sample, as sb3-contrib.",
+    )
+    critic_fit: Literal["minibatch", "adam", "lbfgs"] = Field(
+        "minibatch",
+        description="TRPO: how the value function is fitted per update. minibatch: "
+        "sb3-contrib's n_critic_updates epochs of batch_size minibatches, one Adam step each "
+        "(the committed results); adam: critic_steps Adam steps on the whole batch (or on "
+        "critic_batch_size minibatches); lbfgs: one L-BFGS fit of at most critic_steps "
+        "iterations on the whole batch, as the original experiments fitted their baseline.",
+    )
+    critic_steps: int = Field(
+        10, ge=1, description="TRPO, critic_fit adam / lbfgs: Adam steps or L-BFGS iterations."
+    )
+    critic_batch_size: int | None = Field(
+        None,
+        ge=1,
+        description="TRPO, critic_fit adam: minibatch size of each Adam step; None: the whole "
+        "batch.",
+    )
     n_epochs: int = Field(10, ge=1, description="PPO: epochs per update.")
     clip_range: float = Field(0.2, gt=0.0, description="PPO: ratio clipping.")
     record_states: bool = Field(
