@@ -4,6 +4,12 @@ factory), registered through the ``asa_plugin`` entry-point group like any third
 
 The bundled adapters and environments are plugins of their own (``asa_plugin.adapters.plugin``
 and ``asa_plugin.envs.plugin``): the core imports nothing from them.
+
+The numpy-only strategies are registered with their classes; the integrators and the ``sb3``
+skill factory, which need torch and SB3, by import path with their parameter models from the
+torch-free ``integrator_params`` and ``skill_training_params``, so loading this plugin (for
+``asa validate``, ``asa schema``, ``asa plugins``) imports no torch; a run imports them when it
+builds them.
 """
 
 from __future__ import annotations
@@ -19,7 +25,7 @@ from asa_plugin.decision import (
 )
 from asa_plugin.detection import TrieDetector, TrieDetectorParams
 from asa_plugin.hookspecs import hookimpl
-from asa_plugin.integrators import INTEGRATOR_PARAMS, INTEGRATORS
+from asa_plugin.integrator_params import INTEGRATOR_PARAMS
 from asa_plugin.rewards import (
     HypercubeParams,
     HypercubeReward,
@@ -28,7 +34,7 @@ from asa_plugin.rewards import (
     ShapedHypercubeReward,
     ShapedParams,
 )
-from asa_plugin.skill_training import SB3SkillFactory, SB3SkillFactoryParams
+from asa_plugin.skill_training_params import SB3SkillFactoryParams
 from asa_plugin.stop_functions import STOP_FUNCTION_FACTORIES
 
 
@@ -79,14 +85,44 @@ def asa_register_stop_functions(register):
                  description=_STOP_FUNCTION_DESCRIPTIONS.get(name, ""))
 
 
+#: integrator kind -> its class in asa_plugin.integrators (imported when a run builds it)
+INTEGRATOR_CLASSES: dict[str, str] = {
+    "random": "RandomIntegrator",
+    "random_biased": "RandomBiasedIntegrator",
+    "start_obs_avg": "StartObsAvgIntegrator",
+    "subpath_avg": "SubpathAvgIntegrator",
+    "subpath_smooth_avg": "SubpathSmoothAvgIntegrator",
+    "subpath_first": "SubpathFirstIntegrator",
+}
+
+#: integrator kind -> description: the class docstring's first line, written out so listing
+#: them needs no torch (tests/test_cli_imports.py checks that they still agree)
+_INTEGRATOR_DESCRIPTIONS: dict[str, str] = {
+    "random": "Fresh random row; bias = mean of the old biases (the new skill starts 'typical').",
+    "random_biased": (
+        "Fresh random row; bias = ``max(old biases) + bonus`` to encourage trying the new skill."
+    ),
+    "start_obs_avg": "Imitate what the policy did at the candidate's start states.",
+    "subpath_avg": (
+        "Mean of the rows (and biases) of the skills in the candidate sequence, with repetition."
+    ),
+    "subpath_smooth_avg": (
+        "Weighted mean of the sequence's rows: position ``j`` has weight ``decay**j``."
+    ),
+    "subpath_first": (
+        "Copy of the row and bias of the sequence's first skill (plus optional noise)."
+    ),
+}
+
+
 @hookimpl
 def asa_register_integrators(register):
-    for name, cls in INTEGRATORS.items():
-        # description: the class docstring's first line
-        register(name, cls, params=INTEGRATOR_PARAMS.get(name))
+    for name, cls in INTEGRATOR_CLASSES.items():
+        register(name, f"asa_plugin.integrators:{cls}", params=INTEGRATOR_PARAMS.get(name),
+                 description=_INTEGRATOR_DESCRIPTIONS[name])
 
 
 @hookimpl
 def asa_register_skill_factories(register):
-    register("sb3", SB3SkillFactory, params=SB3SkillFactoryParams,
+    register("sb3", "asa_plugin.skill_training:SB3SkillFactory", params=SB3SkillFactoryParams,
              description="train the new skill with stable-baselines3 TRPO/PPO")

@@ -9,6 +9,12 @@ per name (the ``kind`` of a YAML spec). The spec models of :mod:`asa_plugin.spec
 :meth:`Registry.build` are both derived from it, so third-party strategies validate and build
 exactly like built-ins.
 
+A registration holds the strategy's parameter model and its factory, either the callable itself
+or an import path ``"module:attr"`` that is imported only when :meth:`Registry.build` (or
+:attr:`Registration.factory`) first needs it. The built-ins register their torch, SB3 and MuJoCo
+strategies by path, so validating a spec, printing its schema or listing the plugins imports
+only their parameter models (pydantic), and a run imports what it builds.
+
 Typical use::
 
     registry = get_registry()
@@ -18,8 +24,10 @@ Typical use::
 from __future__ import annotations
 
 import difflib
+import importlib
 import importlib.metadata
 import logging
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -48,6 +56,9 @@ class RegistryError(PluginError):
 
 # ---- records -------------------------------------------------------------------------------
 
+#: ``"package.module:attr"`` (``attr`` may be dotted, e.g. ``Class.from_params``)
+FACTORY_PATH = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
+
 
 @dataclass(frozen=True)
 class Registration:
@@ -56,7 +67,8 @@ class Registration:
     Attributes:
         role: one of :data:`asa_plugin.hookspecs.ROLES`.
         name: the ``kind`` users write in YAML.
-        factory: builds the strategy (see ``docs/architecture.md`` for each role's call).
+        target: what the plugin registered as the factory: the callable, or its import path
+            ``"module:attr"`` (imported on first use of :attr:`factory`).
         params: pydantic model of the parameters (without ``kind``), or ``None``.
         description: one line shown by ``asa plugins``.
         plugin: name of the plugin in the plugin manager.
@@ -66,12 +78,37 @@ class Registration:
 
     role: str
     name: str
-    factory: Callable[..., Any]
+    target: Callable[..., Any] | str
     params: type[BaseModel] | None
     description: str
     plugin: str
     distribution: str = ""
     version: str = ""
+
+    @property
+    def lazy(self) -> bool:
+        """True when the factory was registered by import path (imported on first use)."""
+        return isinstance(self.target, str)
+
+    @property
+    def module(self) -> str:
+        """The module that defines the factory, named without importing it."""
+        if isinstance(self.target, str):
+            return self.target.partition(":")[0]
+        return getattr(self.target, "__module__", "") or ""
+
+    @property
+    def factory(self) -> Callable[..., Any]:
+        """The callable that builds the strategy (see ``docs/architecture.md`` for each role's
+        call); a factory registered by path is imported here, on first use.
+
+        Raises:
+            PluginError: the module cannot be imported, lacks the attribute, or the attribute
+                is not callable; the message names the plugin, the path and the cause.
+        """
+        if not isinstance(self.target, str):
+            return self.target
+        return _load_factory(self)
 
     @property
     def source(self) -> str:
@@ -91,6 +128,32 @@ class Unavailable:
     plugin: str
 
 
+def _load_factory(reg: Registration) -> Callable[..., Any]:
+    """Import ``reg.target`` (``"module:attr"``); modules are cached by ``sys.modules``."""
+    path = str(reg.target)
+    module_name, _, attr = path.partition(":")
+    where = (f"{reg.role} {reg.name!r} of plugin {reg.plugin!r} ({reg.source}), factory "
+             f"{path!r}")
+    try:
+        obj: Any = importlib.import_module(module_name)
+    except Exception as exc:  # re-raised with the strategy and plugin named
+        raise PluginError(
+            f"could not import {module_name} for {where}: {type(exc).__name__}: {exc}. Install "
+            f"what the module needs, or choose another {reg.role} kind."
+        ) from exc
+    for part in attr.split("."):
+        if not hasattr(obj, part):
+            raise PluginError(
+                f"{where}: {module_name} has no attribute {attr!r}; fix the path given to "
+                "register() (\"module:attr\")."
+            )
+        obj = getattr(obj, part)
+    if not callable(obj):
+        raise PluginError(f"{where}: {path} is a {type(obj).__name__}, not a callable; register "
+                          "a class or function.")
+    return obj
+
+
 # ---- plugin manager ------------------------------------------------------------------------
 
 _plugin_manager: pluggy.PluginManager | None = None
@@ -99,10 +162,20 @@ _registry: Registry | None = None
 _registry_key: tuple[int, ...] | None = None
 
 
-def _distributions_in_order() -> list[Any]:
-    """Installed distributions, this one first (its plugins register before third parties')."""
-    dists = list(importlib.metadata.distributions())
-    return sorted(dists, key=lambda d: (d.metadata["name"] or "") != BUILTIN_DISTRIBUTION)
+def _entry_points_in_order() -> list[Any]:
+    """The ``asa_plugin`` entry points, this distribution's first (its plugins register before
+    third parties'), each distribution once (the first found on ``sys.path``).
+
+    ``importlib.metadata.entry_points`` reads only the ``entry_points.txt`` of the installed
+    distributions, not every one's full metadata, which kept ``asa`` waiting a second before.
+    """
+    eps = list(importlib.metadata.entry_points(group=ENTRY_POINT_GROUP))
+    return sorted(eps, key=lambda ep: (_dist_name(ep) or "") != BUILTIN_DISTRIBUTION)
+
+
+def _dist_name(ep: Any) -> str:
+    dist = getattr(ep, "dist", None)
+    return (dist.metadata["name"] or "") if dist is not None else ""
 
 
 def _load_entry_points(pm: pluggy.PluginManager) -> None:
@@ -112,28 +185,22 @@ def _load_entry_points(pm: pluggy.PluginManager) -> None:
     point, blocked or already registered names skipped), but a plugin whose import fails
     raises :class:`PluginError` naming the entry point and its distribution.
     """
-    seen: set[str] = set()
-    for dist in _distributions_in_order():
-        dist_name = dist.metadata["name"] or "?"
-        if dist_name in seen:  # the same distribution found twice on sys.path
+    for ep in _entry_points_in_order():
+        if pm.get_plugin(ep.name) is not None or pm.is_blocked(ep.name):
             continue
-        seen.add(dist_name)
-        for ep in dist.entry_points:
-            if ep.group != ENTRY_POINT_GROUP:
-                continue
-            if pm.get_plugin(ep.name) is not None or pm.is_blocked(ep.name):
-                continue
-            try:
-                plugin = ep.load()
-            except Exception as exc:  # re-raised with the plugin name
-                raise PluginError(
-                    f"Could not load asa-plugin plugin {ep.name!r} (entry point "
-                    f"{ep.name} = {ep.value!r} in group {ENTRY_POINT_GROUP!r} of distribution "
-                    f"{dist_name} {dist.version}): {type(exc).__name__}: {exc}. Fix the plugin "
-                    f"or uninstall it with `pip uninstall {dist_name}`."
-                ) from exc
-            pm.register(plugin, name=ep.name)
-            _distributions[ep.name] = (dist_name, dist.version)
+        dist_name = _dist_name(ep) or "?"
+        version = ep.dist.version if getattr(ep, "dist", None) is not None else ""
+        try:
+            plugin = ep.load()
+        except Exception as exc:  # re-raised with the plugin name
+            raise PluginError(
+                f"Could not load asa-plugin plugin {ep.name!r} (entry point "
+                f"{ep.name} = {ep.value!r} in group {ENTRY_POINT_GROUP!r} of distribution "
+                f"{dist_name} {version}): {type(exc).__name__}: {exc}. Fix the plugin "
+                f"or uninstall it with `pip uninstall {dist_name}`."
+            ) from exc
+        pm.register(plugin, name=ep.name)
+        _distributions[ep.name] = (dist_name, version)
 
 
 def get_plugin_manager() -> pluggy.PluginManager:
@@ -199,7 +266,11 @@ def did_you_mean(word: str, choices: list[str] | tuple[str, ...]) -> str:
 class Registrar:
     """The ``register`` callback handed to one plugin's registration hook for one role.
 
-    ``register(name, factory, params=None, description="")`` adds a strategy;
+    ``register(name, factory, params=None, description="")`` adds a strategy; ``factory`` is
+    the callable, or its import path ``"module:attr"`` to import it only when a run builds the
+    strategy (then ``params`` should come from a module that imports nothing heavy, and the
+    description is best given: without importing the factory it cannot come from its
+    docstring);
     ``register.unavailable(what, reason)`` records one the plugin had to skip (for example an
     optional module that failed to import); ``asa plugins`` lists those with the reason.
     """
@@ -212,7 +283,7 @@ class Registrar:
     def __call__(
         self,
         name: str,
-        factory: Callable[..., Any],
+        factory: Callable[..., Any] | str,
         params: type[BaseModel] | None = None,
         description: str = "",
     ) -> None:
@@ -221,9 +292,15 @@ class Registrar:
         if not isinstance(name, str) or not name:
             raise RegistryError(f"{where}: a {self.role} name must be a non-empty string, "
                                 f"not {name!r}")
-        if not callable(factory):
-            raise RegistryError(f"{where}: the factory of {self.role} {name!r} must be callable, "
-                                f"not {factory!r}")
+        if isinstance(factory, str):
+            if not FACTORY_PATH.match(factory):
+                raise RegistryError(
+                    f"{where}: the factory path {factory!r} of {self.role} {name!r} must read "
+                    "'package.module:attr', e.g. 'my_package.detectors:MyDetector'"
+                )
+        elif not callable(factory):
+            raise RegistryError(f"{where}: the factory of {self.role} {name!r} must be callable "
+                                f"or a 'module:attr' import path, not {factory!r}")
         if params is not None:
             if not (isinstance(params, type) and issubclass(params, BaseModel)):
                 raise RegistryError(
@@ -235,7 +312,7 @@ class Registrar:
                     f"{where}: params model {params.__name__} of {self.role} {name!r} must not "
                     f"declare a 'kind' field; the registry adds it. Remove the field."
                 )
-        if not description:
+        if not description and not isinstance(factory, str):  # a path stays unimported
             doc = (getattr(factory, "__doc__", None) or "").strip()
             description = doc.splitlines()[0] if doc else ""
         self._registry._add(
@@ -324,7 +401,8 @@ class Registry:
     # -- building --
 
     def build(self, role: str, config: Mapping[str, Any] | BaseModel, **extra: Any) -> Any:
-        """Build a strategy from its spec: ``factory(**extra, **params)``.
+        """Build a strategy from its spec: ``factory(**extra, **params)``; a factory registered
+        by import path is imported here (after the parameters validated).
 
         ``config`` is a mapping with ``kind`` and the parameters (validated here), or a section
         of a validated spec (from :mod:`asa_plugin.spec`), whose fields are passed as they are,
