@@ -23,6 +23,7 @@ import numpy as np
 from asa_plugin.experiment import (
     ExperimentSpec,
     condition_seeds,
+    condition_seeds_by_name,
     is_finished,
     quality_trios,
     run_dir_of,
@@ -44,6 +45,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
     seeds_of: dict[str, list[int]] = {}  # the seeds of each condition's finished runs, in order
     added: list[dict[str, Any]] = []  # every skill a finished run added
     commits_of: dict[str, list[str]] = {}  # the code commits of each condition's finished runs
+    decisions_of: dict[str, dict[int, list[int]]] = {}  # condition -> seed -> skill iterations
     suite_names = SuiteSkillNames()
     for c in exp.conditions:
         for seed in condition_seeds(exp, c):
@@ -59,6 +61,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             commits = commits_of.setdefault(c.name, [])
             commits += [x for x in (run_commits(run_dir) or ["unrecorded"]) if x not in commits]
             events = skill_added_events(run_dir / "events.jsonl")
+            decisions_of.setdefault(c.name, {})[seed] = [int(e["iteration"]) for e in events]
             base = (suite_names(run_dir) if any(e.get("skill_names") is None for e in events)
                     else None)
             # the suite's names fit only where the high level's actions are the suite's skills
@@ -129,6 +132,9 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
         g["commits"] = {"condition": sides[0], "over": sides[1]}
     if gains:
         summary["gains"] = gains
+    if exp.hypotheses:
+        summary["hypotheses"] = [answer(h, exp, finals, seeds_of, commits_of)
+                                 for h in exp.hypotheses]
     if by_condition:
         first = quality_trios(exp)[0].asa
         summary["skill_quality"] = by_condition.get(first, {})
@@ -141,21 +147,58 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             rows_m = np.stack([r[:length] for r in runs]).astype(float)
             if not np.isnan(rows_m).all():  # else m is not logged by these runs: no line
                 stacked[name] = rows_m
+        def marks(names: Any, seeds: list[int] | None = None) -> dict[str, list[int]]:
+            return {n: [k for s, ks in decisions_of.get(n, {}).items()
+                        if seeds is None or s in seeds for k in ks] for n in names}
+
         if stacked:
             plot_conditions(stacked, out / f"{m}.png", ylabel=m.replace("_", " "), title=exp.name,
-                            band=tuple(exp.band))
+                            band=tuple(exp.band), decisions=marks(stacked))
         for fig in exp.figures:
             subset = {name: stacked[name] for name in fig.conditions if name in stacked}
+            common = None
             if fig.common_seeds:
                 common = seeds_in_common(seeds_of, fig.conditions)
                 subset = {name: finals_on(stacked, seeds_of, name, common)
                           for name in subset} if common else {}
             if subset:
                 plot_conditions(subset, out / f"{fig.name}_{m}.png", ylabel=m.replace("_", " "),
-                                title=f"{exp.name}: {', '.join(subset)}", band=tuple(exp.band))
+                                title=f"{exp.name}: {', '.join(subset)}", band=tuple(exp.band),
+                                decisions=marks(subset, common))
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))
     atomic_write_text(out / "summary.md", summary_markdown(summary, exp.metrics))
     return summary
+
+
+def answer(h: Any, exp: ExperimentSpec, finals: dict[str, dict[str, list[float]]],
+           seeds_of: dict[str, list[int]], commits_of: dict[str, list[str]]) -> dict[str, Any]:
+    """A pre-registered hypothesis answered from the finished runs: ``held`` True / False, or
+    None while a seed of the test has not finished on both sides (no partial verdicts)."""
+    metric = h.metric or exp.metrics[0]
+    wanted = list(h.seeds) if h.seeds is not None else seeds_in_common(
+        {k: condition_seeds_by_name(exp, k) for k in (h.condition, h.over)},
+        (h.condition, h.over))
+    done = seeds_in_common(seeds_of, (h.condition, h.over))
+    out: dict[str, Any] = {"name": h.name, "condition": h.condition, "over": h.over,
+                           "metric": metric, "seeds": wanted, "alpha": h.alpha,
+                           "missing_seeds": [s for s in wanted if s not in done]}
+    out["same_code"] = same_code(commits_of.get(h.condition, []), commits_of.get(h.over, []))
+    if out["missing_seeds"] or not wanted:
+        out["held"] = None
+        return out
+    if metric not in finals:
+        out["held"] = None
+        return out
+    a, b = (finals_on(finals[metric], seeds_of, k, wanted) for k in (h.condition, h.over))
+    diff = a - b
+    if np.isnan(diff).any():  # the metric is not logged by a run of either side
+        out["held"] = None
+        return out
+    p = sign_flip_p(diff)
+    out.update(gain=float(diff.mean()), per_seed=[float(d) for d in diff],
+               higher=int((diff > 0).sum()), lower=int((diff < 0).sum()), p=p,
+               held=bool(diff.mean() > 0 and p < h.alpha))
+    return out
 
 
 def same_code(a: list[str], b: list[str]) -> bool:
@@ -277,6 +320,57 @@ def _gains_markdown(gains: list[dict[str, Any]], metric: str) -> list[str]:
     return lines
 
 
+def _hypotheses_markdown(hypotheses: list[dict[str, Any]]) -> list[str]:
+    """The pre-registered hypotheses with their answers."""
+    if not hypotheses:
+        return []
+    intro = ("Pre-registered hypotheses (X beats Y: mean paired difference > 0 and two-sided "
+             "sign-flip p < alpha, over all the listed seeds):")
+    lines = ["", intro, "",
+             "| hypothesis | comparison | metric | seeds | gain | higher / lower | p | answer |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for h in hypotheses:
+        seeds = ", ".join(map(str, h["seeds"]))
+        if h["held"] is None:
+            verdict = (f"not yet: seeds {', '.join(map(str, h['missing_seeds']))} unfinished"
+                       if h["missing_seeds"] else "no data")
+            cells = ["", "", ""]
+        else:
+            verdict = "**held**" if h["held"] else "**not held**"
+            cells = [f"{h['gain']:+.3f}", f"{h['higher']} / {h['lower']}", f"{h['p']:.4f}"]
+        if h.get("same_code") is False:
+            verdict += " (sides not on one clean commit)"
+        lines.append(f"| {h['name']} | {h['condition']} over {h['over']} | {h['metric']} | "
+                     f"{seeds} | " + " | ".join(cells) + f" | {verdict} |")
+    return lines
+
+
+def _gains_table(gains: list[dict[str, Any]], conditions: dict[str, Any],
+                 metrics: list[str]) -> list[str]:
+    """Every gain on every metric: both sides' means on the common seeds, the gain, seeds
+    higher / lower, the sign-flip p."""
+    rows = []
+    for g in gains:
+        for m in metrics:
+            x = g.get(m)
+            if not g["seeds"] or x is None:
+                continue
+            n = len(g["seeds"])
+            means = []
+            for k in (g["condition"], g["over"]):
+                entry = conditions.get(k, {}).get(m, {})
+                values = dict(zip(entry.get("seeds", []), entry.get("per_seed", [])))
+                means.append(float(np.mean([values[s] for s in g["seeds"]])))
+            rows.append(f"| {g['condition']} over {g['over']} | {m} | {n} | {means[0]:.3f} | "
+                        f"{means[1]:.3f} | {x['gain']:+.3f} | {x['higher']} / {x['lower']} | "
+                        f"{x['sign_flip_p']:.3f} |")
+    if not rows:
+        return []
+    return ["", "Paired gains on every metric (means on the seeds both finished):", "",
+            "| comparison | metric | seeds | condition | over | gain | higher / lower | p |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |", *rows]
+
+
 class SuiteSkillNames:
     """Names of a run's suite skills, read from its ``spec.yaml`` (for ``skill_added`` events
     written before runs logged ``skill_names``). Suites are built once per env section."""
@@ -388,8 +482,8 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
         lines.append(f"| {name} | " + " | ".join(cells) + f" | {band} | {per_seed} | "
                      + (f"{wall:.0f}" if wall is not None else "") + " |")
     if code_lines:
-        lines += ["", "Code each condition ran on (git commits from the runs' provenance.json; "
-                  "`unrecorded`: runs from before it was kept): " + "; ".join(code_lines) + "."]
+        lines += ["", "Code each condition ran on (the git commits its runs recorded; "
+                  "`unrecorded`: runs from before commits were recorded): " + "; ".join(code_lines) + "."]
     by_condition = summary.get("skill_quality_by_condition") or (
         {"asa": summary["skill_quality"]} if summary.get("skill_quality") else {}
     )
@@ -418,6 +512,8 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
                     seed_note += " (n/m: ideal and bad within 1% of each other on that seed)"
             lines += ["", f"Skill quality ({name} - {bad}) / ({ideal} - {bad}), seeds {seeds}: "
                       + ", ".join(parts) + seed_note]
+    lines += _hypotheses_markdown(summary.get("hypotheses", []))
+    lines += _gains_table(summary.get("gains", []), summary["conditions"], metrics)
     lines += _gains_markdown(summary.get("gains", []), metrics[0])
     lines += _skills_added_markdown(summary.get("skills_added", []))
     return "\n".join(lines) + "\n"

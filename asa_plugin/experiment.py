@@ -86,6 +86,22 @@ class GainChoice(BaseModel):
     over: str = Field(description="the condition it is compared with seed by seed, e.g. base")
 
 
+class Hypothesis(BaseModel):
+    """A pre-registered comparison: ``condition`` beats ``over`` when the mean of the paired
+    per-seed differences of ``metric`` on ``seeds`` is above 0 and the two-sided sign-flip test
+    gives p < ``alpha``. The aggregate answers it (held / not held / not yet: seeds missing)."""
+
+    model_config = _STRICT
+    name: str = Field(description="e.g. H1")
+    condition: str = Field(description="the condition claimed to be better, e.g. asa")
+    over: str = Field(description="the condition it is compared with seed by seed, e.g. base")
+    seeds: list[Annotated[int, Field(ge=0, le=2**32 - 1)]] | None = Field(
+        default=None, description="the seeds of the test, all of them (default: every seed "
+        "both conditions run with)")
+    metric: str | None = Field(default=None, description="default: the first of `metrics`")
+    alpha: float = Field(default=0.05, gt=0, lt=1, description="significance level")
+
+
 class Figure(BaseModel):
     model_config = _STRICT
     name: str = Field(description="file stem: the figure is written as <name>_<metric>.png")
@@ -133,6 +149,11 @@ class ExperimentSpec(BaseModel):
         default_factory=list,
         description="paired comparisons: the gain of `condition` over `over` on the seeds both "
         "finished (mean, per seed, seeds ahead), and whether it is larger than the seed spread",
+    )
+    hypotheses: list[Hypothesis] = Field(
+        default_factory=list,
+        description="pre-registered paired comparisons the aggregate answers (held or not), "
+        "e.g. {name: H1, condition: asa, over: base, seeds: [8, ..., 15]}",
     )
     order: Literal["condition", "seed"] = Field(
         default="condition",
@@ -209,6 +230,20 @@ def load_experiment(path: Path) -> ExperimentSpec:
         used += [([*where, k], getattr(q, k)) for k in ("asa", "ideal", "bad")]
         used += [([*where, "also", i], n) for i, n in enumerate(q.also)]
     used += [(["gains", i, k], getattr(g, k)) for i, g in enumerate(exp.gains) for k in ("condition", "over")]
+    used += [(["hypotheses", i, k], getattr(h, k))
+             for i, h in enumerate(exp.hypotheses) for k in ("condition", "over")]
+    for i, h in enumerate(exp.hypotheses):
+        if h.metric is not None and h.metric not in exp.metrics:
+            line, _ = node_at(root, ["hypotheses", i, "metric"])
+            problems.append(f"{path}:{line} hypotheses.{i}.metric: {h.metric!r} is not one of "
+                            f"the experiment's metrics {exp.metrics}; add it to `metrics`")
+        for k in ("condition", "over"):
+            c = next((c for c in exp.conditions if c.name == getattr(h, k)), None)
+            missing = sorted(set(h.seeds or []) - set(condition_seeds(exp, c))) if c else []
+            if missing:
+                line, _ = node_at(root, ["hypotheses", i, "seeds"])
+                problems.append(f"{path}:{line} hypotheses.{i}.seeds: {getattr(h, k)!r} does not "
+                                f"run seeds {missing}; give the condition those seeds")
     for where, name in used:
         if name not in names:
             close = difflib.get_close_matches(name, names, n=1)
@@ -268,7 +303,7 @@ def check_experiment(path: Path) -> ExperimentSpec:
 
 #: keys only an experiment file has (a run spec has none of them)
 EXPERIMENT_KEYS = {"conditions", "seeds", "workers", "metrics", "final_window", "quality",
-                   "figures", "order", "band", "backend", "cpus_per_run"}
+                   "figures", "order", "band", "backend", "cpus_per_run", "hypotheses"}
 
 
 def _top_keys(path: Path) -> set[str] | None:

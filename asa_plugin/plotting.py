@@ -78,28 +78,47 @@ def plot_conditions(
     ylabel: str,
     title: str | None = None,
     band: tuple[float, float] = (25.0, 75.0),
+    decisions: dict[str, list[int]] | None = None,
 ) -> Path:
     """One line per condition: the mean over seeds, with a percentile band.
 
-    ``curves[condition]`` is an array of shape ``(n_seeds, n_iterations)``.
+    ``curves[condition]`` is an array of shape ``(n_seeds, n_iterations)``. The legend names
+    each curve's number of seeds and the band; ``decisions[condition]`` (the iterations after
+    which that condition's runs added a skill, one per run that added one) are marked on its
+    curve as triangles. A long title is wrapped, not cut off.
     """
+    import textwrap
+
     plt = _pyplot()
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    sizes = set()
     for name, values in curves.items():
         values = np.asarray(values, dtype=float)
+        sizes.add(values.shape[0])
         x = np.arange(values.shape[1])
         with warnings.catch_warnings():  # an iteration no seed finished an episode in: a gap
             warnings.simplefilter("ignore", RuntimeWarning)
             mean = np.nanmean(values, axis=0)
             lo, hi = np.nanpercentile(values, band, axis=0)
-        ax.plot(x, mean, label=f"{name} (n={values.shape[0]})", lw=1.4)
-        ax.fill_between(x, lo, hi, alpha=0.2)
+        (line,) = ax.plot(x, mean, label=f"{name} (n={values.shape[0]})", lw=1.4)
+        ax.fill_between(x, lo, hi, alpha=0.2, color=line.get_color())
+        marks = [k for k in (decisions or {}).get(name, []) if 0 <= k < len(x)]
+        if marks:
+            ax.plot(marks, mean[marks], ls="none", marker="v", ms=5, color=line.get_color(),
+                    markeredgecolor="black", markeredgewidth=0.5)
+    ax.fill_between([], [], [], color="grey", alpha=0.2,
+                    label=f"band: {band[0]:g}-{band[1]:g} percentile over seeds")
+    if decisions and any(decisions.get(name) for name in curves):
+        ax.plot([], [], ls="none", marker="v", color="grey", markeredgecolor="black",
+                markeredgewidth=0.5, label="a run added a skill")
     ax.set_xlabel("iteration")
     ax.set_ylabel(ylabel)
-    if title:
-        ax.set_title(title)
+    note = ("n: seeds per curve (they differ between curves)" if len(sizes) > 1
+            else f"n = {next(iter(sizes))} seeds per curve" if sizes else "")
+    heading = "\n".join(textwrap.wrap(title, 60)) if title else ""
+    ax.set_title("\n".join(x for x in (heading, note) if x), fontsize=9)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out_png, dpi=120)
     plt.close(fig)

@@ -591,3 +591,39 @@ def test_paired_gains_seed_by_seed_against_the_spread(tmp_path):
     path.write_text(yaml.safe_dump(spec, sort_keys=False))
     with pytest.raises(ExperimentError, match=r"gains.0.over: 'bse' is not a condition; did you mean 'base'"):
         load_experiment(path)
+
+
+def test_hypotheses_are_answered_on_all_their_seeds_and_not_before(tmp_path):
+    path = _experiment(tmp_path)
+    spec = yaml.safe_load(path.read_text())
+    spec["seeds"] = [0, 1, 2, 3, 4]
+    spec["metrics"] = ["avg_return"]
+    spec["gains"] = [{"condition": "asa", "over": "base"}]
+    spec["hypotheses"] = [
+        {"name": "H1", "condition": "asa", "over": "base", "seeds": [1, 2, 3, 4]},
+        {"name": "H2", "condition": "ideal", "over": "base"},
+    ]
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    exp = load_experiment(path)
+    finals = {("asa", s): 10.0 + s for s in range(5)}
+    finals |= {("base", s): float(s) for s in range(5)}
+    finals |= {("ideal", s): s + (1.0 if s % 2 else -1.0) for s in range(4)}  # seed 4 unfinished
+    _finished_runs(tmp_path, finals)
+    h1, h2 = aggregate(exp)["hypotheses"]
+    # +10 on each of the 4 seeds: only 2 of the 16 sign patterns reach |40|, p = 0.125 >= 0.05
+    assert h1["gain"] == 10.0 and h1["higher"] == 4 and h1["p"] == 0.125 and h1["held"] is False
+    assert h1["seeds"] == [1, 2, 3, 4] and h1["missing_seeds"] == []
+    assert h2["held"] is None and h2["missing_seeds"] == [4]  # no verdict on part of the seeds
+    text = (tmp_path / "out" / "summary.md").read_text()
+    assert "| H1 | asa over base | avg_return | 1, 2, 3, 4 | +10.000 | 4 / 0 | 0.1250 | **not held**" in text
+    assert "| H2 | ideal over base | avg_return | 0, 1, 2, 3, 4 |" in text and "not yet: seeds 4" in text
+    assert "| asa over base | avg_return | 5 | 12.000 | 2.000 | +10.000 | 5 / 0 | 0.062 |" in text
+    spec["hypotheses"] = [{"name": "H1", "condition": "asa", "over": "bas", "seeds": [9],
+                           "metric": "coins"}]
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    with pytest.raises(ExperimentError) as err:
+        load_experiment(path)
+    text = str(err.value)
+    assert "hypotheses.0.over: 'bas' is not a condition; did you mean 'base'" in text
+    assert "hypotheses.0.metric: 'coins' is not one of the experiment's metrics" in text
+    assert "hypotheses.0.seeds: 'asa' does not run seeds [9]" in text

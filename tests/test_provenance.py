@@ -22,7 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 def test_code_provenance_names_the_commit_the_package_was_imported_from():
     record = code_provenance()
     head = subprocess.run(["git", "-C", str(ROOT), "rev-parse", "HEAD"], capture_output=True,
-                          text=True).stdout.strip()
+                          text=True, check=False).stdout.strip()
     if (ROOT / ".git").exists() and head:
         assert record["commit"] == head and isinstance(record["dirty"], bool)
     assert record["libraries"]["numpy"] and record["libraries"]["torch"]
@@ -87,5 +87,6 @@ def test_the_aggregate_names_commits_and_marks_comparisons_across_code(tmp_path,
     assert "asa: 1111111" in text and "other: 2222222" in text
     line = next(x for x in text.splitlines() if x.startswith("Gain of other over base"))
     assert "did not all run on one clean commit" in line and "other: 2222222" in line
+    assert "nan" not in text.lower()  # no NaN, and no word that holds one
     line = next(x for x in text.splitlines() if x.startswith("Gain of asa over base"))
     assert "did not all run on one clean commit" not in line
