@@ -15,10 +15,12 @@ own :meth:`TRPO.train`. One update at the batch ``(s_n, a_n, A_n)``, ``n = 1..N`
    * ``fisher="analytic"``: ``F`` written out, exact at ``theta_0``. For a categorical policy
      with logits ``z_n(theta)`` and probabilities ``p_n``, ``F = mean_n J_n^T (diag(p_n) - p_n
      p_n^T) J_n`` with ``J_n = dz_n / dtheta``; for a diagonal Gaussian with mean ``mu_n(theta)``
-     and a state-independent ``log_std``, ``F = mean_n J_n^T diag(sigma^-2) J_n`` on the network
-     and ``2 I`` on ``log_std`` (no cross term). ``F v`` is one Jacobian-vector product
-     ``u = J v``, a per-row weighting of ``u`` and one vector-Jacobian product ``J^T w``: no
-     second derivative of the KL;
+     and a state-independent ``log_std`` over ``D`` action dimensions, ``F = mean_n J_n^T
+     diag(sigma^-2) J_n / D`` on the network and ``2 I / D`` on ``log_std`` (no cross term;
+     the ``1 / D`` because sb3-contrib's KL of a Gaussian policy is the mean of the
+     per-dimension KLs, not their sum, and the trust region is that KL's). ``F v`` is one
+     Jacobian-vector product ``u = J v``, a per-row weighting of ``u`` and one vector-Jacobian
+     product ``J^T w``: no second derivative of the KL;
 
    and optionally on every ``fvp_sub_sampling``-th sample only (the products need far fewer
    samples than the gradient; the gradient and the line search keep the whole batch);
@@ -258,8 +260,9 @@ class TRPO(ContribTRPO):
         # J^T r as a function of a probe r: linear in r, so d(J^T r . v)/dr = J v
         probe = torch.zeros_like(head, requires_grad=True)
         jt_probe = torch.autograd.grad(head, net_params, grad_outputs=probe, create_graph=True)
-        if gaussian:
-            inverse_variance = torch.exp(-2.0 * log_std.detach()) / n
+        if gaussian:  # the KL is averaged over the action dimensions as well (sb3-contrib's)
+            dims = head.shape[1]
+            inverse_variance = torch.exp(-2.0 * log_std.detach()) / (n * dims)
         else:
             probs = torch.softmax(head.detach(), dim=-1)
 
@@ -273,8 +276,8 @@ class TRPO(ContribTRPO):
                 weighted = (probs * jv - probs * (probs * jv).sum(-1, keepdim=True)) / n
             jt_weighted = iter(torch.autograd.grad(head, net_params, grad_outputs=weighted,
                                                    retain_graph=True))
-            # the KL's Hessian in log_std is 2 per action dimension, with no cross term
-            return _flat([2.0 * v if skip else next(jt_weighted)
+            # the per-dimension KL's Hessian in log_std is 2, with no cross term to the mean
+            return _flat([(2.0 / dims) * v if skip else next(jt_weighted)
                           for v, skip in zip(parts, is_log_std)])
 
         return product
