@@ -9,6 +9,8 @@ returns ``None`` and callers keep the torch path.
 * :func:`numpy_actor` / :func:`numpy_critic`: the layers of the actor (``policy_net`` +
   ``action_net``) or the critic (``value_net`` + ``value_net`` head) as numpy arrays;
 * :func:`numpy_forward`: run such layers;
+* :func:`pack_layers`: such layers in the flat arrays a compiled (numba) kernel reads
+  (:class:`PackedLayers`), e.g. an env that runs a learned skill to its end in one call;
 * :class:`NumpyCategoricalPolicy`: what ``policy(obs)`` returns for a discrete action space
   (sampled actions, values, log-probabilities), drawing the samples with ``torch.multinomial``
   on torch's global generator exactly as SB3's ``Categorical.sample`` does: the same draws
@@ -17,6 +19,8 @@ returns ``None`` and callers keep the torch path.
 """
 
 from __future__ import annotations
+
+from typing import NamedTuple
 
 import numpy as np
 import torch
@@ -75,6 +79,52 @@ def numpy_forward(layers: Layers, x: np.ndarray) -> np.ndarray:
         elif activation == "relu":
             np.maximum(x, 0.0, out=x)
     return x
+
+
+#: activation codes of :class:`PackedLayers`
+ACTIVATION_CODES = {"linear": 0, "tanh": 1, "relu": 2}
+
+
+class PackedLayers(NamedTuple):
+    """:data:`Layers` in flat arrays, the layout a compiled kernel reads.
+
+    ``weights`` holds each layer's ``(n_in, n_out)`` matrix row-major, layer after layer;
+    ``biases`` the biases in the same order; ``sizes`` (int64, ``n_layers + 1``) the input
+    size then each layer's output size; ``activations`` (int64, ``n_layers``) each layer's
+    :data:`ACTIVATION_CODES`. Unpacks as ``weights, biases, sizes, activations``.
+    """
+
+    weights: np.ndarray
+    biases: np.ndarray
+    sizes: np.ndarray
+    activations: np.ndarray
+
+
+def pack_layers(layers: Layers, dtype: type = np.float32) -> PackedLayers:
+    """``layers`` (from :func:`numpy_actor` / :func:`numpy_critic`) as :class:`PackedLayers`
+    in ``dtype`` (float32: the numbers :func:`numpy_forward` multiplies; float64: the same
+    numbers widened, exactly)."""
+    if not layers:
+        raise ValueError("pack_layers: give at least one layer")
+    sizes = [int(layers[0][0].shape[0])]
+    for index, (weight, bias, activation) in enumerate(layers):
+        if weight.ndim != 2 or weight.shape[0] != sizes[-1] or bias.shape != weight.shape[1:]:
+            raise ValueError(
+                f"pack_layers: layer {index} has weight {weight.shape} and bias {bias.shape}, "
+                f"but its input must be {sizes[-1]} wide and the bias one entry per output"
+            )
+        if activation not in ACTIVATION_CODES:
+            raise ValueError(
+                f"pack_layers: layer {index} has activation {activation!r}; use one of "
+                f"{sorted(ACTIVATION_CODES)}"
+            )
+        sizes.append(int(weight.shape[1]))
+    return PackedLayers(
+        weights=np.concatenate([w.reshape(-1) for w, _, _ in layers]).astype(dtype),
+        biases=np.concatenate([b.reshape(-1) for _, b, _ in layers]).astype(dtype),
+        sizes=np.asarray(sizes, dtype=np.int64),
+        activations=np.asarray([ACTIVATION_CODES[a] for _, _, a in layers], dtype=np.int64),
+    )
 
 
 class NumpyCategoricalPolicy:

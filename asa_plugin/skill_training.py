@@ -27,7 +27,8 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from asa_plugin.algorithms import algorithm_class
 from asa_plugin.demonstrations import Demonstrations, fit_policy, replay_candidate
-from asa_plugin.numpy_policy import numpy_actor, numpy_forward
+from asa_plugin.normalization import RunningNormalizer
+from asa_plugin.numpy_policy import PackedLayers, numpy_actor, numpy_forward, pack_layers
 from asa_plugin.protocols import (
     SkillTrainingContext,
     StopFunction,
@@ -35,8 +36,9 @@ from asa_plugin.protocols import (
     optional_member,
 )
 from asa_plugin.records import Candidate
-from asa_plugin.skill_env import SkillLearningVecEnv, policy_observations
+from asa_plugin.skill_env import OBS_CLIP, SkillLearningVecEnv, policy_observations
 from asa_plugin.skill_training_params import SB3SkillFactoryParams
+from asa_plugin.stop_functions import EndRegion
 from asa_plugin.threads import torch_threads
 
 
@@ -63,6 +65,12 @@ class LearnedSkill:
     ``act`` runs one policy forward pass for all requested slots on
     ``clip(phi(obs), -10, 10)``, the observations the policy was trained on. Pickling stores
     the policy's constructor arguments and weights (as numpy) and rebuilds it on load.
+
+    :meth:`run` executes the skill to its end in one compiled call when the env offers
+    ``run_mlp_skill`` (Coin-gatherer's :class:`~asa_plugin.envs.coin_gatherer.
+    CoinGathererVectorEnv`), the skill acts deterministically with a discrete action space and
+    its stop function is an :class:`~asa_plugin.stop_functions.EndRegion`; otherwise it returns
+    ``None`` and the sampler ticks the skill (``act`` plus the stop test per step).
 
     Args:
         policy: the trained ``ActorCriticPolicy`` (e.g. ``model.policy``).
@@ -103,6 +111,7 @@ class LearnedSkill:
         self.time_horizon = None if time_horizon is None else int(time_horizon)
         self._generator = torch.Generator().manual_seed(0)
         self._actor = numpy_actor(self.policy)
+        self._packed: PackedLayers | None = None
 
     # -- Skill protocol -------------------------------------------------------------------------
 
@@ -117,6 +126,55 @@ class LearnedSkill:
     def act(self, observations: np.ndarray, steps: np.ndarray, slots: np.ndarray) -> np.ndarray:
         """Actions for ``observations`` (k, d) of the given slots, one forward pass."""
         return self.predict(observations, steps=steps)
+
+    def run(self, env: Any, slots: np.ndarray, max_steps: int):
+        """Execute to the end in ``slots`` of ``env`` in one compiled call: ``(steps, rewards,
+        terminated)``, the transitions of ticking the skill; ``None`` (the sampler ticks it)
+        when ``env`` has no ``run_mlp_skill`` or :meth:`mlp_run_arguments` is ``None``."""
+        run_mlp_skill = getattr(env, "run_mlp_skill", None)
+        if not callable(run_mlp_skill):
+            return None
+        arguments = self.mlp_run_arguments()
+        if arguments is None:
+            return None
+        return run_mlp_skill(slots, max_steps, **arguments)
+
+    def mlp_run_arguments(self) -> dict[str, Any] | None:
+        """The keyword arguments of an env's ``run_mlp_skill`` that execute this skill (see
+        :meth:`~asa_plugin.envs.coin_gatherer.CoinGathererVectorEnv.run_mlp_skill`), or
+        ``None`` when only the ticked path computes what it does: a sampling skill, an action
+        space other than ``Discrete``, a policy layout the numpy actor does not convert, a
+        stop function other than :class:`~asa_plugin.stop_functions.EndRegion`, or a phi
+        other than :class:`~asa_plugin.normalization.RunningNormalizer`'s.
+
+        The policy input is formed as in :meth:`predict` (phi in float64, clipped, cast to
+        float32, the time feature in float32); the actor is evaluated in float32, the numbers
+        the ticked path's numpy actor multiplies, but its sums are taken in another order, so
+        the logits agree to float32 rounding and an action can only differ where the two
+        largest logits are that close (measured: no such input in 200,000 random ones).
+        """
+        if not self.deterministic or self._actor is None:
+            return None
+        if not isinstance(self.policy.action_space, spaces.Discrete):
+            return None
+        if not isinstance(self.stop_function, EndRegion):
+            return None
+        test = self.stop_function.compiled_test()
+        if test is None:
+            return None
+        if self.normalize_observations:
+            normalizer = self.normalizer
+            if not (isinstance(normalizer, RunningNormalizer)
+                    and type(normalizer).normalize is RunningNormalizer.normalize):
+                return None  # another phi: only predict() knows what it computes
+            mean, scale, clip = normalizer.mean, normalizer.scale(), OBS_CLIP
+        else:
+            dim = int(self._actor[0][0].shape[0]) - (self.time_horizon is not None)
+            mean, scale, clip = np.zeros(dim), np.ones(dim), None
+        if self._packed is None:
+            self._packed = pack_layers(self._actor, np.float32)
+        return {"layers": self._packed, "input_mean": mean, "input_scale": scale,
+                "input_clip": clip, "time_horizon": self.time_horizon, "end_region": test}
 
     def predict(self, observations: np.ndarray, deterministic: bool | None = None,
                 steps: np.ndarray | int | None = None) -> np.ndarray:

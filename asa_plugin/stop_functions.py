@@ -20,7 +20,7 @@ module-level function for that.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Literal
+from typing import Any, Literal, NamedTuple
 
 import numpy as np
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
@@ -107,6 +107,22 @@ class FixedDuration(StopFunctionBase):
         return f"FixedDuration(n={self.n})"
 
 
+class EndRegionTest(NamedTuple):
+    """What :meth:`EndRegion.should_stop` computes, as arrays for a compiled kernel.
+
+    Stop when ``steps >= t_max`` or when, for some row ``e`` of ``end_observations``, every
+    dimension ``d`` has ``|x_d - e_d| / scale_d < eps`` (``exact_d``: ``x_d == e_d``); this is
+    :func:`~asa_plugin.normalization.matches_any` with the normaliser's ``scale()`` and
+    ``exact``. Unpacks as ``end_observations, scale, exact, eps, t_max``.
+    """
+
+    end_observations: np.ndarray
+    scale: np.ndarray
+    exact: np.ndarray
+    eps: float
+    t_max: int
+
+
 class EndRegion(StopFunctionBase):
     """The new skill's stop function (paper, Sec. 4.3).
 
@@ -147,6 +163,16 @@ class EndRegion(StopFunctionBase):
         timeout = np.asarray(steps) >= self.t_max
         reached = matches_any(self.normalizer, observations, self.end_observations, self.eps)
         return reached | timeout
+
+    def compiled_test(self) -> EndRegionTest | None:
+        """The stop test as :class:`EndRegionTest` arrays (read from the normaliser now), or
+        ``None`` for a subclass that changes :meth:`should_stop` (it keeps the ticked path)."""
+        if type(self).should_stop is not EndRegion.should_stop:
+            return None
+        normalizer = self.normalizer
+        return EndRegionTest(np.ascontiguousarray(self.end_observations, dtype=np.float64),
+                             np.asarray(normalizer.scale(), dtype=np.float64),
+                             np.asarray(normalizer.exact, dtype=bool), self.eps, self.t_max)
 
     def __repr__(self) -> str:
         return (

@@ -27,6 +27,7 @@ step costs one call instead of one ``step`` per primitive action.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
@@ -353,6 +354,193 @@ def _run_skill(cell, holding, picked, delivered, slots, policy, actions, stop_ce
         out_terminated[j] = term
 
 
+@njit(cache=True)
+def _observe(obs, c, h, picked_row, cols):  # pragma: no cover - compiled
+    """Write the observation ``[row, col, holding, picked_0..5]`` of a state into ``obs``."""
+    obs[0] = c // cols
+    obs[1] = c % cols
+    obs[2] = 1.0 if h else 0.0
+    for k in range(picked_row.shape[0]):
+        obs[3 + k] = 1.0 if picked_row[k] else 0.0
+
+
+@njit(cache=True, error_model="numpy", inline="always")
+def _tanh(x):  # pragma: no cover - compiled
+    """``tanh(x)`` in float64 from multiplications, additions and one division, so the loop
+    calling it vectorises (a libm ``tanh`` call per unit costs several times the layer's
+    products); its float32 rounding is the correctly rounded float32 tanh (measured: the same
+    as ``float32(tanh(float64(x)))`` for all but about 4 in 10 million inputs).
+
+    ``e = exp(-2|x|)`` is ``exp(r) ** 128`` with ``r = -|x| / 64`` in ``[-0.3125, 0]`` (``|x|``
+    capped at 20, where tanh is 1 to float64 precision): the Taylor series of ``exp(r)`` to
+    ``r^12`` (truncation below 1e-16 relative), then seven squarings; ``tanh |x| = (1 - e) /
+    (1 + e)``. Below ``|x| = 1e-3``, where ``1 - e`` would cancel, the series ``x - x^3/3 +
+    2x^5/15 - 17x^7/315`` is used instead.
+    """
+    ax = min(abs(x), 20.0)
+    r = ax * (-1.0 / 64.0)
+    p = 1.0 / 479001600.0  # 1/12!
+    p = p * r + 1.0 / 39916800.0
+    p = p * r + 1.0 / 3628800.0
+    p = p * r + 1.0 / 362880.0
+    p = p * r + 1.0 / 40320.0
+    p = p * r + 1.0 / 5040.0
+    p = p * r + 1.0 / 720.0
+    p = p * r + 1.0 / 120.0
+    p = p * r + 1.0 / 24.0
+    p = p * r + 1.0 / 6.0
+    p = p * r + 0.5
+    p = p * r + 1.0
+    p = p * r + 1.0
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    p = p * p
+    t = (1.0 - p) / (1.0 + p)
+    x2 = ax * ax
+    series = ax * (1.0 + x2 * (-1.0 / 3.0 + x2 * (2.0 / 15.0 + x2 * (-17.0 / 315.0))))
+    t = series if ax < 1e-3 else t
+    return math.copysign(t, x)
+
+
+@njit(cache=True, error_model="numpy")
+def _mlp_action(weights, biases, sizes, activations, x, hidden, out):  # pragma: no cover
+    """Index of the largest output of an MLP in the flat layout of
+    :func:`asa_plugin.numpy_policy.pack_layers` for the input ``x`` (the first of equal maxima,
+    as ``np.argmax``). ``hidden`` and ``out`` are scratch rows at least as wide as the widest
+    layer; everything is computed in the dtype of ``weights`` (tanh in float64, then rounded).
+
+    Each layer sums ``x_i * W[i, j]`` over ``i`` in order, then adds the bias and applies the
+    activation (0 linear, 1 tanh, 2 relu): the arithmetic of ``x @ W + b`` one row at a time,
+    with the products summed in another order than numpy's matrix product.
+    """
+    zero = weights.dtype.type(0.0)
+    for q in range(sizes[0]):
+        hidden[q] = x[q]
+    w_at = 0
+    b_at = 0
+    for layer in range(activations.shape[0]):
+        n_in = sizes[layer]
+        n_out = sizes[layer + 1]
+        w = weights[w_at:w_at + n_in * n_out].reshape((n_in, n_out))
+        b = biases[b_at:b_at + n_out]
+        for j in range(n_out):
+            out[j] = zero
+        for i in range(n_in):
+            xi = hidden[i]
+            for j in range(n_out):
+                out[j] += xi * w[i, j]
+        kind = activations[layer]
+        if kind == 1:
+            for j in range(n_out):
+                hidden[j] = _tanh(np.float64(out[j] + b[j]))
+        elif kind == 2:
+            for j in range(n_out):
+                hidden[j] = max(out[j] + b[j], zero)
+        else:
+            for j in range(n_out):
+                hidden[j] = out[j] + b[j]
+        w_at += n_in * n_out
+        b_at += n_out
+    best = 0
+    for j in range(1, sizes[-1]):
+        if hidden[j] > hidden[best]:
+            best = j
+    return best
+
+
+@njit(cache=True, error_model="numpy")
+def _run_mlp_skill(cell, holding, picked, delivered, slots, weights, biases, sizes, activations,
+                   in_mean, in_scale, in_clip, time_horizon, ends, end_scale, end_exact, eps,
+                   t_max, max_steps, cols, next_cell, coin_at, dropoff, n_coins,
+                   out_steps, out_rewards, out_terminated, out_actions):  # pragma: no cover
+    """Execute a deterministic MLP skill with an end-region stop in each copy of ``slots``.
+
+    Per step of slot ``j``: the observation ``[row, col, holding, picked_0..5]`` of the current
+    state becomes the policy input ``float32(clip((obs - in_mean) / in_scale, -in_clip,
+    in_clip))`` (``in_clip`` inf: no clip), with ``min(float32(steps) / float32(time_horizon),
+    1)`` appended when ``time_horizon > 0``; the action is the MLP's argmax; the step dynamics
+    of the module docstring follow. After every step: stop on termination, after
+    ``max_steps`` steps, after ``t_max`` steps, or when the new observation lies in the end
+    region of any row of ``ends``: ``|obs_d - end_d| / end_scale_d < eps`` in every dimension
+    (a dimension with ``end_exact`` must match exactly), the test of
+    :func:`asa_plugin.normalization.matches_any`. When ``out_actions`` has columns, row ``j``
+    receives slot ``j``'s actions.
+    """
+    n_obs = in_mean.shape[0]
+    record = out_actions.shape[1] > 0
+    width = 0
+    for q in range(sizes.shape[0]):
+        width = max(width, sizes[q])
+    x = np.zeros(width, dtype=np.float32)
+    hidden = np.zeros(width, dtype=weights.dtype)
+    out = np.zeros(width, dtype=weights.dtype)
+    obs = np.zeros(n_obs, dtype=np.float64)
+    n_ends = ends.shape[0]
+    horizon = np.float32(time_horizon)
+    one = np.float32(1.0)
+    for j in range(slots.shape[0]):
+        i = slots[j]
+        c = cell[i]
+        h = holding[i]
+        d = delivered[i]
+        steps = 0
+        reward = 0.0
+        term = False
+        _observe(obs, c, h, picked[i], cols)
+        while steps < max_steps:
+            for q in range(n_obs):
+                v = (obs[q] - in_mean[q]) / in_scale[q]
+                x[q] = np.float32(min(max(v, -in_clip), in_clip))
+            if time_horizon > 0:
+                x[n_obs] = min(np.float32(steps) / horizon, one)
+            a = _mlp_action(weights, biases, sizes, activations, x, hidden, out)
+            if record:
+                out_actions[j, steps] = a
+            nc = next_cell[c, a]
+            steps += 1
+            coin = coin_at[nc]
+            if coin >= 0 and not h and not picked[i, coin]:
+                picked[i, coin] = True
+                h = True
+            if h and dropoff[nc]:
+                h = False
+                d += 1
+                reward += 1.0
+            c = nc
+            if d == n_coins:
+                term = True
+                break
+            if steps >= max_steps or steps >= t_max:
+                break
+            _observe(obs, c, h, picked[i], cols)
+            reached = False
+            for e in range(n_ends):
+                inside = True
+                for q in range(n_obs):
+                    diff = obs[q] - ends[e, q]
+                    if end_exact[q]:
+                        inside = diff == 0.0
+                    else:
+                        inside = abs(diff) / end_scale[q] < eps
+                    if not inside:
+                        break
+                if inside:
+                    reached = True
+                    break
+            if reached:
+                break
+        cell[i] = c
+        holding[i] = h
+        delivered[i] = d
+        out_steps[j] = steps
+        out_rewards[j] = reward
+        out_terminated[j] = term
+
+
 class CoinGathererVectorEnv:
     """``num_envs`` Coin-gatherer copies stepped in numpy array operations (``VectorEnv``).
 
@@ -517,6 +705,105 @@ class CoinGathererVectorEnv:
                        np.ascontiguousarray(stop_cells, dtype=np.bool_), bool(stop_on_blocked),
                        int(max_steps), self.map.next_cell, self.map.coin_at, self.map.dropoff,
                        N_COINS, steps, rewards, terminated)
+        return steps, rewards, terminated
+
+    def run_mlp_skill(self, slots: np.ndarray, max_steps: int, *, layers: Sequence[np.ndarray],
+                      input_mean: np.ndarray, input_scale: np.ndarray,
+                      input_clip: float | None, time_horizon: int | None,
+                      end_region: Sequence[Any],
+                      actions_out: np.ndarray | None = None) -> tuple[np.ndarray, ...]:
+        """Run a learned skill to its end in copies ``slots``: a deterministic MLP policy with an
+        end-region stop, all in one compiled call.
+
+        Args:
+            slots: the copies to run.
+            max_steps: the most primitive steps of one execution (the skill cap).
+            layers: ``(weights, biases, sizes, activations)`` of the policy's MLP, the flat
+                layout of :func:`asa_plugin.numpy_policy.pack_layers` (float32 or float64);
+                its input is the observation plus the time feature, its outputs one logit per
+                action; the action is the first largest logit.
+            input_mean, input_scale: the policy input is ``(obs - input_mean) / input_scale``
+                in float64 (``input_scale`` inf leaves a dimension out: 0), clipped to
+                ``[-input_clip, input_clip]`` (``None``: not clipped), then cast to float32.
+            time_horizon: append ``min(steps / time_horizon, 1)`` in float32 (steps taken so
+                far in this execution); ``None``: no time feature.
+            end_region: ``(end_observations (m, 9), scale (9,), exact (9,), eps, t_max)``:
+                stop once the observation lies within ``eps`` of any end observation
+                (``|obs_d - end_d| / scale_d < eps`` per dimension, an ``exact`` dimension must
+                match), or after ``t_max`` steps (:class:`asa_plugin.stop_functions.EndRegion`).
+            actions_out: optional int64 ``(len(slots), max_steps)`` array; row ``j`` receives the
+                actions slot ``j`` took (the entries after its last step are left as they were).
+
+        Returns ``(steps, rewards, terminated)``, one entry per slot: the transitions of
+        stepping the policy one action at a time with the same stop test after every step that
+        does not end the episode.
+        """
+        weights, biases, sizes, activations = layers
+        weights = np.ascontiguousarray(weights)
+        if weights.dtype not in (np.float32, np.float64):
+            raise ValueError(
+                f"run_mlp_skill: layers weights must be float32 or float64, not {weights.dtype}"
+            )
+        biases = np.ascontiguousarray(biases, dtype=weights.dtype)
+        sizes = np.ascontiguousarray(sizes, dtype=np.int64)
+        activations = np.ascontiguousarray(activations, dtype=np.int64)
+        n_in = OBS_SIZE + (0 if time_horizon is None else 1)
+        if (sizes.ndim != 1 or sizes.size != activations.size + 1 or sizes[0] != n_in
+                or sizes[-1] != N_ACTIONS):
+            raise ValueError(
+                f"run_mlp_skill: layers must map {n_in} inputs (the {OBS_SIZE} observation dims"
+                f"{'' if time_horizon is None else ' and the time feature'}) to {N_ACTIONS} "
+                f"action logits, got sizes {sizes.tolist()} with {activations.size} activations"
+            )
+        if (weights.size != int(np.sum(sizes[:-1] * sizes[1:]))
+                or biases.size != int(np.sum(sizes[1:]))):
+            raise ValueError(
+                f"run_mlp_skill: layers hold {weights.size} weights and {biases.size} biases, but "
+                f"sizes {sizes.tolist()} need {int(np.sum(sizes[:-1] * sizes[1:]))} and "
+                f"{int(np.sum(sizes[1:]))}; build them with pack_layers"
+            )
+        mean = np.ascontiguousarray(input_mean, dtype=np.float64).reshape(-1)
+        scale = np.ascontiguousarray(input_scale, dtype=np.float64).reshape(-1)
+        ends, end_scale, end_exact, eps, t_max = end_region
+        ends = np.ascontiguousarray(ends, dtype=np.float64)
+        end_scale = np.ascontiguousarray(end_scale, dtype=np.float64).reshape(-1)
+        end_exact = np.ascontiguousarray(end_exact, dtype=np.bool_).reshape(-1)
+        for name, arr in (("input_mean", mean), ("input_scale", scale),
+                          ("end_region scale", end_scale), ("end_region exact", end_exact)):
+            if arr.shape != (OBS_SIZE,):
+                raise ValueError(
+                    f"run_mlp_skill: {name} must have one entry per observation dimension "
+                    f"({OBS_SIZE}), got shape {arr.shape}"
+                )
+        if ends.ndim != 2 or ends.shape[1] != OBS_SIZE:
+            raise ValueError(
+                f"run_mlp_skill: end_region end observations must have shape (m, {OBS_SIZE}), "
+                f"got {ends.shape}"
+            )
+        if time_horizon is not None and int(time_horizon) < 1:
+            raise ValueError(f"run_mlp_skill: time_horizon must be >= 1 or None, not {time_horizon}")
+        slots = np.ascontiguousarray(slots, dtype=np.int64).reshape(-1)
+        k = slots.size
+        steps = np.zeros(k, dtype=np.int64)
+        rewards = np.zeros(k, dtype=np.float64)
+        terminated = np.zeros(k, dtype=bool)
+        if actions_out is None:
+            actions_out = np.zeros((k, 0), dtype=np.int64)
+        elif (not isinstance(actions_out, np.ndarray) or actions_out.dtype != np.int64
+              or actions_out.shape != (k, int(max_steps)) or not actions_out.flags.c_contiguous):
+            raise ValueError(
+                f"run_mlp_skill: actions_out must be a C-contiguous int64 array of shape "
+                f"({k}, {int(max_steps)}) (slots, max_steps), got "
+                f"{getattr(actions_out, 'dtype', type(actions_out))} {np.shape(actions_out)}"
+            )
+        if k and int(max_steps) >= 1:
+            _run_mlp_skill(self.cell, self.holding, self.picked, self.delivered, slots, weights,
+                           biases, sizes, activations, mean, scale,
+                           np.inf if input_clip is None else float(input_clip),
+                           0 if time_horizon is None else int(time_horizon), ends, end_scale,
+                           end_exact, float(eps), int(t_max), int(max_steps), self.map.cols,
+                           self.map.next_cell, self.map.coin_at, self.map.dropoff, N_COINS,
+                           steps, rewards, terminated, actions_out)
         return steps, rewards, terminated
 
 
