@@ -1,16 +1,28 @@
 """Maze-bot: a two-wheeled differential-drive robot solving one of six mazes (MuJoCo).
 
-The robot (two driven wheels and two frictionless ball casters) starts on the maze's ``S`` tile
-facing north (towards row 0) and must reach the ``G`` tile. Its only sensor is a horizontal
-LIDAR of MuJoCo ``rangefinder`` sensors; it knows neither its position, its orientation nor
-which of the six mazes (chosen uniformly at every reset) it is in.
+The robot starts on the maze's ``S`` tile facing north (towards row 0) and must reach the ``G``
+tile. Its only sensor is a horizontal LIDAR of MuJoCo ``rangefinder`` sensors; it knows neither
+its position, its orientation nor which of the six mazes (chosen uniformly at every reset) it
+is in. Two models of the robot share the mazes, the LIDAR and the bumper sphere that touches
+the walls (``robot=``):
 
-* Actions: ``Box([-1, 1]^2)``, the commands of the left and right wheel. The wheels are driven by
-  MuJoCo *velocity* actuators: a command is a target wheel speed as a fraction of the maximum
-  speed. With ``discrete_actions=True`` the action space is ``MultiDiscrete([3, 3])`` and action
-  ``a`` means wheel command ``a - 1`` in ``{-1, 0, 1}``.
-* Calibration (see ``tests/test_maze_bot.py``): at full power the robot drives ~0.2 tile per
-  agent step and turns 90 degrees in 3 agent steps. One tile is 1.3 robot widths.
+* ``wheels`` (the env classes' default; the suite's before the planar robot): two driven
+  wheels and two frictionless ball casters on a free body, the wheels driven by MuJoCo
+  *velocity* actuators (a command is a target wheel speed as a fraction of the maximum speed),
+  20 substeps of 0.01 s per agent step. Calibrated (``tests/test_maze_bot.py``) to drive ~0.2
+  tile per agent step at full power and turn ~90 degrees in 3 agent steps.
+* ``planar`` (the suite's default): the original Maze-bot's kinematics (holasjuraj/asa,
+  ``envs/minibot_env.py``: full power moves exactly 0.2 tile per agent step, the robot is
+  2.4/pi tiles wide so +1/-1 turns exactly 30 degrees per step) on slide x, slide y and yaw
+  hinge joints, walls by contacts, 4 substeps of 0.05 s; about 5x cheaper per agent step
+  (``benchmarks/bench_maze_robot.py`` compares both with the original). See
+  :class:`_PlanarCopy`.
+
+One tile is 1.3 robot widths.
+
+* Actions: ``Box([-1, 1]^2)``, the commands (motor powers) of the left and right wheel. With
+  ``discrete_actions=True`` the action space is ``MultiDiscrete([3, 3])`` and action ``a``
+  means wheel command ``a - 1`` in ``{-1, 0, 1}``.
 * Observation: ``lidar_rays`` ranges (evenly spaced, ray 0 straight ahead, counter-clockwise),
   each divided by the range (6 robot widths) and clipped to ``[0, 1]``; no hit reads 1.
 * Reward: 1 on reaching the goal tile (the episode terminates), ``step_penalty`` (-0.05) per

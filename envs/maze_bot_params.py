@@ -23,11 +23,13 @@ class MazeBotSuiteParams(BaseModel):
 
     lidar_rays: int = Field(16, ge=1, description="number of horizontal LIDAR rays")
     robot: Literal["wheels", "planar"] = Field(
-        "wheels", description="the simulated robot: 'wheels' (two wheel servos, wheel-floor "
-        "contacts, 20 x 0.01 s substeps per agent step: the model of the first Maze-bot "
-        "results) or 'planar' (slide/slide/hinge joints moved by the original Maze-bot's "
-        "kinematics, contacts with walls only, 4 x 0.05 s substeps; benchmarks/"
-        "bench_maze_robot.py compares both with the original)",
+        "planar", description="the simulated robot: 'planar' (slide/slide/hinge joints moved "
+        "by the original Maze-bot's kinematics, contacts with walls only, 4 x 0.05 s substeps "
+        "per agent step) or 'wheels' (two wheel servos, wheel-floor contacts, 20 x 0.01 s "
+        "substeps: the model of the results before the planar robot, ~5x dearer per agent "
+        "step). planar is the default because it follows the original's kinematics more "
+        "closely: exactly in free space, to 0.003 tile on average at walls, against 0.03 and "
+        "0.12 tile for wheels (benchmarks/bench_maze_robot.txt)",
     )
     frame_skip: int | None = Field(
         None, ge=1, description="physics substeps per agent step (null: the robot's own, "
