@@ -16,7 +16,7 @@ episode on success.
 from __future__ import annotations
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel
 
 from asa_plugin import protocols
 from asa_plugin.normalization import (
@@ -25,6 +25,9 @@ from asa_plugin.normalization import (
     _distance_terms,
     within_hypercube,
 )
+
+# the params models live in a module without numpy (the registry imports only that one)
+from asa_plugin.reward_params import HypercubeParams, L2ThresholdParams, ShapedParams
 
 SkillReward = protocols.SkillReward  # the contract every reward here implements
 
@@ -51,16 +54,6 @@ def _positive(name: str, value: float) -> float:
 # -- hypercube (paper) --------------------------------------------------------------------------
 
 
-class HypercubeParams(BaseModel):
-    """Parameters of the ``hypercube`` reward."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    eps: float = Field(
-        0.1, gt=0, description="half side of the end-region hypercube in normalised units"
-    )
-
-
 class HypercubeReward:
     """1 when ``max_d |phi(s)_d - phi(s_e)_d| < eps``, else 0; success is the same test.
 
@@ -82,16 +75,6 @@ class HypercubeReward:
 # -- L2 threshold (original ASA) ----------------------------------------------------------------
 
 
-class L2ThresholdParams(BaseModel):
-    """Parameters of the ``l2_threshold`` reward."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    eps: float = Field(
-        1.0, gt=0, description="radius of the end-region ball in raw (unnormalised) state units"
-    )
-
-
 class L2ThresholdReward:
     """1 when ``||s - s_e||_2 < eps`` on raw states (the normaliser is not used)."""
 
@@ -108,29 +91,6 @@ class L2ThresholdReward:
 
 
 # -- shaped hypercube ---------------------------------------------------------------------------
-
-
-class ShapedParams(BaseModel):
-    """Parameters of the ``shaped`` reward."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    eps: float = Field(0.1, gt=0, description="half side of the success hypercube (normalised)")
-    gamma: float = Field(
-        0.99,
-        gt=0,
-        le=1,
-        description="discount of the shaping term; set it to the skill learner's gamma",
-    )
-    scale: float = Field(
-        1.0, gt=0, description="potential = -clipped hypercube distance / scale"
-    )
-    clip: float = Field(
-        10.0,
-        gt=0,
-        description="per-dimension distance cap (normalised units) so constant dimensions' "
-        "infinite mismatch and outliers keep the potential bounded",
-    )
 
 
 class ShapedHypercubeReward:
