@@ -20,13 +20,23 @@ module-level function for that.
 from __future__ import annotations
 
 from collections.abc import Callable, Mapping, Sequence
-from typing import Any, Literal, NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel
 
 from asa_plugin.normalization import RunningNormalizer, matches_any
 from asa_plugin.protocols import StopFunctionContext
+
+# the params models live in a module without numpy (the registry imports only that one)
+from asa_plugin.stop_function_params import (  # noqa: F401  (re-exported)
+    STOP_FUNCTION_PARAMS,
+    CompositeParams,
+    EndRegionParams,
+    FixedDurationParams,
+    PredicateParams,
+    RandomDurationParams,
+)
 
 
 class StopFunctionBase:
@@ -293,35 +303,6 @@ class AllOf(_Composite):
 # -- params models (registered by asa_plugin/builtins.py) ---------------------------------------
 
 
-class FixedDurationParams(BaseModel):
-    """Parameters of the ``fixed_duration`` stop function."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    n: int = Field(10, ge=1, description="number of primitive steps per execution")
-
-
-class EndRegionParams(BaseModel):
-    """Parameters of the ``end_region`` stop function."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    eps: float = Field(0.1, gt=0, description="half side of the end-region hypercube (phi units)")
-    t_max: int | Literal["skill_cap"] = Field(
-        150,
-        description="stop after this many primitive steps at the latest; 'skill_cap': the "
-        "hierarchy's cap of one skill execution (the env suite's skill_cap), so one setting "
-        "serves environments with different caps",
-    )
-
-    @field_validator("t_max")
-    @classmethod
-    def _positive(cls, value: int | str) -> int | str:
-        if isinstance(value, int) and value < 1:
-            raise ValueError(f"t_max must be >= 1 primitive steps or 'skill_cap', not {value}")
-        return value
-
-
 def resolve_t_max(t_max: int | str, skill_cap: int | None) -> int:
     """``t_max`` as a number of steps: ``'skill_cap'`` is replaced by ``skill_cap``."""
     if t_max == "skill_cap":
@@ -332,39 +313,6 @@ def resolve_t_max(t_max: int | str, skill_cap: int | None) -> int:
             )
         return int(skill_cap)
     return int(t_max)
-
-
-class RandomDurationParams(BaseModel):
-    """Parameters of the ``random_duration`` stop function."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    min: int = Field(5, ge=1, description="shortest execution, primitive steps (inclusive)")
-    max: int = Field(15, ge=1, description="longest execution, primitive steps (inclusive)")
-
-    @model_validator(mode="after")
-    def _ordered(self) -> RandomDurationParams:
-        if self.max < self.min:
-            raise ValueError(f"random_duration: max ({self.max}) must be >= min ({self.min})")
-        return self
-
-
-class PredicateParams(BaseModel):
-    """Parameters of the ``predicate`` stop function."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    name: str = Field(description="name of a function in StopFunctionContext.predicates")
-
-
-class CompositeParams(BaseModel):
-    """Parameters of the ``any_of`` / ``all_of`` stop functions."""
-
-    model_config = ConfigDict(extra="forbid")
-
-    items: list[dict[str, Any]] = Field(
-        min_length=1, description="stop-function specs, each {kind: ..., ...}"
-    )
 
 
 # -- registry factories: factory(context=StopFunctionContext, **params) -------------------------
