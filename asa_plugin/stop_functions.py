@@ -300,7 +300,7 @@ class AllOf(_Composite):
         return np.logical_and.reduce(answers)
 
 
-# -- params models (registered by asa_plugin/builtins.py) ---------------------------------------
+# -- end_region's t_max (the params models are in stop_function_params.py) ----------------------
 
 
 def resolve_t_max(t_max: int | str, skill_cap: int | None) -> int:
