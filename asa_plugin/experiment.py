@@ -29,7 +29,6 @@ import yaml
 from pydantic import BaseModel, ConfigDict, Field
 
 from asa_plugin.errors import AsaError
-from asa_plugin.plotting import skill_added_iterations
 from asa_plugin.spec import ReferenceSkill
 
 
@@ -345,6 +344,8 @@ def is_finished(run_dir: Path) -> bool:
 
 
 def _first_skill_iteration(run_dir: Path) -> int | None:
+    from asa_plugin.plotting import skill_added_iterations  # numpy: not for `asa validate`
+
     added = skill_added_iterations(run_dir / "events.jsonl")
     return added[0][0] if added else None
 
