@@ -50,7 +50,7 @@ Speeds of whole updates: ``benchmarks/bench_trpo_update.py``.
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any, Literal, get_args
 
 import numpy as np
@@ -67,6 +67,7 @@ from stable_baselines3.common.distributions import (
     kl_divergence,
 )
 from stable_baselines3.common.policies import BasePolicy
+from stable_baselines3.common.type_aliases import RolloutBufferSamples
 from stable_baselines3.common.utils import explained_variance
 from torch import nn
 from torch.nn import functional as F
@@ -328,7 +329,7 @@ class TRPO(ContribTRPO):
         )
 
         # 4. the critic
-        value_losses = self._fit_critic(params)
+        value_losses = self._fit_critic(params, data)
 
         self._n_updates += 1
         explained_var = explained_variance(self.rollout_buffer.values.flatten(),
@@ -375,16 +376,18 @@ class TRPO(ContribTRPO):
             param.data = start.clone()
         return False, surrogate, 0.0
 
-    def _fit_critic(self, actor_params: list[nn.Parameter]) -> list[float]:
-        """Fit the value function to the batch's returns (``critic_fit``); the losses seen."""
+    def _fit_critic(self, actor_params: list[nn.Parameter],
+                    whole: RolloutBufferSamples) -> list[float]:
+        """Fit the value function to the batch's returns (``critic_fit``; ``whole``: the
+        batch in one piece); the losses seen."""
         if self.critic_fit == "lbfgs":
-            return self._fit_critic_lbfgs(actor_params)
+            return self._fit_critic_lbfgs(actor_params, whole)
         policy, buffer = self.policy, self.rollout_buffer
         if self.critic_fit == "minibatch":
             batches = (data for _ in range(self.n_critic_updates)
                        for data in buffer.get(self.batch_size))
         else:
-            batches = self._critic_batches()
+            batches = self._critic_batches(whole)
         losses = []
         for observations, returns in ((d.observations, d.returns) for d in batches):
             loss = F.mse_loss(returns, policy.predict_values(observations).flatten())
@@ -396,12 +399,11 @@ class TRPO(ContribTRPO):
             policy.optimizer.step()
         return losses
 
-    def _critic_batches(self):
+    def _critic_batches(self, whole: RolloutBufferSamples) -> Iterator[RolloutBufferSamples]:
         """``critic_steps`` batches for the ``adam`` fit: the whole batch each time, or
         successive minibatches of ``critic_batch_size`` from shuffled passes."""
         buffer, size = self.rollout_buffer, self.critic_batch_size
         if size is None:
-            whole = next(buffer.get(batch_size=None))
             for _ in range(self.critic_steps):
                 yield whole
             return
@@ -413,15 +415,15 @@ class TRPO(ContribTRPO):
                 taken += 1
                 yield data
 
-    def _fit_critic_lbfgs(self, actor_params: list[nn.Parameter]) -> list[float]:
+    def _fit_critic_lbfgs(self, actor_params: list[nn.Parameter],
+                          whole: RolloutBufferSamples) -> list[float]:
         """One L-BFGS fit (at most ``critic_steps`` iterations, strong-Wolfe line search) of
         the critic's parameters on the whole batch; a fresh optimizer each update, so its
         curvature pairs come from this batch only."""
         policy = self.policy
         actor = {id(p) for p in actor_params}
         critic_params = [p for p in policy.parameters() if id(p) not in actor]
-        data = next(self.rollout_buffer.get(batch_size=None))
-        observations, returns = data.observations, data.returns
+        observations, returns = whole.observations, whole.returns
         optimizer = torch.optim.LBFGS(critic_params, lr=1.0, max_iter=self.critic_steps,
                                       line_search_fn="strong_wolfe")
         losses: list[float] = []
