@@ -36,7 +36,15 @@ The PPO update computes what is constant over its epochs once (the flat tensors,
 input ``[obs, tau, one_hot(z)]``, the advantages), permutes all of it once per epoch and
 slices contiguous minibatches; its losses, minibatches, order of operations and so its
 results are those of indexing minibatch by minibatch (bit-identical weights for the same
-rollout; ``benchmarks/bench_hippo.py`` checks it against the earlier code).
+rollout; ``benchmarks/bench_hippo.py`` checks it against the earlier code). The networks run
+through :func:`mlp_forward`, which applies tanh in place on each layer's output (the modules'
+arithmetic, bit for bit). Most of an update is the tanh MLPs' arithmetic on every row in
+every epoch; two params fields make it cheaper at the cost of float rounding, both off by
+default so committed results stay reproducible: ``update_tanh: sigmoid`` (tanh as
+``2 sigmoid(2x) - 1``, cheaper than this CPU build's ``torch.tanh``) and ``value_inputs:
+distinct`` (``V`` evaluated once per distinct value input of the batch and gathered per row,
+which pays when observations repeat, as Coin-gatherer's grid positions do).
+``benchmarks/bench_hippo_update.py`` times them against the committed code.
 
 ASA on HiPPO: :meth:`HippoAdapter.add_skill` appends a new latent index executed by the trained
 skill (its stop function ends the execution instead of the period, capped at ``skill_cap``
@@ -119,6 +127,47 @@ def _linears(*modules: nn.Module) -> list[nn.Linear]:
     return [m for module in modules for m in module.modules() if isinstance(m, nn.Linear)]
 
 
+class _SigmoidTanh(torch.autograd.Function):
+    """``tanh(h)`` evaluated as ``2 sigmoid(2h) - 1`` in place on ``h``; tanh's own backward.
+
+    The same function as ``torch.tanh`` up to float32 rounding (the two differ by at most a few
+    1e-7, the rounding of ``2 s - 1``), at a lower cost where the CPU build's tanh is slow: on
+    the benchmark machine (torch 2.13 CPU build, one thread) ``torch.tanh`` takes about 3.5 ms
+    per million float32 values and the four passes here about 1.3 ms
+    (``benchmarks/bench_hippo_update.py``). The backward is ``grad * (1 - y^2)`` from the saved
+    output ``y``, the formula autograd uses for ``torch.tanh``.
+    """
+
+    @staticmethod
+    def forward(ctx: Any, h: torch.Tensor) -> torch.Tensor:
+        ctx.mark_dirty(h)
+        y = h.mul_(2.0).sigmoid_().mul_(2.0).sub_(1.0)
+        ctx.save_for_backward(y)
+        return y
+
+    @staticmethod
+    def backward(ctx: Any, grad: torch.Tensor) -> torch.Tensor:
+        (y,) = ctx.saved_tensors
+        return torch.ops.aten.tanh_backward(grad, y)
+
+
+def mlp_forward(linears: list[nn.Linear], x: torch.Tensor, tanh: str = "exact") -> torch.Tensor:
+    """The tanh MLP made of ``linears`` (tanh between layers, none after the last) on ``x``.
+
+    The PPO update calls this instead of the modules' forwards. The tanh runs in place on each
+    layer's output, which autograd does not keep (a linear layer saves its input, tanh its
+    result), so a hidden layer allocates one buffer instead of two. ``tanh="exact"`` is
+    ``torch.tanh``, the modules' arithmetic: outputs and gradients are bit-identical to calling
+    the modules. ``tanh="sigmoid"`` uses :class:`_SigmoidTanh` (same function, other rounding).
+    """
+    last = len(linears) - 1
+    for i, layer in enumerate(linears):
+        x = nn.functional.linear(x, layer.weight, layer.bias)
+        if i < last:
+            x = x.tanh_() if tanh == "exact" else _SigmoidTanh.apply(x)
+    return x
+
+
 class Manager(nn.Module):
     """``pi(z | s)``: an MLP body and a categorical ``head`` with one row per skill."""
 
@@ -186,6 +235,9 @@ class StateValue(nn.Module):
     def forward(self, obs: torch.Tensor, tau: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         return self.forward_inputs(obs)
 
+    def linears(self) -> list[nn.Linear]:
+        return _linears(self.body, self.out)
+
 
 class LatentValue(nn.Module):
     """``V(s, z, tau)``: HiPPO's latent-dependent baseline."""
@@ -201,6 +253,9 @@ class LatentValue(nn.Module):
 
     def forward(self, obs: torch.Tensor, tau: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
         return self.net(obs, tau, z).squeeze(-1)
+
+    def linears(self) -> list[nn.Linear]:
+        return self.net.linears()
 
 
 class NumpyMLP:
@@ -576,6 +631,8 @@ class HippoAdapter:
         self._episode_stats: list[dict[str, float]] = []
         self._finished_trajectories: list[Trajectory] = []
         self._env_time = 0.0
+        #: rows V was evaluated on per minibatch in the last update (None: the minibatch's own)
+        self.value_rows: int | None = None
         self._init_carry()
 
     # -- set-up ---------------------------------------------------------------------------
@@ -923,9 +980,17 @@ class HippoAdapter:
 
         What is constant over the epochs is computed once: the flat tensors, the skill
         network's (and a latent value network's) input ``[obs, tau, one_hot(z)]``, the
-        advantages; every epoch gathers all of them once in its permuted order and slices
-        contiguous minibatches from that. The minibatches, their rows' order and the losses
-        are those of indexing the unpermuted tensors minibatch by minibatch.
+        advantages, the networks' layer lists; every epoch gathers all of them once in its
+        permuted order and slices contiguous minibatches from that. The minibatches, their rows'
+        order and the losses are those of indexing the unpermuted tensors minibatch by
+        minibatch.
+
+        With ``value_inputs: distinct`` the value network's distinct inputs are found once
+        (:func:`distinct_rows`); when there are at most half a minibatch of them, every
+        minibatch evaluates ``V`` on all of them and gathers its rows' values (the same loss;
+        the gradients of repeated rows are summed in another order). ``self.value_rows`` is
+        the number of rows ``V`` was evaluated on per minibatch in the last update (``None``:
+        the minibatch's own rows).
         """
         p = self.params
         advantages = gae(
@@ -975,6 +1040,19 @@ class HippoAdapter:
         value_key = "x" if getattr(self.value_net, "latent_inputs", False) else "obs"
 
         mb_size = max(1, n_total // p.minibatches)
+        value_rows = None
+        if p.value_inputs == "distinct":
+            distinct, row_index = distinct_rows(columns[value_key])
+            if 2 * len(distinct) <= mb_size:
+                value_rows = distinct
+                columns["value_row"] = row_index
+        self.value_rows = None if value_rows is None else len(value_rows)
+        nets = {
+            "manager": self.manager.linears(),
+            "skill": self.skill_net.linears(),
+            "value": self.value_net.linears(),
+        }
+        parameters = self._parameters()
         keys = ("loss", "manager_term", "skill_term", "value_loss", "manager_entropy",
                 "skill_entropy", "clip_fraction")
         logs: dict[str, list[float]] = {k: [] for k in keys}
@@ -983,10 +1061,12 @@ class HippoAdapter:
             permuted = {k: v.index_select(0, order) for k, v in columns.items()}
             for start in range(0, n_total, mb_size):
                 mb = {k: v[start:start + mb_size] for k, v in permuted.items()}
-                terms = self._minibatch_loss(mb, average_period, all_latent, value_key)
+                terms = self._minibatch_loss(
+                    mb, average_period, all_latent, value_key, nets, value_rows
+                )
                 self.optimizer.zero_grad()
                 terms["loss"].backward()
-                nn.utils.clip_grad_norm_(self._parameters(), p.max_grad_norm)
+                nn.utils.clip_grad_norm_(parameters, p.max_grad_norm)
                 self.optimizer.step()
                 for k in keys:
                     logs[k].append(float(terms[k].detach()))
@@ -995,12 +1075,24 @@ class HippoAdapter:
         return metrics
 
     def _minibatch_loss(
-        self, mb: dict[str, torch.Tensor], average_period: float, all_latent: bool, value_key: str
+        self,
+        mb: dict[str, torch.Tensor],
+        average_period: float,
+        all_latent: bool,
+        value_key: str,
+        nets: dict[str, list[nn.Linear]],
+        value_rows: torch.Tensor | None = None,
     ) -> dict[str, torch.Tensor]:
-        """The loss of one minibatch ``mb`` (rows of the update's columns) and its terms."""
+        """The loss of one minibatch ``mb`` (rows of the update's columns) and its terms.
+
+        ``nets`` are the layers of the manager, skill and value network (:func:`mlp_forward`
+        with ``update_tanh``); ``value_rows``, when given, the distinct value inputs, with
+        ``mb["value_row"]`` each row's index among them.
+        """
         p = self.params
+        tanh = p.update_tanh
         dm = mb["decision"]
-        logits = self.manager(mb["obs"][dm])
+        logits = mlp_forward(nets["manager"], mb["obs"][dm], tanh)
         logp_h, ent_h_rows = categorical_log_prob_entropy(logits, mb["z"][dm])
         if all_latent:
             x_l, actions_l = mb["x"], mb["actions"]
@@ -1009,14 +1101,18 @@ class HippoAdapter:
             lm = mb["latent_step"]
             x_l, actions_l = mb["x"][lm], mb["actions"][lm]
             old_l, adv_l = mb["old_skill_logp"][lm], mb["skill_adv"][lm]
-        out = self.skill_net.forward_inputs(x_l)
+        out = mlp_forward(nets["skill"], x_l, tanh)
         logp_l, ent_l = self.action_dist.log_prob_entropy(out, self.log_std, actions_l)
         terms = hippo_policy_loss(
             logp_h, mb["old_manager_logp"][dm], mb["manager_adv"][dm],
             logp_l, old_l, adv_l,
             average_period, p.clip_range,
         )
-        v = self.value_net.forward_inputs(mb[value_key])
+        if value_rows is None:
+            v = mlp_forward(nets["value"], mb[value_key], tanh).squeeze(-1)
+        else:
+            v = mlp_forward(nets["value"], value_rows, tanh).squeeze(-1)
+            v = v.index_select(0, mb["value_row"])
         value_loss = 0.5 * ((mb["returns"] - v) ** 2).mean()
         ent_h = ent_h_rows.mean() if len(logp_h) else logits.new_zeros(())
         ent_l_mean = ent_l.mean() if len(logp_l) else out.new_zeros(())
@@ -1221,6 +1317,38 @@ class HippoAdapter:
             setattr(self, k, v)
         self.open_trajectories = [Trajectory() for _ in range(self.num_envs)]
         self._last_batch = payload["last_batch"]
+
+
+def distinct_rows(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """The distinct rows of a 2-D tensor and each row's index among them (``rows[index] == x``).
+
+    For float32 rows each row's 32-bit words are hashed into one 64-bit key (a fixed odd
+    multiplier per column, products summed with wrap-around) and only the keys are sorted; the
+    result is checked word by word (so 0.0 and -0.0 count as two rows, which costs one
+    duplicate at most) and, should two different rows ever share a key, replaced by the exact
+    ``np.unique(axis=0)``, as for other dtypes. On 62,500 Coin-gatherer observations (9
+    columns) that took 27 ms against 181 ms for ``np.unique(axis=0)``. The rows come in the
+    order of their keys, the same for the same input.
+    """
+    a = np.ascontiguousarray(x.detach().cpu().numpy())
+    if a.ndim != 2:
+        raise ValueError(f"distinct_rows takes a 2-D tensor, got shape {tuple(a.shape)}")
+    if a.dtype == np.float32 and len(a):
+        words = a.view(np.uint32)
+        _, first, index = np.unique(_row_keys(words), return_index=True, return_inverse=True)
+        index = index.reshape(-1)
+        if np.array_equal(words[first][index], words):
+            return torch.from_numpy(a[first]), torch.from_numpy(index.astype(np.int64))
+    rows, index = np.unique(a, axis=0, return_inverse=True)
+    return torch.from_numpy(rows), torch.from_numpy(index.reshape(-1).astype(np.int64))
+
+
+def _row_keys(words: np.ndarray) -> np.ndarray:
+    """One 64-bit key per row of 32-bit ``words``: sum of word times a fixed odd multiplier."""
+    multipliers = np.random.default_rng(0).integers(
+        0, 2**63, size=words.shape[1], dtype=np.uint64
+    ) * np.uint64(2) + np.uint64(1)
+    return (words.astype(np.uint64) * multipliers).sum(axis=1, dtype=np.uint64)
 
 
 def _standardise(x: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:

@@ -82,6 +82,21 @@ class HippoParams(BaseModel):
         default=4, ge=1, description="Minibatches per epoch over the iteration's low-level steps "
         "(4: each minibatch still holds a few hundred decisions at default budgets)."
     )
+    update_tanh: Literal["exact", "sigmoid"] = Field(
+        default="exact",
+        description="How the PPO update evaluates the networks' tanh. exact: torch.tanh (the "
+        "committed results' arithmetic). sigmoid: 2 * sigmoid(2x) - 1, the same function up to "
+        "float32 rounding (a few 1e-7), about 2.7x cheaper where the CPU build's tanh is slow "
+        "(benchmarks/bench_hippo_update.py); the samplers keep the exact tanh.",
+    )
+    value_inputs: Literal["all", "distinct"] = Field(
+        default="all",
+        description="Rows the update evaluates V on. all: every minibatch row (the committed "
+        "results' arithmetic). distinct: V once per distinct value input of the iteration's "
+        "batch, gathered per minibatch row (the same loss, repeated rows' gradients summed in "
+        "another order); used only when the distinct inputs are at most half a minibatch "
+        "(Coin-gatherer: ~1,500 distinct observations in 62,500 steps), else as all.",
+    )
     learning_rate: float = Field(default=3e-4, gt=0.0, description="Adam step size (HiPPO's).")
     ent_coef_manager: float = Field(
         default=0.01, ge=0.0,

@@ -589,6 +589,119 @@ def test_batched_get_states_is_used_when_the_env_offers_it():
 
 
 # --------------------------------------------------------------------------------------------
+# The update's forwards: the exact default path, update_tanh and value_inputs
+# --------------------------------------------------------------------------------------------
+
+
+def _plain_forward(linears, x, tanh="exact"):
+    """What the modules compute: each linear layer, then tanh into a new tensor (nn.Tanh)."""
+    for i, layer in enumerate(linears):
+        x = torch.nn.functional.linear(x, layer.weight, layer.bias)
+        if i < len(linears) - 1:
+            x = torch.tanh(x)
+    return x
+
+
+@pytest.mark.parametrize("baseline", [False, True])
+def test_update_forward_is_the_modules_arithmetic_bit_for_bit(baseline):
+    a = make(latent_dim=3, latent_dependent_baseline=baseline)
+    g = torch.Generator().manual_seed(0)
+    obs = torch.rand(50, 2, generator=g) * 2 - 1
+    tau = torch.rand(50, generator=g)
+    x = a.skill_net.inputs(obs, tau, torch.randint(0, 3, (50,), generator=g))
+    value_inputs = x if baseline else obs
+    for module, expected, inputs in (
+        (a.manager, a.manager(obs), obs),
+        (a.skill_net, a.skill_net.forward_inputs(x), x),
+        (a.value_net, a.value_net.forward_inputs(value_inputs), value_inputs),
+    ):
+        out = hippo.mlp_forward(module.linears(), inputs).reshape(expected.shape)
+        assert torch.equal(out, expected)
+        params = list(module.parameters())
+        grads = torch.autograd.grad(out.square().sum(), params)
+        grads_ref = torch.autograd.grad(expected.square().sum(), params)
+        assert all(torch.equal(g1, g2) for g1, g2 in zip(grads, grads_ref))
+
+
+def test_default_update_equals_the_plain_forward_update_bit_for_bit(monkeypatch):
+    runs = []
+    for forward in (hippo.mlp_forward, _plain_forward):
+        monkeypatch.setattr(hippo, "mlp_forward", forward)
+        a = make(seed=2, latent_dim=3)
+        metrics = learning([a.train_iteration() for _ in range(2)])
+        runs.append((metrics, [q.detach().clone() for q in a._parameters()]))
+        assert a.value_rows is None
+    assert runs[0][0] == runs[1][0]
+    assert all(torch.equal(x, y) for x, y in zip(runs[0][1], runs[1][1]))
+
+
+def test_sigmoid_tanh_is_tanh_up_to_float32_rounding():
+    h = torch.cat([torch.linspace(-20, 20, 40001), torch.tensor([0.0, -1e-30, 1e-8, 88.0, -88.0])])
+    ref = h.clone().requires_grad_(True)
+    leaf = h.clone().requires_grad_(True)
+    y = hippo._SigmoidTanh.apply(leaf * 1.0)  # in place on a non-leaf, as in mlp_forward
+    y_ref = torch.tanh(ref)
+    assert (y - y_ref).abs().max() <= 3e-7
+    w = torch.linspace(-1, 1, len(h))
+    (grad,) = torch.autograd.grad((w * y).sum(), leaf)
+    (grad_ref,) = torch.autograd.grad((w * y_ref).sum(), ref)
+    assert (grad - grad_ref).abs().max() <= 1e-6
+    assert not torch.equal(y, y_ref)  # another rounding, so a params field keeps it optional
+
+
+def test_distinct_rows_rebuild_the_input_and_fall_back_on_a_key_collision(monkeypatch):
+    g = torch.Generator().manual_seed(0)
+    x = torch.randint(0, 3, (300, 4), generator=g).float()
+    x[0] = torch.tensor([-0.0, 1.0, 1.0, 1.0])
+    x[1] = torch.tensor([0.0, 1.0, 1.0, 1.0])
+    rows, index = hippo.distinct_rows(x)
+    assert torch.equal(rows[index].view(torch.int32), x.view(torch.int32))  # bit for bit
+    assert len({r.numpy().tobytes() for r in rows}) == len(rows) == 3**4 + 1  # -0.0 apart
+    again = hippo.distinct_rows(x)
+    assert torch.equal(again[0], rows) and torch.equal(again[1], index)
+    # every key the same: the check finds different rows under one key -> exact np.unique
+    monkeypatch.setattr(hippo, "_row_keys", lambda words: np.zeros(len(words), dtype=np.uint64))
+    rows, index = hippo.distinct_rows(x)
+    assert torch.equal(rows[index], x) and len(rows) == 3**4
+    with pytest.raises(ValueError, match="2-D"):
+        hippo.distinct_rows(torch.zeros(3))
+
+
+@pytest.mark.parametrize("option", [{"update_tanh": "sigmoid"}, {"value_inputs": "distinct"}])
+def test_cheaper_update_options_train_like_the_exact_update(option):
+    exact = make(seed=4, latent_dim=3)
+    reference = learning([exact.train_iteration() for _ in range(2)])
+    runs = []
+    for _ in range(2):
+        a = make(seed=4, latent_dim=3, **option)
+        runs.append(learning([a.train_iteration() for _ in range(2)]))
+    assert runs[0] == runs[1]  # same seed, same result
+    if "value_inputs" in option:  # the corridor has at most 9 distinct observations
+        assert a.value_rows is not None and 2 <= a.value_rows <= 9
+    for m, m_ref in zip(runs[0], reference):
+        assert m.keys() == m_ref.keys()
+        for key in m:
+            assert m[key] == pytest.approx(m_ref[key], rel=1e-4, abs=1e-6), key
+
+
+def test_distinct_value_inputs_fall_back_to_every_row_when_they_hardly_repeat():
+    # minibatches of 4 rows hold fewer than twice the distinct observations: the plain path
+    runs = []
+    for inputs in ("all", "distinct"):
+        a = make(seed=1, value_inputs=inputs, low_level_steps_per_iteration=64, minibatches=16)
+        runs.append(learning(a.train_iteration()))
+        assert a.value_rows is None
+    np.testing.assert_equal(runs[0], runs[1])  # bit for bit (no episode ends here: NaN == NaN)
+
+
+def test_update_options_reject_unknown_values():
+    with pytest.raises(ValidationError, match="update_tanh"):
+        HippoParams(update_tanh="fast")
+    with pytest.raises(ValidationError, match="value_inputs"):
+        HippoParams(value_inputs="unique")
+
+
+# --------------------------------------------------------------------------------------------
 # Real environments (when their suites are installed)
 # --------------------------------------------------------------------------------------------
 

@@ -1,0 +1,249 @@
+"""HiPPO's PPO update at the paper budget: today's path and the cheaper ones, side by side.
+
+One Coin-gatherer rollout at the settings of ``examples/coin_gatherer_hippo.yaml`` (62,500
+low-level steps, 10 epochs x 4 minibatches of 15,625 rows), then the update on that rollout
+timed for every configuration below, interleaved round by round (a change of the machine's
+load hits all of them alike); printed: the median per update, its ratio to today's path and
+the projected learner time of a 300-iteration run.
+
+* ``today``: ``adapters/hippo.py`` at :data:`BASE_COMMIT` (the code of the committed results),
+  loaded from git next to the current adapter;
+* ``default``: the current adapter with default params (tanh in place on each layer's output
+  instead of a new buffer, the networks' layer lists built once per update): the same
+  arithmetic, checked here (one update from the same state, and ``--check-iterations`` whole
+  iterations of both codes from the same seed: bit-identical weights and metrics);
+* ``--set`` overrides that change the arithmetic (params fields, defaults unchanged):
+  ``update_tanh=sigmoid`` (tanh as ``2 sigmoid(2x) - 1``), ``value_inputs=distinct`` (V once
+  per distinct observation), both, both with fewer ``epochs``, and ``torch_threads=2``. Their
+  weights after one update are compared with the exact path's (largest difference).
+
+Where one update's time goes (``--profile``: the torch profiler's top operators of one
+``default`` update). The machine has 2 cores shared with other work: quote the medians and
+ratios together with the load average printed with them.
+
+    python benchmarks/bench_hippo_update.py --rounds 7 --profile > benchmarks/bench_hippo_update.txt
+
+:func:`measure` returns the figures (``benchmarks/bench_sampling.py`` can call it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import importlib.util
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from asa_plugin.adapters import hippo as new_hippo
+from asa_plugin.threads import torch_threads
+
+REPO = Path(__file__).resolve().parent.parent
+SPEC = REPO / "examples" / "coin_gatherer_hippo.yaml"
+#: adapters/hippo.py before the cheaper update (the committed results' code)
+BASE_COMMIT = "852d817fd2e2b194f0191a69bf745726fe94930c"
+#: name -> (code: "today" or "new", params overrides)
+CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
+    "today": ("today", {}),
+    "default": ("new", {}),
+    "update_tanh=sigmoid": ("new", {"update_tanh": "sigmoid"}),
+    "value_inputs=distinct": ("new", {"value_inputs": "distinct"}),
+    "sigmoid + distinct": ("new", {"update_tanh": "sigmoid", "value_inputs": "distinct"}),
+    "sigmoid + distinct, epochs=5": (
+        "new", {"update_tanh": "sigmoid", "value_inputs": "distinct", "epochs": 5}
+    ),
+    "torch_threads=2": ("new", {"torch_threads": 2}),
+}
+
+
+def load() -> str:
+    one, five, fifteen = os.getloadavg()
+    return f"load average {one:.2f} {five:.2f} {fifteen:.2f} (2 cores)"
+
+
+def today_module() -> Any:
+    """``adapters/hippo.py`` at :data:`BASE_COMMIT` as a module."""
+    text = subprocess.run(
+        ["git", "show", f"{BASE_COMMIT}:adapters/hippo.py"], cwd=REPO, check=True,
+        capture_output=True, text=True,
+    ).stdout
+    path = Path(tempfile.mkdtemp(prefix="hippo_today_")) / "hippo_today.py"
+    path.write_text(text)
+    spec = importlib.util.spec_from_file_location("hippo_today", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["hippo_today"] = module
+    spec.loader.exec_module(module)
+    return module
+
+
+def spec_settings() -> tuple[Any, dict[str, Any], dict[str, Any]]:
+    """(suite, adapter params, budget) of :data:`SPEC`."""
+    import yaml
+
+    from asa_plugin.plugins import get_registry
+
+    raw = yaml.safe_load(SPEC.read_text())
+    suite = get_registry().build("env", dict(raw["env"]))
+    params = {k: v for k, v in raw["adapter"].items() if k != "kind"}
+    return suite, params, dict(raw["budget"])
+
+
+def build(module: Any, seed: int = 0, **overrides: Any) -> Any:
+    suite, params, budget = spec_settings()
+    params.update(overrides)
+    return module.HippoAdapter(
+        suite, seed=seed, steps_per_iteration=budget["steps_per_iteration"], **params
+    )
+
+
+def weights(adapter: Any) -> list[torch.Tensor]:
+    return [q.detach().clone() for q in adapter._parameters()]
+
+
+def same_weights(a: list[torch.Tensor], b: list[torch.Tensor]) -> bool:
+    return len(a) == len(b) and all(torch.equal(x, y) for x, y in zip(a, b))
+
+
+def one_update(module: Any, buf: dict[str, np.ndarray], rng_state: Any, **overrides: Any) -> Any:
+    """A fresh adapter (seed 0) updated once on ``buf`` from minibatch-order state ``rng_state``."""
+    adapter = build(module, **overrides)
+    adapter.rng.bit_generator.state = rng_state
+    with torch_threads(adapter.params.torch_threads):
+        metrics = adapter._update(copy.deepcopy(buf))
+    return adapter, metrics
+
+
+def check_iterations(today: Any, n: int) -> bool:
+    """``n`` whole iterations of today's and the current code from seed 0: same metrics?"""
+    runs = []
+    for module in (today, new_hippo):
+        adapter = build(module)
+        rows = [adapter.train_iteration() for _ in range(n)]
+        runs.append(([{k: v for k, v in m.items() if not k.startswith("time_")} for m in rows],
+                     weights(adapter)))
+    return runs[0][0] == runs[1][0] and same_weights(runs[0][1], runs[1][1])
+
+
+def measure(
+    rounds: int = 5, configs: dict[str, tuple[str, dict[str, Any]]] | None = None,
+    check_iterations_n: int = 0,
+) -> dict[str, Any]:
+    """Time one update per configuration, interleaved over ``rounds``; return the figures.
+
+    Returns ``{"rows", "updates": {name: {"median_s", "all_s", "ratio", "weights_max_diff",
+    "value_rows"}}, "bit_identical_update", "bit_identical_iterations" (None unless
+    check_iterations_n), "load_before", "load_after"}``; ``ratio`` is the median over
+    today's median, ``weights_max_diff`` the largest weight difference to today's path after
+    one update from the same state (0.0: bit-identical).
+    """
+    configs = CONFIGS if configs is None else configs
+    today = today_module()
+    modules = {"today": today, "new": new_hippo}
+    sampler = build(new_hippo)
+    with torch_threads(1):
+        buf = sampler._rollout()
+    rng_state = copy.deepcopy(sampler.rng.bit_generator.state)
+    reference, ref_metrics = one_update(today, buf, rng_state)
+    ref_weights = weights(reference)
+    diffs, identical, value_rows = {}, True, {}
+    for name, (code, overrides) in configs.items():
+        adapter, metrics = one_update(modules[code], buf, rng_state, **overrides)
+        w = weights(adapter)
+        diffs[name] = max(float((x - y).abs().max()) for x, y in zip(w, ref_weights))
+        value_rows[name] = getattr(adapter, "value_rows", None)
+        if code == "new" and not overrides:
+            identical = same_weights(w, ref_weights) and metrics == ref_metrics
+    adapters = {name: build(modules[code], **overrides)
+                for name, (code, overrides) in configs.items()}
+    times: dict[str, list[float]] = {name: [] for name in configs}
+    load_before = os.getloadavg()
+    for adapter in adapters.values():  # warm-up
+        with torch_threads(adapter.params.torch_threads):
+            adapter._update(buf)
+    for _ in range(rounds):
+        for name, adapter in adapters.items():
+            with torch_threads(adapter.params.torch_threads):
+                started = time.perf_counter()
+                adapter._update(buf)
+                times[name].append(time.perf_counter() - started)
+    load_after = os.getloadavg()
+    base = statistics.median(times["today"]) if "today" in times else None
+    updates = {}
+    for name, ts in times.items():
+        med = statistics.median(ts)
+        updates[name] = {
+            "median_s": med, "all_s": ts, "ratio": med / base if base else None,
+            "weights_max_diff": diffs[name], "value_rows": value_rows[name],
+        }
+    return {
+        "rows": int(buf["obs"].shape[0] * buf["obs"].shape[1]),
+        "updates": updates,
+        "bit_identical_update": identical,
+        "bit_identical_iterations": (
+            check_iterations(today, check_iterations_n) if check_iterations_n else None
+        ),
+        "load_before": load_before,
+        "load_after": load_after,
+    }
+
+
+def profile_default(top: int = 12) -> str:
+    """The torch profiler's top operators (self CPU time) of one default update."""
+    adapter = build(new_hippo)
+    with torch_threads(1):
+        buf = adapter._rollout()
+        adapter._update(buf)
+        with torch.profiler.profile(activities=[torch.profiler.ProfilerActivity.CPU]) as prof:
+            adapter._update(buf)
+    return prof.key_averages().table(sort_by="self_cpu_time_total", row_limit=top)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--rounds", type=int, default=5, help="interleaved rounds")
+    parser.add_argument("--check-iterations", type=int, default=2, metavar="N",
+                        help="whole iterations of today's and the current code compared (0: skip)")
+    parser.add_argument("--profile", action="store_true",
+                        help="also print the torch profiler's top operators of one update")
+    args = parser.parse_args()
+    torch.set_num_threads(1)
+    _, params, budget = spec_settings()
+    iterations = int(budget["iterations"])
+    print(f"# HiPPO PPO update ({SPEC.relative_to(REPO)}; today = adapters/hippo.py at "
+          f"{BASE_COMMIT[:7]})")
+    print(f"settings: {params}")
+    print(f"python {sys.version.split()[0]}, torch {torch.__version__}, numpy {np.__version__}")
+    print(f"started: {load()}")
+    result = measure(args.rounds, check_iterations_n=args.check_iterations)
+    print(f"{result['rows']} rows per update; median of {args.rounds} interleaved rounds "
+          f"(load average before {' '.join(f'{x:.2f}' for x in result['load_before'])}, "
+          f"after {' '.join(f'{x:.2f}' for x in result['load_after'])})")
+    print(f"{'configuration':30s} {'median s':>9s} {'ratio':>6s} {'300 updates':>12s} "
+          f"{'max |dw| vs today':>18s}  V rows  all (s)")
+    for name, u in result["updates"].items():
+        rows = "all" if u["value_rows"] is None else str(u["value_rows"])
+        print(f"{name:30s} {u['median_s']:9.3f} {u['ratio']:6.3f} "
+              f"{u['median_s'] * iterations:10.0f} s {u['weights_max_diff']:18.2e}  {rows:>6s}  "
+              f"{[round(x, 3) for x in u['all_s']]}")
+    print(f"default vs today, one update from the same state: bit-identical weights and "
+          f"metrics: {result['bit_identical_update']}")
+    if result["bit_identical_iterations"] is not None:
+        print(f"default vs today, {args.check_iterations} whole iterations from seed 0: "
+              f"bit-identical metrics and weights: {result['bit_identical_iterations']}")
+    if args.profile:
+        print()
+        print(f"## torch profiler, one default update ({load()})")
+        print(profile_default())
+    print(f"finished: {load()}")
+
+
+if __name__ == "__main__":
+    main()
