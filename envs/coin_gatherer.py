@@ -407,11 +407,11 @@ def _tanh(x):  # pragma: no cover - compiled
 
 
 @njit(cache=True, error_model="numpy")
-def _mlp_action(weights, biases, sizes, activations, x, hidden, out):  # pragma: no cover
-    """Index of the largest output of an MLP in the flat layout of
-    :func:`asa_plugin.numpy_policy.pack_layers` for the input ``x`` (the first of equal maxima,
-    as ``np.argmax``). ``hidden`` and ``out`` are scratch rows at least as wide as the widest
-    layer; everything is computed in the dtype of ``weights`` (tanh in float64, then rounded).
+def _mlp_forward(weights, biases, sizes, activations, x, hidden, out):  # pragma: no cover
+    """The outputs of an MLP in the flat layout of :func:`asa_plugin.numpy_policy.pack_layers`
+    for the input ``x``, written to ``hidden[:sizes[-1]]``. ``hidden`` and ``out`` are scratch
+    rows at least as wide as the widest layer; everything is computed in the dtype of
+    ``weights`` (tanh in float64, then rounded).
 
     Each layer sums ``x_i * W[i, j]`` over ``i`` in order, then adds the bias and applies the
     activation (0 linear, 1 tanh, 2 relu): the arithmetic of ``x @ W + b`` one row at a time,
@@ -445,6 +445,13 @@ def _mlp_action(weights, biases, sizes, activations, x, hidden, out):  # pragma:
                 hidden[j] = out[j] + b[j]
         w_at += n_in * n_out
         b_at += n_out
+
+
+@njit(cache=True, error_model="numpy")
+def _mlp_action(weights, biases, sizes, activations, x, hidden, out):  # pragma: no cover
+    """Index of the largest output of :func:`_mlp_forward` (the first of equal maxima, as
+    ``np.argmax``)."""
+    _mlp_forward(weights, biases, sizes, activations, x, hidden, out)
     best = 0
     for j in range(1, sizes[-1]):
         if hidden[j] > hidden[best]:
