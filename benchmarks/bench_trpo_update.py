@@ -14,8 +14,15 @@ the ratio sb3-contrib / it, and what the update did: the accepted step's surroga
 after the fit, as a share of the error before it (below 1: the fit generalised). The ``2 threads`` lines run the same update with two torch threads
 (the adapter's ``torch_threads``; one thread is its default).
 
-Run: ``python benchmarks/bench_trpo_update.py [--repeats 7] [--warmup 20] [--checkpoint DIR]``.
-:func:`measure` returns the figures (``benchmarks/bench_sampling.py`` prints them too).
+``--skill-batches`` also times the update at the two shapes the ``sb3`` skill factory trains
+(:mod:`asa_plugin.skill_training`, its bundled examples): Coin-gatherer's 19,968 transitions,
+Discrete(4), MLP 64x64, and Maze-bot's 2,496 transitions, Box(2) (a diagonal Gaussian), MLP
+64x64; 8 critic minibatches, 10 epochs; random observations and returns with the policy's own
+actions (the time of an update does not depend on the data).
+
+Run: ``python benchmarks/bench_trpo_update.py [--repeats 7] [--warmup 20] [--checkpoint DIR]
+[--skill-batches]``. :func:`measure` and :func:`measure_skill_batches` return the figures
+(``benchmarks/bench_sampling.py`` prints them too).
 """
 
 from __future__ import annotations
@@ -28,9 +35,12 @@ import time
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 import torch
 from sb3_contrib import TRPO as ContribTRPO
+from stable_baselines3.common.logger import Logger
+from stable_baselines3.common.vec_env import DummyVecEnv
 
 from asa_plugin.adapters.options import OptionsAdapter
 from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
@@ -166,6 +176,95 @@ def report(result: dict[str, Any], repeats: int) -> str:
     return "\n".join(lines)
 
 
+# name -> (observation size, action space, envs, steps per env) of the skill factory's examples
+SKILL_BATCHES = {
+    "Coin-gatherer skill": (10, gym.spaces.Discrete(4), 64, 312),
+    "Maze-bot skill": (17, gym.spaces.Box(-1.0, 1.0, (2,), np.float32), 16, 156),
+}
+SKILL_CONFIGS: dict[str, tuple[type, dict[str, Any]]] = {
+    REFERENCE: (ContribTRPO, {}),
+    "analytic FVP": (TRPO, {"fisher": "analytic"}),
+    "analytic FVP 1/5": (TRPO, {"fisher": "analytic", "fvp_sub_sampling": 5}),
+    "analytic FVP 1/5, lbfgs 10": (
+        TRPO, {"fisher": "analytic", "fvp_sub_sampling": 5, "critic_fit": "lbfgs",
+               "critic_steps": 10}),
+}
+
+
+class _ShapeEnv(gym.Env):
+    """Only the spaces of a skill-learning env (the buffer is filled by hand)."""
+
+    def __init__(self, obs_size: int, action_space: gym.Space):
+        self.observation_space = gym.spaces.Box(-5.0, 5.0, (obs_size,), np.float32)
+        self.action_space = action_space
+
+    def reset(self, *, seed=None, options=None):
+        return np.zeros(self.observation_space.shape, np.float32), {}
+
+    def step(self, action):
+        return np.zeros(self.observation_space.shape, np.float32), 0.0, False, False, {}
+
+
+def _skill_model(cls: type, options: dict[str, Any], shape: tuple) -> Any:
+    obs_size, action_space, num_envs, n_steps = shape
+    env = DummyVecEnv([lambda: _ShapeEnv(obs_size, action_space)] * num_envs)
+    model = cls("MlpPolicy", env, n_steps=n_steps, batch_size=n_steps * num_envs // 8,
+                learning_rate=3e-4, policy_kwargs={"net_arch": [64, 64]}, seed=0, device="cpu",
+                **options)
+    model.set_logger(Logger(folder=None, output_formats=[]))
+    rng = np.random.default_rng(0)
+    buffer = model.rollout_buffer
+    starts = np.ones(num_envs, dtype=bool)
+    for _ in range(n_steps):
+        obs = rng.normal(size=(num_envs, obs_size)).astype(np.float32)
+        with torch.no_grad():
+            actions, values, log_probs = model.policy(torch.as_tensor(obs))
+        buffer.add(obs, actions.numpy(), (rng.random(num_envs) < 0.05).astype(np.float32),
+                   starts, values, log_probs)
+        starts = rng.random(num_envs) < 0.02
+    buffer.compute_returns_and_advantage(last_values=values, dones=np.zeros(num_envs))
+    return model
+
+
+def measure_skill_batches(repeats: int = 5) -> dict[str, dict[str, dict[str, float]]]:
+    """``{shape: {configuration: {"ms": median, "ratio": reference ms / ms}}}`` of one update
+    at the skill factory's batch shapes, interleaved repeats, one torch thread."""
+    figures: dict[str, dict[str, dict[str, float]]] = {}
+    for shape_name, shape in SKILL_BATCHES.items():
+        models = {name: _skill_model(cls, options, shape)
+                  for name, (cls, options) in SKILL_CONFIGS.items()}
+        state = copy.deepcopy(models[REFERENCE].policy.state_dict())
+        buffer = models[REFERENCE].rollout_buffer
+        times: dict[str, list[float]] = {name: [] for name in models}
+        for repeat in range(repeats + 1):  # repeat 0 warms up, untimed
+            for name, model in models.items():
+                model.policy.load_state_dict(copy.deepcopy(state))
+                model.rollout_buffer = copy.deepcopy(buffer)
+                torch.manual_seed(repeat)
+                np.random.seed(repeat)
+                with torch_threads(1):
+                    started = time.perf_counter()
+                    model.train()
+                    seconds = time.perf_counter() - started
+                if repeat:
+                    times[name].append(seconds)
+        reference = statistics.median(times[REFERENCE])
+        figures[shape_name] = {name: {"ms": 1000 * statistics.median(t),
+                                      "ratio": reference / statistics.median(t)}
+                               for name, t in times.items()}
+    return figures
+
+
+def report_skill_batches(figures: dict[str, dict[str, dict[str, float]]], repeats: int) -> str:
+    header = (f"the skill factory's TRPO update (median of {repeats} interleaved repeats; "
+              f"load {os.getloadavg()[0]:.2f})")
+    lines = [header]
+    for shape_name, configs in figures.items():
+        for name, f in configs.items():
+            lines.append(f"{shape_name:20s} {name:30s} {f['ms']:8.1f} ms {f['ratio']:5.2f}x")
+    return "\n".join(lines)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeats", type=int, default=7)
@@ -173,9 +272,13 @@ def main() -> None:
                         help="iterations trained before the measurement")
     parser.add_argument("--checkpoint", type=Path, default=None,
                         help="an asa run's checkpoint/adapter directory to start from")
+    parser.add_argument("--skill-batches", action="store_true",
+                        help="also time the update at the skill factory's batch shapes")
     args = parser.parse_args()
     result = measure(args.repeats, args.warmup, args.checkpoint)
     print(report(result, args.repeats))
+    if args.skill_batches:
+        print(report_skill_batches(measure_skill_batches(args.repeats), args.repeats))
 
 
 if __name__ == "__main__":
