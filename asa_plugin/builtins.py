@@ -5,64 +5,49 @@ factory), registered through the ``asa_plugin`` entry-point group like any third
 The bundled adapters and environments are plugins of their own (``asa_plugin.adapters.plugin``
 and ``asa_plugin.envs.plugin``): the core imports nothing from them.
 
-The numpy-only strategies are registered with their classes; the integrators and the ``sb3``
-skill factory, which need torch and SB3, by import path with their parameter models from the
-torch-free ``integrator_params`` and ``skill_training_params``, so loading this plugin (for
-``asa validate``, ``asa schema``, ``asa plugins``) imports no torch; a run imports them when it
-builds them.
+Every strategy is registered by import path (``"module:attr"``) with its parameter model from a
+``*_params`` module that imports only pydantic, so loading this plugin (for ``asa validate``,
+``asa schema``, ``asa plugins``) imports neither numpy nor torch nor SB3; a run imports each
+strategy's module (numpy, or torch and SB3 for the integrators and the ``sb3`` skill factory)
+when it builds it.
 """
 
 from __future__ import annotations
 
-from asa_plugin.decision import (
-    FScoreJumpParams,
-    FScoreJumpRule,
-    ManualParams,
-    ManualRule,
-    NeverRule,
-    ThresholdParams,
-    ThresholdRule,
-)
-from asa_plugin.detection import TrieDetector, TrieDetectorParams
+from asa_plugin.decision_params import FScoreJumpParams, ManualParams, ThresholdParams
+from asa_plugin.detection_params import TrieDetectorParams
 from asa_plugin.hookspecs import hookimpl
 from asa_plugin.integrator_params import INTEGRATOR_PARAMS
-from asa_plugin.rewards import (
-    HypercubeParams,
-    HypercubeReward,
-    L2ThresholdParams,
-    L2ThresholdReward,
-    ShapedHypercubeReward,
-    ShapedParams,
-)
+from asa_plugin.reward_params import HypercubeParams, L2ThresholdParams, ShapedParams
 from asa_plugin.skill_training_params import SB3SkillFactoryParams
-from asa_plugin.stop_functions import STOP_FUNCTION_FACTORIES
+from asa_plugin.stop_function_params import STOP_FUNCTION_PARAMS
 
 
 @hookimpl
 def asa_register_detectors(register):
-    register("trie", TrieDetector, params=TrieDetectorParams,
+    register("trie", "asa_plugin.detection:TrieDetector", params=TrieDetectorParams,
              description="subsequence trie; best f-score C/C_H over lengths min..max")
 
 
 @hookimpl
 def asa_register_decision_rules(register):
-    register("f_score_jump", FScoreJumpRule, params=FScoreJumpParams,
+    register("f_score_jump", "asa_plugin.decision:FScoreJumpRule", params=FScoreJumpParams,
              description="add a skill when the best f-score jumps by `factor` over the "
              "previous iteration")
-    register("threshold", ThresholdRule, params=ThresholdParams,
+    register("threshold", "asa_plugin.decision:ThresholdRule", params=ThresholdParams,
              description="add a skill when the best f-score reaches `min_f_score`")
-    register("manual", ManualRule, params=ManualParams,
+    register("manual", "asa_plugin.decision:ManualRule", params=ManualParams,
              description="add the best candidate at the listed iterations")
-    register("never", NeverRule, description="never add a skill (base run)")
+    register("never", "asa_plugin.decision:NeverRule", description="never add a skill (base run)")
 
 
 @hookimpl
 def asa_register_rewards(register):
-    register("hypercube", HypercubeReward, params=HypercubeParams,
+    register("hypercube", "asa_plugin.rewards:HypercubeReward", params=HypercubeParams,
              description="1 when every dimension of phi(s) is within eps of phi(s_e) (the paper's)")
-    register("l2_threshold", L2ThresholdReward, params=L2ThresholdParams,
+    register("l2_threshold", "asa_plugin.rewards:L2ThresholdReward", params=L2ThresholdParams,
              description="1 when ||s - s_e||_2 < eps on raw states (original ASA)")
-    register("shaped", ShapedHypercubeReward, params=ShapedParams,
+    register("shaped", "asa_plugin.rewards:ShapedHypercubeReward", params=ShapedParams,
              description="hypercube reward plus potential-based shaping towards s_e")
 
 
@@ -79,9 +64,9 @@ _STOP_FUNCTION_DESCRIPTIONS = {
 @hookimpl
 def asa_register_stop_functions(register):
     # The host calls factory(context=StopFunctionContext, **params) and builds nested any_of /
-    # all_of items itself; the make_* factories of stop_functions.py take exactly that call.
-    for name, (factory, params) in STOP_FUNCTION_FACTORIES.items():
-        register(name, factory, params=params,
+    # all_of items itself; the make_<kind> factories of stop_functions.py take exactly that call.
+    for name, params in STOP_FUNCTION_PARAMS.items():
+        register(name, f"asa_plugin.stop_functions:make_{name}", params=params,
                  description=_STOP_FUNCTION_DESCRIPTIONS.get(name, ""))
 
 

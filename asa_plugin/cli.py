@@ -38,18 +38,29 @@ def _user_errors() -> tuple[type[BaseException], ...]:
 
 def cmd_validate(args: argparse.Namespace) -> int:
     """A run spec (validated, its components built) or an experiment file (its conditions'
-    specs validated and built with their overrides), told apart by their content."""
+    specs validated and built with their overrides), told apart by their content.
+
+    A run spec is validated against the spec models first, which need only the strategies'
+    parameter models (pydantic): a spec with a wrong field fails here, before the runner, numpy
+    or the components' modules (torch, SB3, MuJoCo) are imported. Only a valid spec is then
+    built, which imports what its components need, to report what building finds (e.g.
+    ``steps_per_iteration`` below the adapter's ``num_envs``, an unknown reference skill).
+    """
     from pathlib import Path
 
     from asa_plugin.experiment import check_experiment, is_experiment_file
-    from asa_plugin.runner import check_run_spec
 
     if is_experiment_file(Path(args.spec)):
         exp = check_experiment(Path(args.spec))
         print(f"{args.spec}: ok (experiment, {len(exp.conditions)} conditions)")
-    else:
-        check_run_spec(args.spec)
-        print(f"{args.spec}: ok")
+        return 0
+    from asa_plugin.spec import load_spec
+
+    load_spec(args.spec)  # SpecError: every field problem, nothing heavy imported yet
+    from asa_plugin.runner import check_run_spec
+
+    check_run_spec(args.spec)
+    print(f"{args.spec}: ok")
     return 0
 
 

@@ -17,7 +17,9 @@ once per strategy::
 
 * ``name`` is the ``kind`` users write in YAML (envs use their gymnasium id);
 * ``factory`` builds the strategy from the validated parameters (see ``docs/architecture.md``
-  for the call of each role);
+  for the call of each role): the callable itself, or its import path ``"module:attr"``, which
+  the registry imports only when a run first builds the strategy (so listing plugins and
+  validating specs import no heavy library; keep ``params`` in a light module then);
 * ``params`` is a pydantic model (``extra="forbid"``) of the parameters without ``kind``, or
   ``None`` when the strategy takes none.
 
@@ -36,7 +38,8 @@ PROJECT_NAME = "asa_plugin"
 hookspec = pluggy.HookspecMarker(PROJECT_NAME)
 hookimpl = pluggy.HookimplMarker(PROJECT_NAME)
 
-#: ``register(name, factory, params=None, description="")``
+#: ``register(name, factory, params=None, description="")``; ``factory`` is a callable or a
+#: ``"module:attr"`` import path
 RegisterCallback = Callable[..., None]
 
 
