@@ -97,7 +97,7 @@ def plugin_failure(exc: BaseException, where: str | None = None) -> PluginError 
     for reg in get_registry().registrations():
         if reg.distribution == BUILTIN_DISTRIBUTION:
             continue
-        module = getattr(reg.factory, "__module__", "") or ""
+        module = reg.module  # named without importing a factory registered by path
         entry = modules.setdefault(module, (reg.plugin, reg.source, set()))
         entry[2].add(f"{reg.role} {reg.name!r}")
     pm = get_plugin_manager()
