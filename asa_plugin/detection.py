@@ -32,13 +32,12 @@ from typing import Any
 
 import numpy as np
 
-# the trie detector's parameters and the option checks live in a module without numpy (the
-# registry imports only that one); every name is re-exported here
-from asa_plugin.detection_params import (  # noqa: F401  (re-exported)
+# the option checks live in a module without numpy or pydantic, the trie detector's parameters
+# in one without numpy (the registry imports only that one); both are re-exported here
+from asa_plugin.detection_checks import (  # noqa: F401  (re-exported)
     _FLAGS,
     MAX_SEQUENCE_LENGTH,
     NullModel,
-    TrieDetectorParams,
     _check_lengths,
     _is_int,
     _option,
@@ -518,6 +517,8 @@ class TrieDetector:
     """Detector strategy ``trie``: :func:`detect` with fixed parameters."""
 
     def __init__(self, **params: Any):
+        from asa_plugin.detection_params import TrieDetectorParams
+
         self.params = TrieDetectorParams(**params)
         if isinstance(self.params.max_duration, str):
             raise ValueError(  # noqa: TRY004 - a valid value the detector alone cannot resolve
@@ -867,3 +868,12 @@ def sample_trajectories_path() -> Path:
         tmp.write_bytes(resource.read_bytes())
         os.replace(tmp, target)
     return target
+
+
+def __getattr__(name: str) -> Any:
+    """``TrieDetectorParams`` on first access (pydantic, which ``asa detect`` does not need)."""
+    if name == "TrieDetectorParams":
+        from asa_plugin.detection_params import TrieDetectorParams
+
+        return TrieDetectorParams
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -3,8 +3,9 @@
 ``asa validate`` of a spec with a wrong field, ``asa plugins``, ``asa schema`` and
 ``asa detect --sample`` run in a fresh interpreter each (the way the console script starts)
 and must leave torch, stable-baselines3, sb3-contrib and MuJoCo out of ``sys.modules``; the
-first three need no numpy or gymnasium either (they read only parameter models). Their times
-are measured side by side in ``benchmarks/bench_cli.py``, not here.
+first three need no numpy or gymnasium either (they read only parameter models), and
+``asa detect`` no pydantic. Their times are measured side by side in ``benchmarks/bench_cli.py``,
+not here.
 """
 
 from __future__ import annotations
@@ -31,6 +32,7 @@ from asa_plugin.plugins import (
 ROOT = Path(__file__).resolve().parents[1]
 HEAVY = ("torch", "stable_baselines3", "sb3_contrib", "mujoco")
 NUMERIC = ("numpy", "gymnasium", "numba")
+MODELS = ("pydantic",)
 
 #: run ``asa ARGS`` like the console script, then print the exit status and loaded modules
 PROBE = textwrap.dedent("""\
@@ -42,7 +44,7 @@ PROBE = textwrap.dedent("""\
     names = {names!r}
     print(json.dumps({{"status": status, "err": err.getvalue(),
                       "loaded": [m for m in names if m in sys.modules]}}))
-""").format(names=HEAVY + NUMERIC)
+""").format(names=HEAVY + NUMERIC + MODELS)
 
 
 @pytest.fixture(autouse=True)
@@ -75,13 +77,13 @@ def test_validate_plugins_schema_read_only_parameter_models(command, tmp_path):
     assert result["status"] == (2 if command == "validate" else 0), result["err"]
     if command == "validate":
         assert "reward.eps: Input should be greater than 0" in result["err"]
-    assert result["loaded"] == [], f"asa {command} imported {result['loaded']}"
+    assert set(result["loaded"]) <= set(MODELS), f"asa {command} imported {result['loaded']}"
 
 
-def test_detect_sample_imports_no_learning_library():
+def test_detect_sample_imports_no_learning_library_and_no_pydantic():
     result = run_asa("detect", "--sample")
     assert result["status"] == 0, result["err"]
-    assert not set(result["loaded"]) & set(HEAVY), result["loaded"]
+    assert set(result["loaded"]) <= {"numpy"}, f"asa detect imported {result['loaded']}"
 
 
 def test_importing_the_envs_registers_the_gymnasium_ids_when_gymnasium_loads():
