@@ -3,6 +3,10 @@
 The plugin registry imports this module to validate specs and list strategies; the adapter
 itself (:mod:`asa_plugin.adapters.hippo`, with torch) is imported only when a run builds it.
 ``asa_plugin.adapters.hippo`` re-exports :class:`HippoParams`.
+
+The models defer building their validators to first use (``defer_build``): a spec is
+validated by the spec models :mod:`asa_plugin.spec` derives from them, so importing this
+module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
@@ -24,7 +28,7 @@ class HippoParams(BaseModel):
     skill set, ``skill_cap`` from its ``skill_cap``.
     """
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     latent_dim: int | None = Field(
         default=None,

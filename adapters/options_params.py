@@ -3,6 +3,10 @@
 The plugin registry imports this module to validate specs and list strategies; the adapter
 itself (:mod:`asa_plugin.adapters.options`, with torch and SB3) is imported only when a run
 builds it. ``asa_plugin.adapters.options`` re-exports :class:`OptionsAdapterParams`.
+
+The models defer building their validators to first use (``defer_build``): a spec is
+validated by the spec models :mod:`asa_plugin.spec` derives from them, so importing this
+module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ from asa_plugin.spec_types import AlgorithmName, LayerSizes
 class OptionsAdapterParams(BaseModel):
     """Parameters of the ``options`` adapter (the high level; skills come from the suite)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     algorithm: AlgorithmName = Field(
         "trpo", description="High-level learner: sb3-contrib TRPO (as in the paper) or SB3 PPO."

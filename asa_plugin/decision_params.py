@@ -3,6 +3,10 @@
 The plugin registry imports this module to validate specs and list strategies; the rules
 themselves (:mod:`asa_plugin.decision`, with numpy) are imported only when a run builds one.
 ``asa_plugin.decision`` re-exports every name defined here.
+
+The models defer building their validators to first use (``defer_build``): a spec is
+validated by the spec models :mod:`asa_plugin.spec` derives from them, so importing this
+module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator
 class FScoreJumpParams(BaseModel):
     """Parameters of the ``f_score_jump`` rule."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     factor: float = Field(
         1.5, gt=0.0, description="Add when the top f-score exceeds factor x the previous one."
@@ -46,7 +50,7 @@ class FScoreJumpParams(BaseModel):
 class ThresholdParams(BaseModel):
     """Parameters of the ``threshold`` rule."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     min_f_score: float = Field(5.0, ge=0.0, description="Add when the top f-score is >= this.")
     max_skills: int = Field(1, ge=0, description="Add at most this many skills in a run.")
@@ -56,7 +60,7 @@ class ThresholdParams(BaseModel):
 class ManualParams(BaseModel):
     """Parameters of the ``manual`` rule."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     iterations: list[int] = Field(
         default_factory=list,

@@ -4,6 +4,10 @@ The plugin registry imports this module to validate specs and list strategies; t
 itself (:mod:`asa_plugin.detection`, with numpy) is imported only when a run or ``asa detect``
 uses it. ``asa_plugin.detection`` re-exports :class:`TrieDetectorParams` (importing this
 module on first access, so ``asa detect`` needs no pydantic).
+
+The models defer building their validators to first use (``defer_build``): a spec is
+validated by the spec models :mod:`asa_plugin.spec` derives from them, so importing this
+module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ from asa_plugin.detection_checks import NullModel, _check_lengths
 class TrieDetectorParams(BaseModel):
     """Parameters of the ``trie`` detector."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     min_length: int = Field(2, description="Shortest skill sequence counted (>= 2).")
     max_length: int = Field(5, description="Longest skill sequence counted (>= min_length).")

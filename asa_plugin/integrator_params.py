@@ -3,6 +3,10 @@
 The plugin registry imports this module to validate specs and list strategies; the integrators
 themselves (:mod:`asa_plugin.integrators`, with torch) are imported only when a run builds one.
 ``asa_plugin.integrators`` re-exports every name defined here.
+
+The models defer building their validators to first use (``defer_build``): a spec is
+validated by the spec models :mod:`asa_plugin.spec` derives from them, so importing this
+module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field
 class RandomParams(BaseModel):
     """Parameters of the ``random`` integrator."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     init: Literal["default", "match"] = Field(
         "default",
@@ -38,7 +42,7 @@ class RandomBiasedParams(RandomParams):
 class SubpathSmoothAvgParams(BaseModel):
     """Parameters of the ``subpath_smooth_avg`` integrator."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     decay: float = Field(
         0.5,
@@ -52,7 +56,7 @@ class SubpathSmoothAvgParams(BaseModel):
 class SubpathFirstParams(BaseModel):
     """Parameters of the ``subpath_first`` integrator."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     noise: float = Field(
         0.0, ge=0, description="std of Gaussian noise added to the copied row and bias"

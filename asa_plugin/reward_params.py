@@ -3,6 +3,10 @@
 The plugin registry imports this module to validate specs and list strategies; the rewards
 themselves (:mod:`asa_plugin.rewards`, with numpy) are imported only when a run builds one.
 ``asa_plugin.rewards`` re-exports every name defined here.
+
+The models defer building their validators to first use (``defer_build``): a spec is
+validated by the spec models :mod:`asa_plugin.spec` derives from them, so importing this
+module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
@@ -13,7 +17,7 @@ from pydantic import BaseModel, ConfigDict, Field
 class HypercubeParams(BaseModel):
     """Parameters of the ``hypercube`` reward."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     eps: float = Field(
         0.1, gt=0, description="half side of the end-region hypercube in normalised units"
@@ -23,7 +27,7 @@ class HypercubeParams(BaseModel):
 class L2ThresholdParams(BaseModel):
     """Parameters of the ``l2_threshold`` reward."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     eps: float = Field(
         1.0, gt=0, description="radius of the end-region ball in raw (unnormalised) state units"
@@ -33,7 +37,7 @@ class L2ThresholdParams(BaseModel):
 class ShapedParams(BaseModel):
     """Parameters of the ``shaped`` reward."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     eps: float = Field(0.1, gt=0, description="half side of the success hypercube (normalised)")
     gamma: float = Field(

@@ -3,6 +3,10 @@
 The plugin registry imports this module to validate specs and list strategies; the factory
 itself (:mod:`asa_plugin.skill_training`, with torch and SB3) is imported only when a run builds
 it. ``asa_plugin.skill_training`` re-exports :class:`SB3SkillFactoryParams`.
+
+The models defer building their validators to first use (``defer_build``): a spec is
+validated by the spec models :mod:`asa_plugin.spec` derives from them, so importing this
+module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
@@ -17,7 +21,7 @@ from asa_plugin.spec_types import AlgorithmName, LayerSizes
 class SB3SkillFactoryParams(BaseModel):
     """Parameters of the ``sb3`` skill factory (defaults: the paper's budget)."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     algorithm: AlgorithmName = Field(
         "trpo", description="policy optimiser: sb3-contrib TRPO (paper) or SB3 PPO"
@@ -73,6 +77,15 @@ class SB3SkillFactoryParams(BaseModel):
         description="give the policy the share of its training horizon taken so far "
         "(steps / horizon) as an extra input, during training and when the skill runs; lets "
         "a policy on partial observations (LIDAR) time an open-loop motion",
+    )
+    compiled_run: bool = Field(
+        True,
+        description="let the trained skill run each execution to its end in one compiled call "
+        "where the env offers it (Coin-gatherer; the same transitions as ticking it, up to "
+        "float32 near-ties of two logits; measured 9-12x the ticked low-level steps/s in the "
+        "sampler); false: ticked every step, as every run before this option, whose samples "
+        "it reproduces (a compiled skill's copies are decided again at once, so the no-wait "
+        "sampler's later episodes start in another order)",
     )
     warm_start: Literal["none", "replay"] = Field(
         "none",

@@ -3,6 +3,10 @@
 The plugin registry imports this module to validate specs and list strategies; the stop
 functions themselves (:mod:`asa_plugin.stop_functions`, with numpy) are imported only when a
 run builds one. ``asa_plugin.stop_functions`` re-exports every name defined here.
+
+The models defer building their validators to first use (``defer_build``): a spec is
+validated by the spec models :mod:`asa_plugin.spec` derives from them, so importing this
+module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
@@ -15,7 +19,7 @@ from pydantic import BaseModel, ConfigDict, Field, field_validator, model_valida
 class FixedDurationParams(BaseModel):
     """Parameters of the ``fixed_duration`` stop function."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     n: int = Field(10, ge=1, description="number of primitive steps per execution")
 
@@ -23,7 +27,7 @@ class FixedDurationParams(BaseModel):
 class EndRegionParams(BaseModel):
     """Parameters of the ``end_region`` stop function."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     eps: float = Field(0.1, gt=0, description="half side of the end-region hypercube (phi units)")
     t_max: int | Literal["skill_cap"] = Field(
@@ -44,7 +48,7 @@ class EndRegionParams(BaseModel):
 class RandomDurationParams(BaseModel):
     """Parameters of the ``random_duration`` stop function."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     min: int = Field(5, ge=1, description="shortest execution, primitive steps (inclusive)")
     max: int = Field(15, ge=1, description="longest execution, primitive steps (inclusive)")
@@ -59,7 +63,7 @@ class RandomDurationParams(BaseModel):
 class PredicateParams(BaseModel):
     """Parameters of the ``predicate`` stop function."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     name: str = Field(description="name of a function in StopFunctionContext.predicates")
 
@@ -67,7 +71,7 @@ class PredicateParams(BaseModel):
 class CompositeParams(BaseModel):
     """Parameters of the ``any_of`` / ``all_of`` stop functions."""
 
-    model_config = ConfigDict(extra="forbid")
+    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     items: list[dict[str, Any]] = Field(
         min_length=1, description="stop-function specs, each {kind: ..., ...}"
