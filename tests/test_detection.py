@@ -320,6 +320,7 @@ def test_trie_detector_params_validate_with_actionable_messages():
         "min_f_score": 2.0,
         "null_model": "empirical",
         "max_duration": None,
+        "drop_last_step": False,
     }
     with pytest.raises(ValidationError, match="You must use min_length >= 2"):
         TrieDetectorParams(min_length=1)
