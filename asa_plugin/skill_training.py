@@ -82,6 +82,7 @@ class LearnedSkill:
         normalize_observations: whether the policy was trained on normalised observations.
         time_horizon: the training horizon when the policy was trained with the time feature
             (``steps / time_horizon`` is appended to its input); ``None`` without it.
+        compiled_run: offer :meth:`run` (``False``: always ticked, as before it existed).
     """
 
     def __init__(
@@ -93,6 +94,7 @@ class LearnedSkill:
         deterministic: bool = True,
         normalize_observations: bool = True,
         time_horizon: int | None = None,
+        compiled_run: bool = True,
     ):
         if normalize_observations and normalizer is None:
             raise ValueError(
@@ -111,6 +113,7 @@ class LearnedSkill:
         self.time_horizon = None if time_horizon is None else int(time_horizon)
         self._generator = torch.Generator().manual_seed(0)
         self._actor = numpy_actor(self.policy)
+        self.compiled_run = bool(compiled_run)
         self._packed: PackedLayers | None = None
 
     # -- Skill protocol -------------------------------------------------------------------------
@@ -130,9 +133,10 @@ class LearnedSkill:
     def run(self, env: Any, slots: np.ndarray, max_steps: int):
         """Execute to the end in ``slots`` of ``env`` in one compiled call: ``(steps, rewards,
         terminated)``, the transitions of ticking the skill; ``None`` (the sampler ticks it)
-        when ``env`` has no ``run_mlp_skill`` or :meth:`mlp_run_arguments` is ``None``."""
+        when ``compiled_run`` is off, ``env`` has no ``run_mlp_skill`` or
+        :meth:`mlp_run_arguments` is ``None``."""
         run_mlp_skill = getattr(env, "run_mlp_skill", None)
-        if not callable(run_mlp_skill):
+        if not self.compiled_run or not callable(run_mlp_skill):
             return None
         arguments = self.mlp_run_arguments()
         if arguments is None:
@@ -236,6 +240,7 @@ class LearnedSkill:
             "deterministic": self.deterministic,
             "normalize_observations": self.normalize_observations,
             "time_horizon": self.time_horizon,
+            "compiled_run": self.compiled_run,
             "policy_class": type(self.policy),
             "policy_kwargs": kwargs,
             "policy_state": {k: v.detach().cpu().numpy().copy()
@@ -248,7 +253,8 @@ class LearnedSkill:
         cls, state: dict[str, Any], stop_function: StopFunction, normalizer: Any = None
     ) -> LearnedSkill:
         """Rebuild a skill from :meth:`state_dict`; ``normalizer`` defaults to a
-        ``RunningNormalizer`` loaded from the stored statistics."""
+        ``RunningNormalizer`` loaded from the stored statistics. A state written before
+        ``compiled_run`` existed loads with it off: the skill is ticked, as it ran then."""
         policy = state["policy_class"](lr_schedule=_ignored_schedule, **state["policy_kwargs"])
         policy.load_state_dict({k: torch.as_tensor(v) for k, v in state["policy_state"].items()})
         if normalizer is None and state["normalizer"] is not None:
@@ -259,7 +265,8 @@ class LearnedSkill:
         return cls(policy, normalizer, stop_function, name=state["name"],
                    deterministic=state["deterministic"],
                    normalize_observations=state["normalize_observations"],
-                   time_horizon=state.get("time_horizon"))
+                   time_horizon=state.get("time_horizon"),
+                   compiled_run=state.get("compiled_run", False))
 
     def __getstate__(self) -> dict[str, Any]:
         state = self.state_dict()
@@ -273,7 +280,8 @@ class LearnedSkill:
         self.__init__(policy, state["normalizer"], state["stop_function"], name=state["name"],
                       deterministic=state["deterministic"],
                       normalize_observations=state["normalize_observations"],
-                      time_horizon=state.get("time_horizon"))
+                      time_horizon=state.get("time_horizon"),
+                      compiled_run=state.get("compiled_run", False))
 
     def __repr__(self) -> str:
         return f"LearnedSkill(name={self.name!r}, deterministic={self.deterministic})"
@@ -452,5 +460,6 @@ class SB3SkillFactory:
             info["restored_success_rate"] = curve.best_success
         skill = LearnedSkill(model.policy, context.normalizer, context.stop_function,
                              name=context.name, deterministic=p.deterministic,
-                             time_horizon=p.horizon if p.time_feature else None)
+                             time_horizon=p.horizon if p.time_feature else None,
+                             compiled_run=p.compiled_run)
         return TrainedSkill(skill=skill, candidate=candidate, curve=curve.curve, info=info)

@@ -448,6 +448,23 @@ def _mlp_forward(weights, biases, sizes, activations, x, hidden, out):  # pragma
 
 
 @njit(cache=True, error_model="numpy")
+def _mlp_rows(weights, biases, sizes, activations, inputs):  # pragma: no cover - compiled
+    """:func:`_mlp_forward` for every row of the float32 ``inputs`` (rows x ``sizes[0]``): the
+    outputs the compiled skill runs compute, for checking them against numpy's."""
+    width = 0
+    for q in range(sizes.shape[0]):
+        width = max(width, sizes[q])
+    hidden = np.zeros(width, dtype=weights.dtype)
+    out = np.zeros(width, dtype=weights.dtype)
+    outputs = np.zeros((inputs.shape[0], sizes[-1]), dtype=weights.dtype)
+    for r in range(inputs.shape[0]):
+        _mlp_forward(weights, biases, sizes, activations, inputs[r], hidden, out)
+        for j in range(sizes[-1]):
+            outputs[r, j] = hidden[j]
+    return outputs
+
+
+@njit(cache=True, error_model="numpy")
 def _mlp_action(weights, biases, sizes, activations, x, hidden, out):  # pragma: no cover
     """Index of the largest output of :func:`_mlp_forward` (the first of equal maxima, as
     ``np.argmax``)."""

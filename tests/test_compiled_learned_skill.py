@@ -7,9 +7,9 @@ two paths agree to float32 rounding, not bit for bit (neither does numpy with it
 logits change in the last bits with the number of rows multiplied at once). An action can only
 differ where the two largest logits are that close. The tests compare the paths exactly and
 check, for every policy input the ticked path saw, that its two largest logits are further
-apart than four times the largest kernel-numpy difference (:func:`assert_clear_of_ties`): a
-failed comparison is then a real difference, and an input that came near a tie is named as
-such instead."""
+apart than twice the difference between the two paths' logits for it
+(:func:`assert_clear_of_ties`): the argmax cannot have been swapped by rounding, so a failed
+comparison is a real difference, and an input that came that near a tie is named as such."""
 
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from gymnasium import spaces
 from numba import njit
 from stable_baselines3.common.policies import ActorCriticPolicy
 from test_skill_env import GridWalkerBatch
-from test_skill_training import CountingStop
+from test_skill_training import TINY, CountingStop
 
 from asa_plugin.envs import coin_gatherer as cg
 from asa_plugin.envs.coin_gatherer import OBS_SIZE, CoinGathererVectorEnv, load_map
@@ -28,8 +28,11 @@ from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
 from asa_plugin.hierarchy import SkillRunner
 from asa_plugin.normalization import RunningNormalizer
 from asa_plugin.numpy_policy import numpy_forward, pack_layers
+from asa_plugin.protocols import SkillTrainingContext
+from asa_plugin.records import Candidate
+from asa_plugin.rewards import HypercubeReward
 from asa_plugin.skill_env import normalized_space, policy_observations, time_feature_space
-from asa_plugin.skill_training import LearnedSkill
+from asa_plugin.skill_training import LearnedSkill, SB3SkillFactory
 from asa_plugin.stop_functions import EndRegion, FixedDuration
 from asa_plugin.vec_env import HierarchicalVecEnv
 
@@ -129,7 +132,7 @@ def run_both(skill: LearnedSkill, states: np.ndarray, cap: int = CAP):
                 actions[i].append(a)
             if not compiled:
                 inputs.append(policy_observations(skill.normalizer, observations, True, steps,
-                                                  skill.time_horizon))
+                                                  skill.time_horizon).astype(np.float32))
 
         runner.begin(slots, np.zeros(n, dtype=np.int64))
         runner.run_until_stopped(record)
@@ -143,35 +146,26 @@ def run_both(skill: LearnedSkill, states: np.ndarray, cap: int = CAP):
             actions = [buffer[i, : steps[i]].tolist() for i in range(n)]
         out[compiled] = (steps, rewards, terminated, np.stack(env.get_states(slots)), actions,
                          runner.ticks)
-    return out[True], out[False], np.concatenate(inputs)
+    return out[True], out[False], inputs
 
 
-@njit
-def kernel_logits(weights, biases, sizes, activations, inputs):
-    """The kernel's MLP outputs (``_mlp_forward``) for every row of ``inputs``."""
-    width = sizes.max()
-    hidden = np.zeros(width, dtype=weights.dtype)
-    out = np.zeros(width, dtype=weights.dtype)
-    logits = np.zeros((inputs.shape[0], sizes[-1]), dtype=weights.dtype)
-    for r in range(inputs.shape[0]):
-        cg._mlp_forward(weights, biases, sizes, activations, inputs[r], hidden, out)
-        logits[r] = hidden[: sizes[-1]]
-    return logits
-
-
-def assert_clear_of_ties(skill: LearnedSkill, inputs: np.ndarray) -> None:
-    """Every input's two largest numpy logits are further apart than four times the largest
-    difference between the kernel's and numpy's logits over all inputs (twice that difference
-    could swap two logits; the other factor 2 covers numpy's own variation with the number of
-    rows it multiplies at once), so the argmax of both paths agrees for a reason."""
-    inputs = np.ascontiguousarray(inputs, dtype=np.float32)
-    numpy_logits = numpy_forward(skill._actor, inputs.copy())
-    compiled = kernel_logits(*pack_layers(skill._actor), inputs)
-    difference = np.abs(compiled - numpy_logits).max()
+def assert_clear_of_ties(skill: LearnedSkill, batches: list[np.ndarray]) -> None:
+    """Every input the ticked path saw (``batches``: its inputs tick by tick) has its two
+    largest logits, as the ticked path computed them, further apart than twice the largest
+    difference between its logits there and in the kernel; then no rounding can have swapped
+    the argmax, and the exact comparison of the transitions tests the kernel, not luck. Also
+    checks that the differences are float32 rounding, not equality by accident."""
+    numpy_logits = np.concatenate([numpy_forward(skill._actor, batch) for batch in batches])
+    inputs = np.ascontiguousarray(np.concatenate(batches), dtype=np.float32)
+    compiled = cg._mlp_rows(*pack_layers(skill._actor), inputs)
+    difference = np.abs(compiled - numpy_logits).max(axis=1)
     top = np.sort(numpy_logits, axis=1)
-    gap = (top[:, -1] - top[:, -2]).min()
-    assert 0 < difference < 1e-5 * np.abs(numpy_logits).max()  # float32 rounding, not equality
-    assert gap > 4 * difference, f"an input within {gap:.2e} of a tie (rounding {difference:.2e})"
+    gap = top[:, -1] - top[:, -2]
+    assert 0 < difference.max() < 1e-5 * np.abs(numpy_logits).max()  # rounding, not equality
+    closest = int(np.argmin(gap / np.maximum(difference, 1e-30)))
+    assert np.all(gap > 2 * difference), (
+        f"an input within float32 rounding of a tie: logit gap {gap[closest]:.2e}, the paths' "
+        f"logits differ by {difference[closest]:.2e}; its action may differ between the paths")
 
 
 @pytest.mark.parametrize("variant, t_max", [("plain", T_MAX), ("time_feature", T_MAX),
@@ -239,6 +233,49 @@ def test_hierarchy_with_a_learned_skill_records_the_same_steps_compiled_and_tick
     assert fast_records == slow_records
     assert sum(r[0] == learned for r in slow_records) > 100
     assert fast_ticks == 0 < slow_ticks
+
+
+def test_a_skill_trained_by_the_factory_runs_compiled_unless_compiled_run_is_off():
+    """Two TRPO iterations of the sb3 factory on Coin-gatherer (time feature, end-region stop);
+    ``compiled_run: false`` gives a skill that is always ticked, and pickling keeps the choice
+    (a skill pickled before the option existed loads ticked, as it ran)."""
+    import pickle
+
+    states = random_states(64, np.random.default_rng(8))
+    normalizer = start_normalizer()
+    env = env_at(states)
+    rng = np.random.default_rng(9)
+    for _ in range(6):
+        env.step(rng.integers(4, size=len(states)))
+    ends = env.observations().astype(np.float64)
+    candidate = Candidate(skills=(1, 2), count=len(states), null_count=1.0,
+                          f_score=float(len(states)), start_observations=env_at(states).observations(),
+                          end_observations=ends, start_states=list(states),
+                          end_states=[None] * len(states))
+    skills = {}
+    for compiled_run in (True, False):
+        context = SkillTrainingContext(
+            make_vector_env=lambda n, s: CoinGathererVectorEnv(n, seed=s),
+            reward=HypercubeReward(0.1), normalizer=normalizer,
+            stop_function=EndRegion(ends, normalizer, eps=0.1, t_max=T_MAX), seed=3,
+            name="asa_coin")
+        factory = SB3SkillFactory(iterations=2, time_feature=True, compiled_run=compiled_run,
+                                  **{**TINY, "net_arch": [64, 64]})
+        skills[compiled_run] = factory(candidate, context).skill
+    trained, ticked_only = skills[True], skills[False]
+    assert trained.compiled_run and not ticked_only.compiled_run
+    fast, slow, inputs = run_both(trained, states)
+    for a, b in zip(fast[:4], slow[:4]):
+        np.testing.assert_array_equal(a, b)
+    assert fast[4] == slow[4] and fast[5] == 0 < slow[5]
+    assert_clear_of_ties(trained, inputs)
+    assert ticked_only.run(env_at(states), np.arange(len(states)), CAP) is None
+    assert ticked_only.mlp_run_arguments() is not None  # it could, but is told not to
+    assert not pickle.loads(pickle.dumps(ticked_only)).compiled_run
+    assert pickle.loads(pickle.dumps(trained)).compiled_run
+    old = trained.state_dict()
+    del old["compiled_run"]
+    assert not LearnedSkill.from_state_dict(old, trained.stop_function).compiled_run
 
 
 class ShiftedStop(EndRegion):
