@@ -132,9 +132,9 @@ class _SigmoidTanh(torch.autograd.Function):
 
     The same function as ``torch.tanh`` up to float32 rounding (the two differ by at most a few
     1e-7, the rounding of ``2 s - 1``), at a lower cost where the CPU build's tanh is slow: on
-    the benchmark machine (torch 2.13 CPU build, one thread) ``torch.tanh`` takes about 3.5 ms
-    per million float32 values and the four passes here about 1.3 ms
-    (``benchmarks/bench_hippo_update.py``). The backward is ``grad * (1 - y^2)`` from the saved
+    the benchmark machine (torch 2.13 CPU build, one thread) ``torch.tanh_`` takes about 3.5 ms
+    of CPU per million float32 values and the four passes here about 1.7 ms
+    (``benchmarks/bench_hippo_update.py`` prints both). The backward is ``grad * (1 - y^2)`` from the saved
     output ``y``, the formula autograd uses for ``torch.tanh``.
     """
 

@@ -90,7 +90,7 @@ class HippoParams(BaseModel):
         default="exact",
         description="How the PPO update evaluates the networks' tanh. exact: torch.tanh (the "
         "committed results' arithmetic). sigmoid: 2 * sigmoid(2x) - 1, the same function up to "
-        "float32 rounding (a few 1e-7), about 2.7x cheaper where the CPU build's tanh is slow "
+        "float32 rounding (a few 1e-7), about half the CPU time of this CPU build's torch.tanh "
         "(benchmarks/bench_hippo_update.py); the samplers keep the exact tanh.",
     )
     value_inputs: Literal["all", "distinct"] = Field(

@@ -14,8 +14,14 @@ the projected learner time of a 300-iteration run.
   iterations of both codes from the same seed: bit-identical weights and metrics);
 * ``--set`` overrides that change the arithmetic (params fields, defaults unchanged):
   ``update_tanh=sigmoid`` (tanh as ``2 sigmoid(2x) - 1``), ``value_inputs=distinct`` (V once
-  per distinct observation), both, both with fewer ``epochs``, and ``torch_threads=2``. Their
-  weights after one update are compared with the exact path's (largest difference).
+  per distinct observation), both, both with 5 ``epochs`` instead of 10 (with 4 minibatches:
+  half the Adam steps; with 8: as many steps as today, of half the rows), and with
+  ``--threads`` ``torch_threads=2``. Their weights after one update are compared with the
+  exact path's (largest difference).
+
+The projected whole run replaces the learner time of the measured idle-machine run
+(:data:`RUN_WALL`, :data:`RUN_UPDATE`) by its share under each configuration:
+``RUN_WALL - RUN_UPDATE * (1 - ratio)``.
 
 Where one update's time goes (``--profile``: the torch profiler's top operators of one
 ``default`` update). The machine has 2 cores shared with other work: quote the medians and
@@ -60,8 +66,16 @@ CONFIGS: dict[str, tuple[str, dict[str, Any]]] = {
     "sigmoid + distinct, epochs=5": (
         "new", {"update_tanh": "sigmoid", "value_inputs": "distinct", "epochs": 5}
     ),
-    "torch_threads=2": ("new", {"torch_threads": 2}),
+    "sigmoid + distinct, epochs=5, mb=8": (
+        "new", {"update_tanh": "sigmoid", "value_inputs": "distinct", "epochs": 5,
+                "minibatches": 8}
+    ),
 }
+#: with --threads: two torch threads (slower than one when the other core is busy)
+THREADS = {"torch_threads=2": ("new", {"torch_threads": 2})}
+#: the whole Coin-gatherer HiPPO run on an otherwise idle machine (benchmarks/bench_sampling.txt,
+#: commit 95a76ce): wall time and its learner_update part, seconds
+RUN_WALL, RUN_UPDATE = 491.0, 382.0
 
 
 def load() -> str:
@@ -138,11 +152,15 @@ def measure(
 ) -> dict[str, Any]:
     """Time one update per configuration, interleaved over ``rounds``; return the figures.
 
-    Returns ``{"rows", "updates": {name: {"median_s", "all_s", "ratio", "weights_max_diff",
-    "value_rows"}}, "bit_identical_update", "bit_identical_iterations" (None unless
-    check_iterations_n), "load_before", "load_after"}``; ``ratio`` is the median over
-    today's median, ``weights_max_diff`` the largest weight difference to today's path after
-    one update from the same state (0.0: bit-identical).
+    Returns ``{"rows", "updates": {name: {"median_s", "all_s", "ratio", "cpu_median_s",
+    "cpu_ratio", "threads", "weights_max_diff", "value_rows"}}, "bit_identical_update",
+    "bit_identical_iterations" (None unless check_iterations_n), "load_before",
+    "load_after"}``. ``median_s`` is wall time, ``cpu_median_s`` this process's CPU time
+    (``time.process_time``: with one torch thread the cost of the update itself, less
+    sensitive than wall time to other work on the machine; with two threads their sum);
+    ``ratio`` and ``cpu_ratio`` are over today's medians; ``weights_max_diff`` is the largest
+    weight difference to today's path after one update from the same state (0.0:
+    bit-identical).
     """
     configs = CONFIGS if configs is None else configs
     today = today_module()
@@ -164,6 +182,7 @@ def measure(
     adapters = {name: build(modules[code], **overrides)
                 for name, (code, overrides) in configs.items()}
     times: dict[str, list[float]] = {name: [] for name in configs}
+    cpu: dict[str, list[float]] = {name: [] for name in configs}
     load_before = os.getloadavg()
     for adapter in adapters.values():  # warm-up
         with torch_threads(adapter.params.torch_threads):
@@ -171,16 +190,20 @@ def measure(
     for _ in range(rounds):
         for name, adapter in adapters.items():
             with torch_threads(adapter.params.torch_threads):
-                started = time.perf_counter()
+                started, cpu_started = time.perf_counter(), time.process_time()
                 adapter._update(buf)
                 times[name].append(time.perf_counter() - started)
+                cpu[name].append(time.process_time() - cpu_started)
     load_after = os.getloadavg()
     base = statistics.median(times["today"]) if "today" in times else None
+    cpu_base = statistics.median(cpu["today"]) if "today" in cpu else None
     updates = {}
     for name, ts in times.items():
-        med = statistics.median(ts)
+        med, cpu_med = statistics.median(ts), statistics.median(cpu[name])
         updates[name] = {
             "median_s": med, "all_s": ts, "ratio": med / base if base else None,
+            "cpu_median_s": cpu_med, "cpu_ratio": cpu_med / cpu_base if cpu_base else None,
+            "threads": adapters[name].params.torch_threads or torch.get_num_threads(),
             "weights_max_diff": diffs[name], "value_rows": value_rows[name],
         }
     return {
@@ -193,6 +216,24 @@ def measure(
         "load_before": load_before,
         "load_after": load_after,
     }
+
+
+def tanh_costs(repeats: int = 40) -> dict[str, float]:
+    """CPU ms per million float32 values: ``torch.tanh_`` and ``2 sigmoid(2x) - 1`` in place."""
+    torch.manual_seed(0)
+    x = torch.randn(15625, 64)
+    buffers = {"torch.tanh_": x.clone(), "2 sigmoid(2x) - 1": x.clone()}
+    ops = {"torch.tanh_": lambda b: b.tanh_(),
+           "2 sigmoid(2x) - 1": lambda b: b.mul_(2.0).sigmoid_().mul_(2.0).sub_(1.0)}
+    times: dict[str, list[float]] = {k: [] for k in ops}
+    with torch_threads(1):
+        for _ in range(repeats):
+            for name, op in ops.items():
+                buffers[name].copy_(x)
+                started = time.process_time()
+                op(buffers[name])
+                times[name].append(time.process_time() - started)
+    return {k: statistics.median(v) * 1e3 * 1e6 / x.numel() for k, v in times.items()}
 
 
 def profile_default(top: int = 12) -> str:
@@ -213,6 +254,7 @@ def main() -> None:
                         help="whole iterations of today's and the current code compared (0: skip)")
     parser.add_argument("--profile", action="store_true",
                         help="also print the torch profiler's top operators of one update")
+    parser.add_argument("--threads", action="store_true", help="also time torch_threads=2")
     args = parser.parse_args()
     torch.set_num_threads(1)
     _, params, budget = spec_settings()
@@ -222,22 +264,33 @@ def main() -> None:
     print(f"settings: {params}")
     print(f"python {sys.version.split()[0]}, torch {torch.__version__}, numpy {np.__version__}")
     print(f"started: {load()}")
-    result = measure(args.rounds, check_iterations_n=args.check_iterations)
+    configs = {**CONFIGS, **(THREADS if args.threads else {})}
+    result = measure(args.rounds, configs, check_iterations_n=args.check_iterations)
     print(f"{result['rows']} rows per update; median of {args.rounds} interleaved rounds "
           f"(load average before {' '.join(f'{x:.2f}' for x in result['load_before'])}, "
           f"after {' '.join(f'{x:.2f}' for x in result['load_after'])})")
-    print(f"{'configuration':30s} {'median s':>9s} {'ratio':>6s} {'300 updates':>12s} "
-          f"{'max |dw| vs today':>18s}  V rows  all (s)")
+    print(f"{'configuration':36s} {'wall s':>7s} {'ratio':>6s} {'cpu s':>7s} {'ratio':>6s} "
+          f"{'run':>6s} {'max |dw|':>9s} {'V rows':>6s}  wall of each round (s)")
     for name, u in result["updates"].items():
         rows = "all" if u["value_rows"] is None else str(u["value_rows"])
-        print(f"{name:30s} {u['median_s']:9.3f} {u['ratio']:6.3f} "
-              f"{u['median_s'] * iterations:10.0f} s {u['weights_max_diff']:18.2e}  {rows:>6s}  "
-              f"{[round(x, 3) for x in u['all_s']]}")
+        ratio = u["cpu_ratio"] if u["threads"] == 1 else u["ratio"]
+        run = RUN_WALL - RUN_UPDATE * (1.0 - ratio)
+        print(f"{name:36s} {u['median_s']:7.3f} {u['ratio']:6.3f} {u['cpu_median_s']:7.3f} "
+              f"{u['cpu_ratio']:6.3f} {run:4.0f} s {u['weights_max_diff']:9.2e} {rows:>6s}  "
+              f"{[round(x, 2) for x in u['all_s']]}")
+    print(f"(wall and CPU time medians and their ratios to today's; max |dw|: largest weight "
+          f"difference to today's after one update from the same state; run: projected "
+          f"{iterations}-iteration wall time on an idle machine, {RUN_WALL:.0f} s - "
+          f"{RUN_UPDATE:.0f} s x (1 - ratio), the CPU ratio for one thread, else the wall "
+          f"ratio; target <= 240 s)")
     print(f"default vs today, one update from the same state: bit-identical weights and "
           f"metrics: {result['bit_identical_update']}")
     if result["bit_identical_iterations"] is not None:
         print(f"default vs today, {args.check_iterations} whole iterations from seed 0: "
               f"bit-identical metrics and weights: {result['bit_identical_iterations']}")
+    costs = tanh_costs()
+    print("tanh alone, CPU ms per million float32 values (one thread): "
+          + ", ".join(f"{k} {v:.2f}" for k, v in costs.items()))
     if args.profile:
         print()
         print(f"## torch profiler, one default update ({load()})")

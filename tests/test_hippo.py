@@ -623,12 +623,16 @@ def test_update_forward_is_the_modules_arithmetic_bit_for_bit(baseline):
         assert all(torch.equal(g1, g2) for g1, g2 in zip(grads, grads_ref))
 
 
-def test_default_update_equals_the_plain_forward_update_bit_for_bit(monkeypatch):
+@pytest.mark.parametrize("added_skill", [False, True])
+def test_default_update_equals_the_plain_forward_update_bit_for_bit(monkeypatch, added_skill):
     runs = []
     for forward in (hippo.mlp_forward, _plain_forward):
         monkeypatch.setattr(hippo, "mlp_forward", forward)
         a = make(seed=2, latent_dim=3)
-        metrics = learning([a.train_iteration() for _ in range(2)])
+        metrics = learning([a.train_iteration()])
+        if added_skill:  # rows executed by an added skill leave the skill term
+            a.add_skill(TrainedSkill(WalkRight()), RandomIntegrator(), None)
+        metrics.append(learning(a.train_iteration()))
         runs.append((metrics, [q.detach().clone() for q in a._parameters()]))
         assert a.value_rows is None
     assert runs[0][0] == runs[1][0]
