@@ -162,20 +162,29 @@ _registry: Registry | None = None
 _registry_key: tuple[int, ...] | None = None
 
 
-def _entry_points_in_order() -> list[Any]:
-    """The ``asa_plugin`` entry points, this distribution's first (its plugins register before
-    third parties'), each distribution once (the first found on ``sys.path``).
+def _entry_points_in_order() -> list[tuple[Any, str, str]]:
+    """``(entry point, distribution, version)`` of every ``asa_plugin`` entry point, this
+    distribution's first (its plugins register before third parties'), each distribution once
+    (the first found on ``sys.path``).
 
     ``importlib.metadata.entry_points`` reads only the ``entry_points.txt`` of the installed
-    distributions, not every one's full metadata, which kept ``asa`` waiting a second before.
+    distributions, not every one's full metadata (which kept ``asa`` waiting a second), and each
+    providing distribution's metadata is parsed once.
     """
-    eps = list(importlib.metadata.entry_points(group=ENTRY_POINT_GROUP))
-    return sorted(eps, key=lambda ep: (_dist_name(ep) or "") != BUILTIN_DISTRIBUTION)
+    found: dict[int, tuple[str, str]] = {}  # id(distribution) -> (name, version)
 
+    def name_version(ep: Any) -> tuple[str, str]:
+        dist = getattr(ep, "dist", None)
+        if dist is None:
+            return "", ""
+        if id(dist) not in found:
+            meta = dist.metadata
+            found[id(dist)] = (meta["name"] or "", meta["version"] or "")
+        return found[id(dist)]
 
-def _dist_name(ep: Any) -> str:
-    dist = getattr(ep, "dist", None)
-    return (dist.metadata["name"] or "") if dist is not None else ""
+    rows = [(ep, *name_version(ep)) for ep in importlib.metadata.entry_points(
+        group=ENTRY_POINT_GROUP)]
+    return sorted(rows, key=lambda row: row[1] != BUILTIN_DISTRIBUTION)
 
 
 def _load_entry_points(pm: pluggy.PluginManager) -> None:
@@ -185,11 +194,10 @@ def _load_entry_points(pm: pluggy.PluginManager) -> None:
     point, blocked or already registered names skipped), but a plugin whose import fails
     raises :class:`PluginError` naming the entry point and its distribution.
     """
-    for ep in _entry_points_in_order():
+    for ep, dist_name, version in _entry_points_in_order():
         if pm.get_plugin(ep.name) is not None or pm.is_blocked(ep.name):
             continue
-        dist_name = _dist_name(ep) or "?"
-        version = ep.dist.version if getattr(ep, "dist", None) is not None else ""
+        dist_name = dist_name or "?"
         try:
             plugin = ep.load()
         except Exception as exc:  # re-raised with the plugin name
