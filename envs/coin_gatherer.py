@@ -19,9 +19,11 @@ numbered in reading order of the map. The restorable state is an int64 array
 
 Besides ``step``, :class:`CoinGathererVectorEnv` runs a whole skill execution per copy in one call
 (:meth:`CoinGathererVectorEnv.run_table` for a skill that looks its action up in a per-tile table,
-:meth:`CoinGathererVectorEnv.run_actions` for a fixed action sequence): a numba loop applies the
-same dynamics step by step, with the skill's stop test inside, so a table skill's high-level
-step costs one call instead of one ``step`` per primitive action.
+:meth:`CoinGathererVectorEnv.run_actions` for a fixed action sequence,
+:meth:`CoinGathererVectorEnv.run_mlp_skill` for a learned skill: a deterministic MLP policy on
+the normalised observation with an end-region stop): a numba loop applies the same dynamics
+step by step, with the skill's stop test inside, so a skill's high-level step costs one call
+instead of one ``step`` (and one policy forward and stop test) per primitive action.
 """
 
 from __future__ import annotations
