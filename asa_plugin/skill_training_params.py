@@ -82,10 +82,11 @@ class SB3SkillFactoryParams(BaseModel):
         True,
         description="let the trained skill run each execution to its end in one compiled call "
         "where the env offers it (Coin-gatherer; the same transitions as ticking it, up to "
-        "float32 near-ties of two logits; measured 9-12x the ticked low-level steps/s in the "
-        "sampler); false: ticked every step, as every run before this option, whose samples "
-        "it reproduces (a compiled skill's copies are decided again at once, so the no-wait "
-        "sampler's later episodes start in another order)",
+        "float32 near-ties of two logits; measured 8-12x the ticked low-level steps/s in the "
+        "sampler, benchmarks/bench_learned_skill.py); false: ticked every step, as every run "
+        "before this option, whose samples it reproduces (a compiled skill's copies are "
+        "decided again at once, so the no-wait sampler's later episodes start in another "
+        "order)",
     )
     warm_start: Literal["none", "replay"] = Field(
         "none",
