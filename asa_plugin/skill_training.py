@@ -154,9 +154,9 @@ class LearnedSkill:
         The policy input is formed as in :meth:`predict` (phi in float64, clipped, cast to
         float32, the time feature in float32); the actor is evaluated in float32, the numbers
         the ticked path's numpy actor multiplies, but its sums are taken in another order, so
-        the logits agree to float32 rounding (about 3e-6 apart at most, 14% bit for bit) and
-        an action can only differ where the two largest logits are that close (measured: the
-        same action for all of 200,000 random inputs to four 64x64 policies).
+        the logits agree to float32 rounding and an action can only differ where the two
+        largest logits are that close (measured on 200,000 random inputs to four noisy 64x64
+        policies: logits at most 3.3e-6 apart, 14% equal bit for bit, every action the same).
         """
         if not self.deterministic or self._actor is None:
             return None
