@@ -7,8 +7,10 @@ Each command runs in a fresh interpreter, the way the ``asa`` console script sta
   ``reward.eps: -0.1`` (the spec fails validation; nothing is built);
 * ``plugins``, ``schema``, ``detect --sample``.
 
-Wall time is the median of ``--repeats`` runs; CPU time (user + system of the child) is printed
-beside it because it moves less with the load of a shared machine. With ``--baseline COMMIT``
+Wall time is the median of ``--repeats`` runs, with the fastest run beside it; CPU time (user +
+system of the child, median) is printed too because it moves less with the load of a shared
+machine, and ``python -c pass`` is timed alongside as the interpreter's own start-up under the
+same load (the floor no command can go below). With ``--baseline COMMIT``
 the same commands also run on that commit's tree (``git archive``, laid out as the installed
 package: ``adapters/`` and ``envs/`` inside ``asa_plugin/``; the entry points are the installed
 ones, which name the same modules), interleaved run by run with the working tree, so a load
@@ -74,9 +76,10 @@ def checkout(commit: str, folder: Path) -> Path:
     return folder
 
 
-def time_command(args: list[str], tree: Path | None) -> tuple[float, float]:
-    """``(wall, cpu)`` seconds of one ``asa ARGS`` in a fresh interpreter; ``tree``: run that
-    checkout instead of the working tree (first on ``sys.path``, and the working directory)."""
+def time_command(args: list[str] | None, tree: Path | None) -> tuple[float, float]:
+    """``(wall, cpu)`` seconds of one ``asa ARGS`` in a fresh interpreter (``None``: of
+    ``python -c pass``); ``tree``: run that checkout instead of the working tree (first on
+    ``sys.path``, and the working directory)."""
     env = dict(os.environ)
     cwd = ROOT
     if tree is not None:
@@ -85,12 +88,15 @@ def time_command(args: list[str], tree: Path | None) -> tuple[float, float]:
         cwd = tree
     before = resource.getrusage(resource.RUSAGE_CHILDREN)
     started = time.perf_counter()
-    done = subprocess.run([sys.executable, "-c", LAUNCH, *args], check=False, cwd=cwd,
+    argv = [sys.executable, "-c", "pass"] if args is None else [sys.executable, "-c", LAUNCH,
+                                                                 *args]
+    done = subprocess.run(argv, check=False, cwd=cwd,
                           env=env, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     wall = time.perf_counter() - started
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     if done.returncode not in (0, 2):  # 2: the user error validate must report
-        raise RuntimeError(f"asa {' '.join(args)} failed ({done.returncode}): {done.stderr}")
+        raise RuntimeError(f"asa {' '.join(args or [])} failed ({done.returncode}): "
+                           f"{done.stderr}")
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return wall, cpu
 
@@ -99,7 +105,8 @@ def bench_cli(repeats: int = 5, baseline: str | None = None,
               out: Callable[[str], None] = print) -> dict[str, dict[str, float]]:
     """Time the commands (median of ``repeats``), interleaved with ``baseline``'s if given.
 
-    Returns ``{label: {"wall": s, "cpu": s[, "baseline_wall": s, "baseline_cpu": s]}}``.
+    Returns ``{label: {"wall": s, "best": s, "cpu": s[, "baseline_wall": s, "baseline_cpu": s]}}``
+    (medians; ``best``: the fastest run), with the label ``python -c pass`` for the floor.
     """
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
@@ -113,33 +120,40 @@ def bench_cli(repeats: int = 5, baseline: str | None = None,
                 time_command(args, tree)
         samples: dict[tuple[str, str], list[tuple[float, float]]] = {
             (label, which): [] for label in jobs for which in trees}
+        floor: list[tuple[float, float]] = []
         for r in range(repeats):
             order = list(trees) if r % 2 == 0 else list(reversed(trees))
+            floor.append(time_command(None, None))
             for label, args in jobs.items():
                 for which in order:
                     samples[label, which].append(time_command(args, trees[which]))
     result: dict[str, dict[str, float]] = {}
     for label in jobs:
-        row = {}
+        row = {"best": min(s[0] for s in samples[label, "now"])}
         for which in trees:
             key = "" if which == "now" else "baseline_"
             row[key + "wall"] = statistics.median(s[0] for s in samples[label, which])
             row[key + "cpu"] = statistics.median(s[1] for s in samples[label, which])
         result[label] = row
+    floor_row = {"wall": statistics.median(s[0] for s in floor), "best": min(s[0] for s in floor),
+                 "cpu": statistics.median(s[1] for s in floor)}
     load = os.getloadavg()
     out(f"asa start-up, median of {repeats} runs each"
         + (f", interleaved with {baseline}" if baseline else "")
         + f"; load {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}; target <= {TARGET_SECONDS} s wall")
-    header = f"{'command':28s} {'wall':>7s} {'cpu':>7s}"
+    header = f"{'command':28s} {'wall':>7s} {'best':>7s} {'cpu':>7s}"
     if baseline:
         header += f" {'base wall':>10s} {'base cpu':>9s} {'wall ratio':>11s}"
     out(header)
     for label, row in result.items():
-        line = f"{label:28s} {row['wall']:6.2f}s {row['cpu']:6.2f}s"
+        line = f"{label:28s} {row['wall']:6.2f}s {row['best']:6.2f}s {row['cpu']:6.2f}s"
         if baseline:
             line += (f" {row['baseline_wall']:9.2f}s {row['baseline_cpu']:8.2f}s "
                      f"{row['baseline_wall'] / row['wall']:10.1f}x")
         out(line + ("" if row["wall"] <= TARGET_SECONDS else "  (over the target)"))
+    out(f"{'python -c pass (the floor)':28s} {floor_row['wall']:6.2f}s {floor_row['best']:6.2f}s "
+        f"{floor_row['cpu']:6.2f}s")
+    result["python -c pass"] = floor_row
     return result
 
 
