@@ -10,9 +10,10 @@ Every repeat runs each configuration once, in turn (interleaved, so a change of 
 load hits all alike): a fresh model with the same weights, Adam state, buffer and generator
 seeds, one timed ``train()``. Printed per configuration: the median milliseconds per update,
 the ratio sb3-contrib / it, and what the update did: the accepted step's surrogate gain and KL
-(``train/`` logs) and the value function's mean squared error on the held-out rollout's returns
-after the fit, as a share of the error before it (below 1: the fit generalised). The ``2 threads`` lines run the same update with two torch threads
-(the adapter's ``torch_threads``; one thread is its default).
+(``train/`` logs), the cosine between its policy step and sb3-contrib's, and the value
+function's mean squared error on the held-out rollout's returns after the fit, as a share of
+the error before it (below 1: the fit generalised). The ``2 threads`` lines run the same update
+with two torch threads (the adapter's ``torch_threads``; one thread is its default).
 
 ``--skill-batches`` also times the update at the two shapes the ``sb3`` skill factory trains
 (:mod:`asa_plugin.skill_training`, its bundled examples): Coin-gatherer's 19,968 transitions,
@@ -113,6 +114,12 @@ def fresh_model(source, cls: type, options: dict[str, Any]):
     return model
 
 
+def _actor_vector(model) -> torch.Tensor:
+    """The policy's actor parameters (names without ``value``) as one vector."""
+    return torch.cat([p.detach().reshape(-1) for name, p in model.policy.named_parameters()
+                      if "value" not in name])
+
+
 def value_error(model, held: tuple[torch.Tensor, torch.Tensor]) -> float:
     """Mean squared error of the value function on the held-out returns."""
     observations, returns = held
@@ -128,13 +135,16 @@ def measure(repeats: int = 7, warmup: int = 20, checkpoint: Path | None = None,
     Returns ``{"load": 1-min load average at the end, "value_error_before": held-out value
     error before any fit, "configs": {name: {"ms": median, "ms_all": [...], "ratio": reference
     ms / ms, "kl", "surrogate", "line_search", "value_error"}}}`` (the last four from the final
-    repeat; every repeat starts from the same state and seeds, so they repeat exactly).
+    repeat; every repeat starts from the same state and seeds, so they repeat exactly) and
+    "step_cosine", the cosine between the configuration's policy step and sb3-contrib's.
     """
     configs = configs or CONFIGS
     adapter, held = prepared_adapter(warmup, checkpoint)
     source = adapter.model
     times: dict[str, list[float]] = {name: [] for name in configs}
     quality: dict[str, dict[str, float]] = {}
+    steps: dict[str, torch.Tensor] = {}
+    start = _actor_vector(source)
     for repeat in range(repeats + 1):  # repeat 0 warms every path up, untimed
         for name, (cls, options, threads) in configs.items():
             model = fresh_model(source, cls, options)
@@ -151,12 +161,15 @@ def measure(repeats: int = 7, warmup: int = 20, checkpoint: Path | None = None,
                              "surrogate": logged["train/policy_objective"],
                              "line_search": logged["train/is_line_search_success"],
                              "value_error": value_error(model, held)}
+            steps[name] = _actor_vector(model) - start
     reference = statistics.median(times[REFERENCE])
     figures = {}
     for name in configs:
         ms = statistics.median(times[name])
+        norms = float(steps[name].norm() * steps[REFERENCE].norm())
+        cosine = float(steps[name] @ steps[REFERENCE]) / norms if norms > 0 else float("nan")
         figures[name] = {"ms": 1000 * ms, "ms_all": [1000 * t for t in times[name]],
-                         "ratio": reference / ms, **quality[name]}
+                         "ratio": reference / ms, "step_cosine": cosine, **quality[name]}
     return {"load": os.getloadavg()[0], "value_error_before": value_error(source, held),
             "configs": figures}
 
@@ -166,13 +179,13 @@ def report(result: dict[str, Any], repeats: int) -> str:
               f"Discrete(17), MLP 32x32; median of {repeats} interleaved repeats; "
               f"load {result['load']:.2f}")
     columns = (f"{'configuration':44s} {'ms':>7s} {'ratio':>6s} {'surrogate':>10s} {'KL':>8s} "
-               f"{'value error':>11s}")
+               f"{'step cos':>8s} {'value error':>11s}")
     before = result["value_error_before"]
     note = f"held-out value error (MSE) before the fit: {before:.3g}; after it, as a share:"
     lines = [header, note, columns]
     for name, f in result["configs"].items():
         lines.append(f"{name:44s} {f['ms']:7.1f} {f['ratio']:5.2f}x {f['surrogate']:10.5f} "
-                     f"{f['kl']:8.5f} {f['value_error'] / before:11.3f}")
+                     f"{f['kl']:8.5f} {f['step_cosine']:8.4f} {f['value_error'] / before:11.3f}")
     return "\n".join(lines)
 
 
