@@ -54,14 +54,17 @@ class OptionsAdapterParams(BaseModel):
         description="TRPO: Fisher-vector products of the conjugate gradient. autograd: "
         "sb3-contrib's double backward through the KL (the committed results); analytic: the "
         "exact product J^T (diag p - p p^T) J v, one Jacobian-vector and one vector-Jacobian "
-        "product of the logits (asa_plugin.trpo; the same step to float rounding, about half "
-        "the time per product).",
+        "product of the logits (asa_plugin.trpo; the same step to float rounding, 2-4x faster "
+        "per product at the paper's batch). With fvp_sub_sampling 5 and critic_fit lbfgs an "
+        "update takes 5-7x less time (benchmarks/bench_trpo_update.py).",
     )
     fvp_sub_sampling: int = Field(
         1,
         ge=1,
         description="TRPO: the Fisher-vector products use every k-th sample of the batch (the "
-        "gradient and the line search keep all of it); 1: every sample, as sb3-contrib.",
+        "gradient and the line search keep all of it); 1: every sample, as sb3-contrib. With 5, "
+        "the policy step kept a cosine above 0.98 to sb3-contrib's on Coin-gatherer "
+        "(benchmarks/bench_trpo_update.py).",
     )
     critic_fit: Literal["minibatch", "adam", "lbfgs"] = Field(
         "minibatch",

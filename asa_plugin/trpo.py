@@ -41,10 +41,10 @@ sb3-contrib's, draw for draw: the same shuffles from numpy's global generator, t
 conjugate-gradient start from torch's (``tests/test_trpo.py`` compares the parameters).
 
 The analytic products use the "double-vjp" trick: ``J^T r`` is built once as a function of a
-probe ``r`` (a graph linear in ``r``), so ``J v`` is one backward through that graph and needs no
-forward-mode pass; at the paper's batch this measured 3.3 ms per product against 6.4 ms with
-``torch.func.jvp`` and 6.6 ms for the autograd product (one thread, loaded machine).
-Speeds of whole updates: ``benchmarks/bench_trpo_update.py``.
+probe ``r`` (a graph linear in ``r``), so ``J v`` is one backward through that graph, reusing the
+gradient's forward pass (``torch.func.jvp`` would run a forward-mode pass per product, and was
+the slower of the two at the paper's batch). Speeds of whole updates and the steps they take:
+``benchmarks/bench_trpo_update.py``.
 """
 
 from __future__ import annotations
