@@ -9,7 +9,8 @@
     asa run SPEC.yaml                train with ASA (see asa_plugin.runner)
     asa experiment EXPERIMENT.yaml   conditions x seeds (see asa_plugin.experiment)
 
-Exit status: 0 on success, 2 on any user error (message on stderr).
+Exit status: 0 on success, 2 on any user error, 1 when the machine refused (disk full, read-only
+file system, no rights, out of memory); either way one line on stderr says what and where.
 """
 
 from __future__ import annotations
@@ -113,11 +114,18 @@ def cmd_detect(args: argparse.Namespace) -> int:
     }
     options = {k: v for k, v in options.items() if v is not None}
     path = sample_trajectories_path() if args.sample else args.trajectories
+    out_of_memory = False
     try:  # the flags first, named as typed, before a large file is read
         check_detect_options(**options, n_skills=args.n_skills, as_flags=True)
         result = detect_file(path, n_skills=args.n_skills, **options)
     except ValueError as exc:  # TrajectoryFileError is a ValueError too
         raise CliError(str(exc)) from exc
+    except MemoryError:  # reported below, once the frames holding the file's data are gone
+        out_of_memory = True
+    if out_of_memory:
+        raise MemoryError(f"{path}: out of memory reading the trajectories and detecting in "
+                          "them; asa detect holds the numbers of every trajectory in memory: "
+                          "run it with more memory, or on a part of the file (whole lines)")
     print(json.dumps(result, indent=2))
     return 0
 
@@ -265,6 +273,13 @@ def main(argv: Sequence[str] | None = None) -> int:
         _silence_stdout()
         return 0
     except Exception as exc:
+        from asa_plugin.files import is_resource_fault, resource_fault_message
+
+        if is_resource_fault(exc):  # disk full, read-only, no rights, out of memory
+            message = str(exc) if isinstance(exc, MemoryError) and str(exc) else \
+                resource_fault_message(exc)
+            print(f"asa {args.command}: error: {message}", file=sys.stderr)
+            return 1
         if not isinstance(exc, _user_errors()):
             raise
         _print_error(args.command, exc)

@@ -3,9 +3,10 @@ target, then rename it into place (``os.replace`` is atomic on one file system).
 
 from __future__ import annotations
 
+import errno
 import os
 from collections.abc import Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from pathlib import Path
 
 
@@ -16,15 +17,31 @@ def atomic_path(path: str | Path) -> Iterator[Path]:
     The caller writes the temporary file (``tmp.write_text``, ``model.save(tmp)``,
     ``torch.save(obj, tmp)``...). If the block raises, the temporary file is removed and
     ``path`` keeps its old content.
+
+    A write that fails for lack of room or rights (``OSError`` such as ENOSPC or EROFS, which
+    ``write`` raises without a file name) is given ``path`` as its ``filename``, so the message
+    names the file; removing the temporary file after such a failure may fail too (a read-only
+    file system), and that second error is dropped: the first one is what the user must fix.
     """
     path = Path(path)
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     try:
         yield tmp
         os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
+    except BaseException as exc:
+        with suppress(OSError):
+            tmp.unlink(missing_ok=True)
+        if isinstance(exc, OSError):
+            name_path(exc, path)
         raise
+
+
+def name_path(exc: OSError, path: str | Path) -> OSError:
+    """``exc`` with ``filename`` set to ``path`` if it names no file (``write`` and ``close``
+    raise ENOSPC without one); returns ``exc``."""
+    if exc.filename is None:
+        exc.filename = str(path)
+    return exc
 
 
 def atomic_write_text(path: str | Path, text: str) -> None:
@@ -99,3 +116,35 @@ def read_back(path: str | Path, load):
             f"{path}: cannot be read back ({type(exc).__name__}: {exc}); the file is damaged "
             "(truncated, empty or overwritten) or was not written by this run"
         ) from exc
+
+
+#: errno values of a machine that cannot take a write (or read): no room, no rights, read-only
+RESOURCE_ERRNOS = {
+    errno.ENOSPC: "free space on its file system (or write elsewhere, e.g. --out DIR)",
+    errno.EDQUOT: "free space within your disk quota (or write elsewhere, e.g. --out DIR)",
+    errno.EFBIG: "write to a file system that takes larger files (e.g. --out DIR)",
+    errno.EROFS: "write to a writable file system instead (e.g. --out DIR)",
+    errno.EACCES: "give yourself the rights to that path, or write elsewhere (e.g. --out DIR)",
+    errno.EPERM: "give yourself the rights to that path, or write elsewhere (e.g. --out DIR)",
+}
+
+
+def is_resource_fault(exc: BaseException) -> bool:
+    """``exc`` is the machine refusing (disk full, read-only, no rights, out of memory), not a
+    bug: ``asa`` reports it as one line naming the path and what to do."""
+    return isinstance(exc, MemoryError) or (
+        isinstance(exc, OSError) and exc.errno in RESOURCE_ERRNOS)
+
+
+def resource_fault_message(exc: BaseException) -> str:
+    """The one line ``asa`` prints for a :func:`is_resource_fault` error."""
+    if isinstance(exc, MemoryError):
+        return ("out of memory (MemoryError); the process needs more memory than the machine "
+                "gave it: close other programs or use a machine with more memory, or make the "
+                "job smaller (fewer env copies, a smaller file)")
+    path = exc.filename2 or exc.filename  # os.replace(tmp, target): the target
+    code = errno.errorcode.get(exc.errno, str(exc.errno))
+    where = f"{path}: " if path else ""
+    return (f"{where}{exc.strerror or os.strerror(exc.errno)} ({code}); "
+            f"{RESOURCE_ERRNOS[exc.errno]}, then run the command again (a run continues from its "
+            "last checkpoint with `asa run --resume DIR`)")

@@ -38,6 +38,12 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from asa_plugin.boundary import (
+    NUMERIC_KINDS,
+    check_env_flags,
+    check_env_observations,
+    check_env_rewards,
+)
 from asa_plugin.protocols import Skill, VectorEnv
 from asa_plugin.records import HighLevelStep, Trajectory
 
@@ -194,7 +200,12 @@ class SkillRunner:
             ran.append(group)
         if ran:
             done = np.concatenate(ran)
-            self.obs[done] = np.asarray(self.env.observations(), dtype=self.obs_dtype)[done]
+            obs = np.asarray(self.env.observations())
+            if obs.shape != self.obs.shape or obs.dtype.kind not in NUMERIC_KINDS or \
+                    not np.isfinite(obs[done]).all():
+                check_env_observations(self.env, "observations() after a skill's run",
+                                       obs, self.obs.shape, rows=done)
+            self.obs[done] = obs[done]
             self._finished.append(done)
 
     def _run_to_end(self, skill: Any, group: np.ndarray, cap: int) -> tuple[np.ndarray, ...] | None:
@@ -238,11 +249,21 @@ class SkillRunner:
         obs, rewards, terminated = self.env.step(low, mask)
         self.ticks += 1
         self.busy_slot_ticks += live_all.size
-        obs = np.asarray(obs)
+        # the env's output checked where it enters (cheap tests first; see asa_plugin.boundary);
+        # the rewards' finiteness is checked once per execution, on their sums (pop_finished)
+        obs, rewards, terminated = np.asarray(obs), np.asarray(rewards), np.asarray(terminated)
+        if obs.shape != self.obs.shape or obs.dtype.kind not in NUMERIC_KINDS or \
+                not np.isfinite(obs).all():
+            check_env_observations(self.env, "step(actions, mask)", obs, self.obs.shape,
+                                   rows=live_all)
+        if rewards.shape != self.reward.shape or rewards.dtype.kind not in NUMERIC_KINDS:
+            check_env_rewards(self.env, "step(actions, mask)", rewards, self.num_envs)
+        if terminated.shape != self.terminated.shape or terminated.dtype != bool:
+            terminated = check_env_flags(self.env, "step(actions, mask)", terminated,
+                                         self.num_envs)
         self.obs[live_all] = obs[live_all]
-        self.reward[live_all] += np.asarray(rewards, dtype=np.float64)[live_all]
+        self.reward[live_all] += rewards.astype(np.float64, copy=False)[live_all]
         self.steps[live_all] += 1
-        terminated = np.asarray(terminated, dtype=bool)
         ended_all = []
         for k, live in groups:
             term = terminated[live]
@@ -276,8 +297,14 @@ class SkillRunner:
             return empty, empty, np.zeros(0), np.zeros(0, dtype=bool)
         slots = np.sort(np.concatenate(self._finished))
         self._finished = []
+        rewards = self.reward[slots]  # a copy; non-finite if any step's reward was
+        if not np.isfinite(rewards).all():
+            bad = int(np.flatnonzero(~np.isfinite(rewards))[0])
+            skill = int(self.skill_of[slots[bad]])
+            check_env_rewards(self.env, f"step (the rewards of one execution of skill {skill} "
+                              "summed)", self.reward, self.num_envs, rows=slots)
         self.skill_of[slots] = -1
-        return slots, self.steps[slots].copy(), self.reward[slots].copy(), self.terminated[slots].copy()
+        return slots, self.steps[slots].copy(), rewards, self.terminated[slots].copy()
 
     def run_until_stopped(self, record: Callable[..., None] | None = None) -> None:
         """Tick until no execution is ticking (lockstep: everything begun has ended)."""
@@ -423,9 +450,17 @@ class HierarchySampler:
         self._ep_low_level[idx] = 0
         self.episode_starts[idx] = True
 
+    def _reset_at(self, indices: np.ndarray) -> np.ndarray:
+        """``env.reset_at(indices)``: the observations, checked (one finite row per index)."""
+        obs = np.asarray(self.env.reset_at(indices))
+        shape = (len(indices), *self.runner.obs.shape[1:])
+        if obs.shape != shape or obs.dtype.kind not in NUMERIC_KINDS or not np.isfinite(obs).all():
+            check_env_observations(self.env, "reset_at(indices)", obs, shape)
+        return obs
+
     def _reset_all(self) -> None:
         idx = np.arange(self.num_envs)
-        self.runner.set_observations(idx, np.asarray(self.env.reset_at(idx)))
+        self.runner.set_observations(idx, self._reset_at(idx))
         states = self._states_of(idx)
         for i in idx:
             self._start_states[i] = states[i]
@@ -515,7 +550,7 @@ class HierarchySampler:
                 self._episode_stats.append(record)
                 self._finished.append(Trajectory(self._open[i]))
                 self._open[i] = []
-            self.runner.set_observations(ended, np.asarray(self.env.reset_at(ended)))
+            self.runner.set_observations(ended, self._reset_at(ended))
             for i, state in zip(ended, self._states_of(ended)):
                 self._start_states[i] = state
             self._reset_counters(ended)

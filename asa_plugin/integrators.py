@@ -341,6 +341,51 @@ def grow_optimizer_state(
     optimizer.state[new_param] = grown
 
 
+def check_grown_head(integrator: object, result: object,
+                     linear: torch.nn.Linear) -> tuple[torch.Tensor, torch.Tensor | None]:
+    """An integrator's ``(weight, bias)`` for ``linear`` grown by one unit, checked where it
+    enters the host: a pair of float tensors of shapes ``(n + 1, h)`` and ``(n + 1,)`` (bias
+    ``None`` when the head has none) whose new row and bias are finite. Anything else raises
+    :class:`~asa_plugin.boundary.PluginOutputError` naming the integrator, instead of a torch
+    error when the head is copied, or NaN weights that every later update and checkpoint
+    would carry."""
+    from asa_plugin.boundary import PluginOutputError, describe
+
+    who = f"the integrator {describe(integrator)}"
+    n, h = linear.out_features, linear.in_features
+    bias_shape = "None" if linear.bias is None else f"({n + 1},)"
+    fix = (f"an integrator must return (weight (n + 1, h), bias (n + 1,) or None) as float "
+           f"tensors, here ({n + 1}, {h}) and {bias_shape}, with a finite new row and bias "
+           "(see asa_plugin.integrators.HeadIntegrator)")
+    if not isinstance(result, (tuple, list)) or len(result) != 2:
+        what = (f"a {type(result).__name__} of {len(result)}" if isinstance(result, (tuple, list))
+                else f"{type(result).__name__} {result!r:.60}")
+        raise PluginOutputError(f"{who} returned {what}; {fix}", "integrator")
+    weight, bias = result
+    wanted = {"weight": (weight, (n + 1, h))}
+    if linear.bias is None:
+        if bias is not None:
+            raise PluginOutputError(f"{who} returned a bias for a head without one; {fix}",
+                                    "integrator")
+    else:
+        wanted["bias"] = (bias, (n + 1,))
+    for name, (value, shape) in wanted.items():
+        if not torch.is_tensor(value) or not value.is_floating_point():
+            what = (f"a {value.dtype} tensor" if torch.is_tensor(value)
+                    else f"{type(value).__name__}")
+            raise PluginOutputError(f"{who} returned {what} as the {name}; {fix}", "integrator")
+        if tuple(value.shape) != shape:
+            raise PluginOutputError(f"{who} returned a {name} of shape {tuple(value.shape)}, "
+                                    f"expected {shape}; {fix}", "integrator")
+        new = value[n]
+        if not bool(torch.isfinite(new).all()):
+            bad = new.reshape(-1)[~torch.isfinite(new.reshape(-1))]
+            where = "new row" if name == "weight" else "new bias"
+            raise PluginOutputError(f"{who} returned a {where} with {bad.numel()} non-finite "
+                                    f"value(s) ({float(bad[0])}); {fix}", "integrator")
+    return weight, bias
+
+
 def grow_linear_head(
     linear: torch.nn.Linear,
     integrator: HeadIntegrator,
@@ -356,7 +401,8 @@ def grow_linear_head(
     if not isinstance(linear, torch.nn.Linear):
         raise TypeError(f"grow_linear_head expects a torch.nn.Linear, got {type(linear).__name__}")
     with torch.no_grad():
-        weight, bias = integrator(linear.weight, linear.bias, context)
+        weight, bias = check_grown_head(integrator, integrator(linear.weight, linear.bias, context),
+                                        linear)
     grown = torch.nn.Linear(
         linear.in_features,
         linear.out_features + 1,

@@ -31,15 +31,17 @@ from typing import Any
 
 import numpy as np
 
+from asa_plugin.boundary import PluginOutputError, non_finite_parameters
 from asa_plugin.checks import ContractError, check_iteration, check_members
 from asa_plugin.decision import policy_entropy
 from asa_plugin.errors import AsaError
 from asa_plugin.files import (
     DamagedFileError,
     RunLockedError,
-    atomic_path,
     atomic_write_text,
+    is_resource_fault,
     lock_run_dir,
+    name_path,
     read_back,
     unlock_run_dir,
 )
@@ -47,6 +49,7 @@ from asa_plugin.plugins import PluginError, did_you_mean
 from asa_plugin.protocols import TrainedSkill, optional_member, skill_names
 from asa_plugin.provenance import record_provenance
 from asa_plugin.records import Candidate
+from asa_plugin.run_logs import checked_logs, event_line, restore_logs, save_log_copies
 
 METRIC_FIELDS = [
     "iteration",
@@ -303,18 +306,25 @@ class Run:
         return self.out_dir / CHECKPOINT
 
     def _event(self, kind: str, iteration: int, **payload: Any) -> None:
-        record = {"event": kind, "iteration": iteration, **payload}
-        with open(self.out_dir / "events.jsonl", "a") as f:
-            f.write(json.dumps(record, default=_json_default) + "\n")
+        path = self.out_dir / "events.jsonl"
+        line = event_line(path, {"event": kind, "iteration": iteration, **payload})
+        try:
+            with open(path, "a") as f:
+                f.write(line)
+        except OSError as exc:  # ENOSPC from write() names no file
+            raise name_path(exc, path)
 
     def _metrics_row(self, row: dict[str, Any]) -> None:
         path = self.out_dir / "metrics.csv"
         new = not path.exists()
-        with open(path, "a", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS, extrasaction="ignore")
-            if new:
-                writer.writeheader()
-            writer.writerow(row)
+        try:
+            with open(path, "a", newline="") as f:
+                writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS, extrasaction="ignore")
+                if new:
+                    writer.writeheader()
+                writer.writerow(row)
+        except OSError as exc:
+            raise name_path(exc, path)
         if self._tb is not None:
             for key, value in row.items():
                 if key == "iteration" or not isinstance(value, (int, float)):
@@ -350,6 +360,7 @@ class Run:
         A crash at any moment leaves at least one complete checkpoint (see
         :func:`checkpoint_candidates`).
         """
+        self._check_finite_weights()
         started = time.perf_counter()
         tmp = self.out_dir / (CHECKPOINT + ".tmp")
         old = self.out_dir / (CHECKPOINT + ".old")
@@ -359,12 +370,29 @@ class Run:
         self.state.decision_rule_state = self.decision_rule.state_dict()
         with open(tmp / RUNNER_STATE, "wb") as f:
             pickle.dump(self.state, f)
+        save_log_copies(self.out_dir, tmp)  # what a resume rebuilds damaged logs from
         (tmp / COMPLETE).write_text(f"iteration {self.state.next_iteration}\n")
         if self.checkpoint_dir.exists():
             shutil.rmtree(old, ignore_errors=True)
             os.replace(self.checkpoint_dir, old)
         os.replace(tmp, self.checkpoint_dir)
         self._time("checkpointing", time.perf_counter() - started)
+
+    def _check_finite_weights(self) -> None:
+        """Refuse to checkpoint weights that hold a NaN or an infinity (a diverged update, an
+        integrator's NaN row): a checkpoint of them would make every resume fail the same way.
+        The previous checkpoint stays as it is."""
+        bad = non_finite_parameters(self.adapter, "adapter")
+        if bad:
+            raise RunError(
+                f"{self.out_dir}: not checkpointing iteration {self.state.next_iteration}: the "
+                f"adapter {self.spec.adapter.kind!r} has non-finite weights, {bad[0]}"
+                + (f" (and {len(bad) - 1} more parameter(s))" if len(bad) > 1 else "") +
+                "; the training diverged or a component (integrator, skill) wrote them. The "
+                f"last checkpoint ({self.checkpoint_dir}) is kept: find the cause (e.g. a "
+                "smaller learning rate or step size, another integrator), then resume from it "
+                f"with `asa run --resume {self.out_dir}` or start anew"
+            )
 
     def load_checkpoint(self) -> None:
         """Restore the newest loadable checkpoint (``checkpoint``, a complete
@@ -379,6 +407,7 @@ class Run:
         for path in candidates:
             try:
                 self._load_checkpoint_from(path)
+                logs = checked_logs(self.out_dir, path)  # damaged logs and their copies too
             except Exception as exc:  # noqa: BLE001 - damaged: say which file, try the next
                 problems.append(f"{path}: {_damage(exc, path)}")
                 self._log(f"cannot resume from {problems[-1]}; trying an older checkpoint")
@@ -386,7 +415,7 @@ class Run:
                 continue
             if problems:
                 self._log(f"resumed from {path} (iteration {self.state.next_iteration})")
-            _truncate_logs(self.out_dir, self.state.next_iteration, self._log)
+            restore_logs(self.out_dir, self.state.next_iteration, path, logs, self._log)
             return
         raise RunError(
             f"{self.out_dir}: no loadable checkpoint:\n  " + "\n  ".join(problems) +
@@ -536,6 +565,34 @@ class Run:
             "(see asa_plugin.protocols)"
         )
 
+    def _strategy(self, role: str) -> str:
+        """``role 'kind' of plugin 'name' (source)``: the component of the spec in ``role``."""
+        section = getattr(self.spec, {"skill_factory": "skill_training"}.get(role, role))
+        reg = self.registry.get(role, section.kind)
+        return f"{role} {reg.name!r} of plugin {reg.plugin!r} ({reg.source})"
+
+    def _check_candidates(self, candidates: list) -> None:
+        """Each candidate's count an integer >= 0, null count and f-score finite numbers (a
+        NaN f-score would reach the decision rule and ``events.jsonl``)."""
+        real = (int, float, np.integer, np.floating)
+        for i, c in enumerate(candidates):
+            count, null, f = c.count, c.null_count, c.f_score
+            problem = None
+            if not isinstance(count, (int, np.integer)) or isinstance(count, bool) or count < 0:
+                problem = f"count {count!r}"
+            elif not isinstance(null, real) or isinstance(null, bool) or not np.isfinite(null):
+                problem = f"null_count {null!r}"
+            elif not isinstance(f, real) or isinstance(f, bool) or not np.isfinite(f):
+                problem = f"f_score {f!r}"
+            if problem is not None:
+                raise PluginError(
+                    f"{self._strategy('detector')} returned candidate {i} (skills "
+                    f"{list(c.skills)!r:.60}) with {problem}; a candidate's count must be an "
+                    "integer >= 0 and its null_count and f_score finite numbers: fix the "
+                    "detector (an f-score C / C_H is infinite or NaN when the null count C_H "
+                    "is 0)"
+                )
+
     def _time_adapter(self, metrics: dict[str, Any], seconds: float) -> None:
         """Split an iteration's time by the adapter's own ``time_sampling`` / ``time_update``."""
         sampling = metrics.get("time_sampling", float("nan"))
@@ -556,9 +613,15 @@ class Run:
             raise RunError(str(exc)) from None
         try:
             return self._run(resume)
+        except PluginOutputError as exc:  # an env's or a plugin's output, checked where it entered
+            raise PluginError(f"{self._strategy(exc.role)}: {exc}") from exc
         except AsaError:
             raise
         except Exception as exc:
+            if is_resource_fault(exc):  # the machine's (disk full, read-only, memory), not a bug
+                if isinstance(exc, OSError):
+                    name_path(exc, self.out_dir)
+                raise
             failure = plugin_failure(exc)
             if failure is None:
                 raise  # not a plugin's: a bug of asa-plugin itself, with its traceback
@@ -605,6 +668,7 @@ class Run:
                                isinstance(candidates, list)
                                and all(isinstance(c, Candidate) for c in candidates),
                                "a list of Candidate, best first")
+                self._check_candidates(candidates)
                 self._hook("asa_candidate_found", iteration=iteration, candidates=candidates)
                 self._event(
                     "candidates", iteration, top=[c.summary() for c in candidates[:5]],
@@ -699,50 +763,6 @@ def _adapter_skills(adapter: Any) -> list[Any] | None:
     """The adapter's executable skills in high-level action order (its ``skills``), or None."""
     skills = optional_member(adapter, "skills", "HRLAdapter")
     return None if skills is None else list(skills)
-
-
-def _truncate_logs(out_dir: Path, next_iteration: int, log: Any = None) -> None:
-    """Drop log lines written after the checkpoint being resumed (they will be re-done), and
-    lines a crash left damaged (reported through ``log`` with file and line)."""
-    metrics = out_dir / "metrics.csv"
-    if metrics.exists():
-        keep = []
-        with open(metrics, newline="") as f:
-            for number, row in enumerate(csv.DictReader(f), start=2):
-                try:
-                    if int(float(row["iteration"])) < next_iteration:
-                        keep.append(row)
-                except (TypeError, ValueError, KeyError):
-                    if log is not None:
-                        log(f"{metrics}:{number}: damaged line dropped")
-        with atomic_path(metrics) as tmp, open(tmp, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS, extrasaction="ignore")
-            writer.writeheader()
-            writer.writerows(keep)
-    events = out_dir / "events.jsonl"
-    if events.exists():
-        keep_lines = []
-        for number, line in enumerate(events.read_text(errors="replace").splitlines(), start=1):
-            if not line.strip():
-                continue
-            try:
-                record = json.loads(line)
-                iteration = int(record.get("iteration", -1))
-            except (ValueError, TypeError, AttributeError):
-                if log is not None:
-                    log(f"{events}:{number}: damaged line dropped")
-                continue
-            if iteration < next_iteration:
-                keep_lines.append(line)
-        atomic_write_text(events, "".join(ln + "\n" for ln in keep_lines))
-
-
-def _json_default(value: Any) -> Any:
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
 
 
 # ---------------------------------------------------------------------- entry points

@@ -31,6 +31,12 @@ import numpy as np
 from gymnasium.utils import seeding
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 
+from asa_plugin.boundary import (
+    NUMERIC_KINDS,
+    check_env_flags,
+    check_env_observations,
+    check_skill_reward,
+)
 from asa_plugin.protocols import StatefulEnv, VectorEnv
 from asa_plugin.vec_env import VectorEnvShell
 
@@ -197,6 +203,8 @@ class SkillLearningEnv(gym.Wrapper):
             self._start_rng, _ = seeding.np_random(seed)
         index = int(self._start_rng.integers(len(self.start_states)))
         obs = np.asarray(self._stateful.set_state(self.start_states[index]))
+        check_env_observations(self._stateful, "set_state(state)", obs[None],
+                               (1, self.end_observations.shape[1]))
         self._target = self.end_observations[index]
         self._prev_obs = obs
         self._t = 0
@@ -206,9 +214,12 @@ class SkillLearningEnv(gym.Wrapper):
         """One primitive step; reward and success from the skill reward against the target."""
         obs, _, env_terminated, env_truncated, info = self.env.step(action)
         obs = np.asarray(obs)
-        rewards, success = self.reward(
-            self._prev_obs[None], obs[None], self._target[None], self.normalizer
-        )
+        if obs.shape != self._prev_obs.shape or obs.dtype.kind not in NUMERIC_KINDS or \
+                not np.isfinite(obs).all():
+            check_env_observations(self.env, "step(action)", obs[None],
+                                   (1, *self._prev_obs.shape))
+        rewards, success = check_skill_reward(self.reward, self.reward(
+            self._prev_obs[None], obs[None], self._target[None], self.normalizer), 1)
         self._prev_obs = obs
         self._t += 1
         succeeded = bool(success[0])
@@ -285,7 +296,12 @@ class SkillLearningVecEnv(VectorEnvShell):
         chosen = self._start_rng.integers(len(self.start_states), size=len(indices))
         rows = [np.asarray(self.batched_env.set_state(int(i), self.start_states[int(j)]))
                 for i, j in zip(indices, chosen)]
-        obs = np.asarray(rows, dtype=np.float64).reshape(len(indices), -1)
+        try:  # rows of shape (d,) or (1, d) alike, as before
+            obs = np.asarray(rows, dtype=np.float64).reshape(len(indices), -1)
+        except (TypeError, ValueError):
+            obs = rows  # ragged or not numbers: the check says which
+        obs = check_env_observations(self.batched_env, "set_state(index, state)", obs,
+                                     (len(indices), self.end_observations.shape[1]))
         self._start_index[indices] = chosen
         self._targets[indices] = self.end_observations[chosen]
         self._prev_obs[indices] = obs
@@ -311,14 +327,23 @@ class SkillLearningVecEnv(VectorEnvShell):
             raise RuntimeError("SkillLearningVecEnv.step_wait called without step_async")
         obs, _, env_terminated = self.batched_env.step(self._actions)
         self._actions = None
-        obs = np.asarray(obs, dtype=np.float64)
-        rewards, success = self.reward(self._prev_obs, obs, self._targets, self.normalizer)
-        rewards = np.asarray(rewards, dtype=np.float32)
-        success = np.asarray(success, dtype=bool)
+        # the env's and the reward's output checked where they enter (asa_plugin.boundary)
+        obs, env_terminated = np.asarray(obs), np.asarray(env_terminated)
+        if obs.shape != self._prev_obs.shape or obs.dtype.kind not in NUMERIC_KINDS or \
+                not np.isfinite(obs).all():
+            check_env_observations(self.batched_env, "step(actions)", obs,
+                                   self._prev_obs.shape)
+        if env_terminated.shape != (self.num_envs,) or env_terminated.dtype != bool:
+            env_terminated = check_env_flags(self.batched_env, "step(actions)", env_terminated,
+                                             self.num_envs)
+        obs = obs.astype(np.float64, copy=False)
+        rewards, success = check_skill_reward(
+            self.reward, self.reward(self._prev_obs, obs, self._targets, self.normalizer),
+            self.num_envs)
         self._prev_obs = obs
         self._t += 1
         self._returns += rewards
-        terminated = success | np.asarray(env_terminated, dtype=bool)
+        terminated = success | env_terminated
         truncated = ~terminated & (self._t >= self.horizon)
         dones = terminated | truncated
 
