@@ -345,7 +345,7 @@ def check_grown_head(integrator: object, result: object,
                      linear: torch.nn.Linear) -> tuple[torch.Tensor, torch.Tensor | None]:
     """An integrator's ``(weight, bias)`` for ``linear`` grown by one unit, checked where it
     enters the host: a pair of float tensors of shapes ``(n + 1, h)`` and ``(n + 1,)`` (bias
-    ``None`` when the head has none) whose new row and bias are finite. Anything else raises
+    ``None`` when the head has none), finite (the new row and any old row). Anything else raises
     :class:`~asa_plugin.boundary.PluginOutputError` naming the integrator, instead of a torch
     error when the head is copied, or NaN weights that every later update and checkpoint
     would carry."""
@@ -355,7 +355,7 @@ def check_grown_head(integrator: object, result: object,
     n, h = linear.out_features, linear.in_features
     bias_shape = "None" if linear.bias is None else f"({n + 1},)"
     fix = (f"an integrator must return (weight (n + 1, h), bias (n + 1,) or None) as float "
-           f"tensors, here ({n + 1}, {h}) and {bias_shape}, with a finite new row and bias "
+           f"tensors, here ({n + 1}, {h}) and {bias_shape}, finite, the old rows unchanged "
            "(see asa_plugin.integrators.HeadIntegrator)")
     if not isinstance(result, (tuple, list)) or len(result) != 2:
         what = (f"a {type(result).__name__} of {len(result)}" if isinstance(result, (tuple, list))
@@ -377,12 +377,21 @@ def check_grown_head(integrator: object, result: object,
         if tuple(value.shape) != shape:
             raise PluginOutputError(f"{who} returned a {name} of shape {tuple(value.shape)}, "
                                     f"expected {shape}; {fix}", "integrator")
-        new = value[n]
-        if not bool(torch.isfinite(new).all()):
-            bad = new.reshape(-1)[~torch.isfinite(new.reshape(-1))]
-            where = "new row" if name == "weight" else "new bias"
-            raise PluginOutputError(f"{who} returned a {where} with {bad.numel()} non-finite "
-                                    f"value(s) ({float(bad[0])}); {fix}", "integrator")
+        finite = torch.isfinite(value)
+        if bool(finite.all()):
+            continue
+        # the new row first (what an integrator computes), then any old one it changed: a NaN
+        # there would be in every later update and checkpoint just the same
+        rows = finite.reshape(n + 1, -1).all(dim=1)
+        row = n if not bool(rows[n]) else int(torch.nonzero(~rows)[0])
+        bad = value[row].reshape(-1)[~finite[row].reshape(-1)]
+        if row == n:
+            what = (f"a new {'row' if name == 'weight' else 'bias'} with {bad.numel()} "
+                    "non-finite value(s)")
+        else:
+            what = (f"a {name} with {int((~finite).sum())} non-finite value(s) in "
+                    f"{'row' if name == 'weight' else 'entry'} {row}, an old unit")
+        raise PluginOutputError(f"{who} returned {what} ({float(bad[0])}); {fix}", "integrator")
     return weight, bias
 
 

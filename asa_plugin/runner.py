@@ -593,6 +593,21 @@ class Run:
                     "is 0)"
                 )
 
+    def _check_updated_weights(self, iteration: int) -> None:
+        """The adapter's weights finite after its update (about a millisecond): a diverged
+        update is reported here, naming the adapter, not as a torch error about NaN logits in
+        the next sampling or policy-entropy pass; nothing of the iteration is kept."""
+        bad = non_finite_parameters(self.adapter, "adapter")
+        if bad:
+            raise PluginError(
+                f"{self._strategy('adapter')}: the update of iteration {iteration} left "
+                f"non-finite weights, {bad[0]}"
+                + (f" (and {len(bad) - 1} more parameter(s))" if len(bad) > 1 else "") +
+                "; the training diverged: lower the adapter's step size or learning rate (or "
+                "scale the env's rewards), then resume from the last checkpoint with "
+                f"`asa run --resume {self.out_dir}` or start anew"
+            )
+
     def _time_adapter(self, metrics: dict[str, Any], seconds: float) -> None:
         """Split an iteration's time by the adapter's own ``time_sampling`` / ``time_update``."""
         sampling = metrics.get("time_sampling", float("nan"))
@@ -653,6 +668,7 @@ class Run:
                 started = time.perf_counter()
                 n_skills = self.adapter.n_skills
                 metrics = self.adapter.train_iteration()
+                self._check_updated_weights(iteration)
                 trained_at = time.perf_counter()
                 batch = self.adapter.collect_batch()
                 if iteration == first:  # the adapter's promises, checked once per process
