@@ -123,9 +123,12 @@ def cmd_detect(args: argparse.Namespace) -> int:
     except MemoryError:  # reported below, once the frames holding the file's data are gone
         out_of_memory = True
     if out_of_memory:
-        raise MemoryError(f"{path}: out of memory reading the trajectories and detecting in "
-                          "them; asa detect holds the numbers of every trajectory in memory: "
-                          "run it with more memory, or on a part of the file (whole lines)")
+        from asa_plugin.files import OutOfMemoryError
+
+        raise OutOfMemoryError(f"{path}: out of memory reading the trajectories and detecting "
+                               "in them; asa detect holds the numbers of every trajectory in "
+                               "memory: run it with more memory, or on a part of the file "
+                               "(whole lines)")
     print(json.dumps(result, indent=2))
     return 0
 
@@ -276,9 +279,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         from asa_plugin.files import is_resource_fault, resource_fault_message
 
         if is_resource_fault(exc):  # disk full, read-only, no rights, out of memory
-            message = str(exc) if isinstance(exc, MemoryError) and str(exc) else \
-                resource_fault_message(exc)
-            print(f"asa {args.command}: error: {message}", file=sys.stderr)
+            print(f"asa {args.command}: error: {resource_fault_message(exc)}", file=sys.stderr)
             return 1
         if not isinstance(exc, _user_errors()):
             raise

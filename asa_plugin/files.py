@@ -129,6 +129,11 @@ RESOURCE_ERRNOS = {
 }
 
 
+class OutOfMemoryError(MemoryError):
+    """A ``MemoryError`` whose message already names what ran out and what to do (``asa``
+    prints it as it is; see :func:`resource_fault_message`)."""
+
+
 def is_resource_fault(exc: BaseException) -> bool:
     """``exc`` is the machine refusing (disk full, read-only, no rights, out of memory), not a
     bug: ``asa`` reports it as one line naming the path and what to do."""
@@ -138,10 +143,12 @@ def is_resource_fault(exc: BaseException) -> bool:
 
 def resource_fault_message(exc: BaseException) -> str:
     """The one line ``asa`` prints for a :func:`is_resource_fault` error."""
-    if isinstance(exc, MemoryError):
-        return ("out of memory (MemoryError); the process needs more memory than the machine "
-                "gave it: close other programs or use a machine with more memory, or make the "
-                "job smaller (fewer env copies, a smaller file)")
+    if isinstance(exc, OutOfMemoryError):
+        return str(exc)
+    if isinstance(exc, MemoryError):  # numpy's says what it could not allocate: kept
+        return (f"out of memory ({str(exc) or 'MemoryError'}); the process needs more memory "
+                "than the machine gave it: close other programs or use a machine with more "
+                "memory, or make the job smaller (fewer env copies, a smaller file)")
     path = exc.filename2 or exc.filename  # os.replace(tmp, target): the target
     code = errno.errorcode.get(exc.errno, str(exc.errno))
     where = f"{path}: " if path else ""
