@@ -79,12 +79,16 @@ import torch
 from torch import nn
 
 from asa_plugin.adapters.hippo_params import HippoParams
-from asa_plugin.files import atomic_path, read_back
+from asa_plugin.files import read_back
+from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
 from asa_plugin.protocols import IntegrationContext, Integrator, TrainedSkill, decision_reward
 from asa_plugin.records import Batch, Candidate, HighLevelStep, Trajectory
 from asa_plugin.threads import torch_threads
 
-CHECKPOINT_FILE = "hippo_adapter.pt"
+WEIGHTS_FILE = "weights.pt"  # the parameters and the optimizer's state dict (weights only)
+STATE_FILE = "state.npz"  # skills, generators, carried sampler state (asa_plugin.plain_state)
+CHECKPOINT_FILES = (STATE_FILE, WEIGHTS_FILE)
+PICKLED_FILE = "hippo_adapter.pt"  # checkpoints written before these: read by load_pickled only
 
 
 # --------------------------------------------------------------------------------------------
@@ -1245,7 +1249,10 @@ class HippoAdapter:
     # -- checkpoints ----------------------------------------------------------------------
 
     def save(self, directory: Path) -> None:
-        """Write the whole hierarchy and sampler state to ``directory/hippo_adapter.pt`` atomically."""
+        """Write the whole hierarchy and sampler state to ``directory`` without pickle: the
+        parameters and optimizer state dict in ``weights.pt``, the rest (added skills,
+        generators, carried decisions, the last batch) in ``state.npz``; each file is written
+        to a temporary name and renamed into place."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         named = self._named_parameters()
@@ -1260,15 +1267,14 @@ class HippoAdapter:
             "decision_start_state": self.decision_start_state,
             "env_states": self._get_states(np.arange(self.num_envs)),
         }
-        payload = {
+        state = {
+            "format": 2,
             "params": self.params.model_dump(),
             "seed": self.seed,
             "steps_per_iteration": self.steps_per_iteration,
             "n_skills": self.n_skills,
             "iteration": self.iteration,
             "total_low_level_steps": self.total_low_level_steps,
-            "parameters": {k: v.detach().clone() for k, v in named.items()},
-            "optimizer": self.optimizer.state_dict(),
             "optimizer_order": order,
             "added_skills": self.added_skills,
             "rng": self.rng.bit_generator.state,
@@ -1276,17 +1282,38 @@ class HippoAdapter:
             "carry": carry,
             "last_batch": self._last_batch,
         }
-        with atomic_path(directory / CHECKPOINT_FILE) as tmp:
-            torch.save(payload, tmp)
+        write_state(directory / STATE_FILE, state, f"{type(self).__name__}.save: state")
+        write_weights(directory / WEIGHTS_FILE, {
+            "parameters": {k: v.detach().clone() for k, v in named.items()},
+            "optimizer": self.optimizer.state_dict()})
 
     def load(self, directory: Path) -> None:
         """Restore what :meth:`save` wrote (the adapter must be built with the same params)."""
-        path = Path(directory) / CHECKPOINT_FILE
-        if not path.exists():
+        directory = Path(directory)
+        if not (directory / STATE_FILE).exists() and (directory / PICKLED_FILE).exists():
             raise FileNotFoundError(
-                f"{path}: no hippo checkpoint; pass the directory given to HippoAdapter.save"
+                f"{directory / STATE_FILE} is missing, and {directory / PICKLED_FILE} is the "
+                "pickled checkpoint of an earlier version, which is not loaded (it can run "
+                "code): convert the run with `asa convert-checkpoint --trust RUN_DIR`")
+        if not all((directory / name).exists() for name in CHECKPOINT_FILES):
+            raise FileNotFoundError(
+                f"{directory}: no hippo checkpoint; pass the directory given to HippoAdapter.save"
             )
-        payload = read_back(path, lambda p: torch.load(p, weights_only=False))
+        state = read_back(directory / STATE_FILE, read_state)
+        weights = read_back(directory / WEIGHTS_FILE, read_weights)
+        if not (isinstance(state, dict) and state.get("format") == 2
+                and isinstance(weights, dict) and {"parameters", "optimizer"} <= set(weights)):
+            raise ValueError(f"{directory}: not a checkpoint written by HippoAdapter.save()")
+        self._restore(directory / STATE_FILE, {**state, **weights})
+
+    def load_pickled(self, directory: Path) -> None:
+        """Restore a checkpoint of an earlier version (``hippo_adapter.pt``, loaded with
+        ``weights_only=False``, which runs any code it holds). Only ``asa convert-checkpoint
+        --trust`` calls it, to write it again with :meth:`save`."""
+        path = Path(directory) / PICKLED_FILE
+        self._restore(path, torch.load(path, weights_only=False))  # the user trusts the folder
+
+    def _restore(self, path: Path, payload: dict[str, Any]) -> None:
         if payload["params"] != self.params.model_dump():
             raise ValueError(
                 f"{path}: checkpoint was written with different HippoParams; build the adapter "
@@ -1310,7 +1337,7 @@ class HippoAdapter:
         self.total_low_level_steps = int(payload["total_low_level_steps"])
         self.rng.bit_generator.state = payload["rng"]
         self.sample_rng.bit_generator.state = payload["sample_rng"]
-        carry = payload["carry"]
+        carry = dict(payload["carry"])
         for i, state in enumerate(carry.pop("env_states")):
             self.env.set_state(i, state)
         for k, v in carry.items():

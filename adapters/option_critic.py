@@ -73,10 +73,11 @@ import torch
 from torch import nn
 
 from asa_plugin.adapters.option_critic_params import OptionCriticParams
-from asa_plugin.files import atomic_path, read_back
+from asa_plugin.files import read_back
 from asa_plugin.hierarchy import Rollout
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.normalization import RunningNormalizer
+from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
 from asa_plugin.protocols import (
     EnvSuite,
     IntegrationContext,
@@ -89,7 +90,10 @@ from asa_plugin.records import Batch, Candidate, Trajectory
 from asa_plugin.stop_functions import FixedDuration
 from asa_plugin.vec_env import HierarchicalVecEnv
 
-CHECKPOINT_FILE = "option_critic.pt"
+WEIGHTS_FILE = "weights.pt"  # network and optimizer state dicts (weights only)
+STATE_FILE = "state.npz"  # added skills, normaliser, sampler, generator (asa_plugin.plain_state)
+CHECKPOINT_FILES = (STATE_FILE, WEIGHTS_FILE)
+PICKLED_FILE = "option_critic.pt"  # checkpoints written before these: read by load_pickled only
 OBS_CLIP = 10.0
 
 
@@ -464,34 +468,55 @@ class OptionCriticAdapter:
 
     # ------------------------------------------------------------------ checkpoints
     def save(self, directory: Path) -> None:
-        """Write network, optimizer, added skills, sampler and RNG state into one file
-        (``option_critic.pt``, written to a temporary name and renamed into place)."""
+        """Write the network's and optimizer's state dicts (``weights.pt``) and the added
+        skills, normaliser, sampler and generator state (``state.npz``), without pickle, each
+        written to a temporary name and renamed into place. An added skill that cannot be
+        saved without pickle raises :class:`~asa_plugin.plain_state.NotPlainData` naming it."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         state = {
-            "format": 1,
+            "format": 2,
             "n_base_skills": self.n_skills - len(self.added_skills),
             "added_skills": self.added_skills,
-            "net": self.net.state_dict(),
-            "optimizer": self.optimizer.state_dict(),
             "normalizer": None if self.normalizer is None else self.normalizer.state_dict(),
             "vec_env": self.vec_env.state_dict(),
             "rng": self.rng.bit_generator.state,
             "iteration": self.iteration,
             "batch_n_skills": self._batch_n_skills,
         }
-        with atomic_path(directory / CHECKPOINT_FILE) as tmp:
-            torch.save(state, tmp)
+        write_state(directory / STATE_FILE, state, f"{type(self).__name__}.save: state")
+        write_weights(directory / WEIGHTS_FILE, {"net": self.net.state_dict(),
+                                                 "optimizer": self.optimizer.state_dict()})
 
     def load(self, directory: Path) -> None:
         """Restore what :meth:`save` wrote; sampling and training then continue identically."""
-        path = Path(directory) / CHECKPOINT_FILE
-        if not path.exists():
+        directory = Path(directory)
+        if not (directory / STATE_FILE).exists() and (directory / PICKLED_FILE).exists():
             raise FileNotFoundError(
-                f"{path} is missing; load() needs a directory written by "
-                "OptionCriticAdapter.save()"
-            )
-        state = read_back(path, lambda p: torch.load(p, weights_only=False))
+                f"{directory / STATE_FILE} is missing, and {directory / PICKLED_FILE} is the "
+                "pickled checkpoint of an earlier version, which is not loaded (it can run "
+                "code): convert the run with `asa convert-checkpoint --trust RUN_DIR`")
+        for name in CHECKPOINT_FILES:
+            if not (directory / name).exists():
+                raise FileNotFoundError(
+                    f"{directory / name} is missing; load() needs a directory written by "
+                    "OptionCriticAdapter.save()"
+                )
+        state = read_back(directory / STATE_FILE, read_state)
+        weights = read_back(directory / WEIGHTS_FILE, read_weights)
+        if not (isinstance(state, dict) and state.get("format") == 2
+                and isinstance(weights, dict) and {"net", "optimizer"} <= set(weights)):
+            raise ValueError(f"{directory}: not a checkpoint written by OptionCriticAdapter.save()")
+        self._restore(directory / STATE_FILE, {**state, **weights})
+
+    def load_pickled(self, directory: Path) -> None:
+        """Restore a checkpoint of an earlier version (``option_critic.pt``, loaded with
+        ``weights_only=False``, which runs any code it holds). Only ``asa convert-checkpoint
+        --trust`` calls it, to write it again with :meth:`save`."""
+        path = Path(directory) / PICKLED_FILE
+        self._restore(path, torch.load(path, weights_only=False))  # the user trusts the folder
+
+    def _restore(self, path: Path, state: dict[str, Any]) -> None:
         base = with_durations(self.suite.skills(), self.params.option_durations)
         if state["n_base_skills"] != len(base):
             raise ValueError(

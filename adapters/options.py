@@ -24,10 +24,10 @@ what other components do with the global generators meanwhile (skill training re
 from __future__ import annotations
 
 import os
-import pickle
 import random
 import time
 import warnings
+from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -42,9 +42,10 @@ from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from asa_plugin.adapters.options_params import OptionsAdapterParams
 from asa_plugin.algorithms import algorithm_class
-from asa_plugin.files import atomic_path, read_back
+from asa_plugin.files import read_back
 from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.numpy_policy import NumpyCategoricalPolicy
+from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
 from asa_plugin.protocols import (
     EnvSuite,
     IntegrationContext,
@@ -56,14 +57,14 @@ from asa_plugin.records import Batch, Candidate, Trajectory
 from asa_plugin.threads import torch_threads
 from asa_plugin.vec_env import HierarchicalVecEnv
 
-MODEL_FILE = "model.zip"
-SKILLS_FILE = "skills.pkl"
-STATE_FILE = "state.pkl"
-
-
-def _unpickle(path: Path) -> Any:
-    with open(path, "rb") as f:
-        return pickle.load(f)
+POLICY_FILE = "policy.pt"  # the policy's and its optimizer's state dicts (weights only)
+STATE_FILE = "state.npz"  # sampler, generators, counters (asa_plugin.plain_state)
+SKILLS_FILE = "skills.npz"  # the added skills (asa_plugin.plain_state)
+#: the files of checkpoints written before these (pickles: read by load_pickled only)
+PICKLED_FILES = ("model.zip", "skills.pkl", "state.pkl")
+#: the SB3 algorithm's counters a checkpoint keeps (the rest is rebuilt from the params)
+MODEL_COUNTERS = ("num_timesteps", "_n_updates", "_current_progress_remaining",
+                  "_total_timesteps", "_num_timesteps_at_start", "_episode_num")
 
 
 def _default_batch_size(buffer_size: int, limit: int = 256) -> int:
@@ -393,53 +394,90 @@ class OptionsAdapter:
 
     # ------------------------------------------------------------------ checkpoints
     def save(self, directory: Path) -> None:
-        """Write the model zip, the added skills and the sampler/RNG state (each file written
-        to a temporary name first, then renamed into place)."""
+        """Write the policy's and its optimizer's state dicts (``policy.pt``), the added skills
+        (``skills.npz``) and the sampler, generator and SB3 counter state (``state.npz``): no
+        pickle, so loading them cannot run code. Each file is written to a temporary name,
+        then renamed into place. An added skill that cannot be saved without pickle raises
+        :class:`~asa_plugin.plain_state.NotPlainData` naming it."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
+        model = self.model
+        counters = {name: getattr(model, name) for name in MODEL_COUNTERS}
         state = {
-            "format": 1,
+            "format": 2,
             "n_base_skills": self.n_skills - len(self.added_skills),
+            "n_skills": self.n_skills,
             "iteration": self.iteration,
             "batch_n_skills": self._batch_n_skills,
             "vec_env": self.vec_env.state_dict(),
             "last_episode_starts": self.vec_env.sampler.episode_starts.copy(),
             "rng_states": self._rng_states,
+            "model": counters,
+            "ep_info_buffer": None if model.ep_info_buffer is None else list(model.ep_info_buffer),
+            "ep_success_buffer": (None if model.ep_success_buffer is None
+                                  else list(model.ep_success_buffer)),
         }
-        with atomic_path(directory / MODEL_FILE) as tmp:
-            self.model.save(tmp)
-            if not tmp.exists() and tmp.with_name(tmp.name + ".zip").exists():
-                tmp.with_name(tmp.name + ".zip").rename(tmp)  # SB3 appends .zip to odd names
-        with atomic_path(directory / SKILLS_FILE) as tmp, open(tmp, "wb") as f:
-            pickle.dump(self.added_skills, f)
-        with atomic_path(directory / STATE_FILE) as tmp, open(tmp, "wb") as f:
-            pickle.dump(state, f)
+        names = [getattr(s, "name", type(s).__name__) for s in self.added_skills]
+        write_state(directory / SKILLS_FILE, self.added_skills,
+                    f"{type(self).__name__}.save: the added skills {names}")
+        write_state(directory / STATE_FILE, state, f"{type(self).__name__}.save: state")
+        write_weights(directory / POLICY_FILE, {"policy": self.policy.state_dict(),
+                                                "optimizer": self.policy.optimizer.state_dict()})
 
     def load(self, directory: Path) -> None:
-        """Restore what :meth:`save` wrote; sampling and training then continue identically."""
+        """Restore what :meth:`save` wrote; sampling and training then continue identically.
+
+        The SB3 algorithm is built anew from the adapter's params (for the saved number of
+        skills), then given the saved weights, optimizer state and counters."""
         directory = Path(directory)
-        for name in (MODEL_FILE, SKILLS_FILE, STATE_FILE):
+        if not (directory / STATE_FILE).exists() and any(
+                (directory / name).exists() for name in PICKLED_FILES):
+            raise FileNotFoundError(
+                f"{directory / STATE_FILE} is missing, and {directory} holds the pickled files "
+                "of an earlier version, which are not loaded (they can run code): convert the "
+                "run with `asa convert-checkpoint --trust RUN_DIR`")
+        for name in (POLICY_FILE, SKILLS_FILE, STATE_FILE):
             if not (directory / name).exists():
                 raise FileNotFoundError(
                     f"{directory / name} is missing; load() needs a directory written by "
                     "OptionsAdapter.save()"
                 )
-        state = read_back(directory / STATE_FILE, _unpickle)
-        added = read_back(directory / SKILLS_FILE, _unpickle)
+        state = read_back(directory / STATE_FILE, read_state)
+        added = read_back(directory / SKILLS_FILE, read_state)
+        weights = read_back(directory / POLICY_FILE, read_weights)
+        if not (isinstance(state, dict) and state.get("format") == 2 and isinstance(added, list)
+                and isinstance(weights, dict) and {"policy", "optimizer"} <= set(weights)):
+            raise ValueError(f"{directory}: not a checkpoint written by OptionsAdapter.save()")
+        base = self._check_base_skills(directory, state)
+        if state["n_skills"] != len(base) + len(added):
+            raise ValueError(f"{directory / SKILLS_FILE}: {len(added)} added skills, but "
+                             f"{directory / STATE_FILE} counts {state['n_skills']} skills")
+        self.vec_env = self._make_vec_env(base + list(added))
+        self.vec_env.load_state_dict(state["vec_env"])
+        with self._own_rngs():  # building seeds the global generators: the adapter's own
+            self.model = self._make_model()
+        policy = self.model.policy
+        policy.load_state_dict(weights["policy"])
+        policy.optimizer.load_state_dict(weights["optimizer"])
+        for name, value in state["model"].items():
+            if name in MODEL_COUNTERS:
+                setattr(self.model, name, value)
+        for name in ("ep_info_buffer", "ep_success_buffer"):
+            if state[name] is not None:
+                setattr(self.model, name, deque(state[name], maxlen=self.model._stats_window_size))
+        self._restore(state, added)
+
+    def _check_base_skills(self, directory: Path, state: dict[str, Any]) -> list[Any]:
         base = list(self.suite.skills())
         if state["n_base_skills"] != len(base):
             raise ValueError(
                 f"{directory / STATE_FILE}: saved with {state['n_base_skills']} suite skills but "
                 f"the suite now has {len(base)}; load with the same env suite"
             )
-        self.vec_env = self._make_vec_env(base + list(added))
-        self.vec_env.load_state_dict(state["vec_env"])
-        with self._own_rngs():
-            self.model = read_back(directory / MODEL_FILE, lambda path: self._algorithm_class(
-                ).load(path, env=self.vec_env, device="cpu"))
-        if self.params.algorithm == "trpo":  # the params choose the update, not the zip
-            for name, value in self._trpo_update_options().items():
-                setattr(self.model, name, value)
+        return base
+
+    def _restore(self, state: dict[str, Any], added: list[Any]) -> None:
+        """What :meth:`load` and :meth:`load_pickled` restore alike, after the model."""
         self.model.set_logger(self._make_logger())
         self.model._last_obs = self.vec_env.current_observations
         self.model._last_episode_starts = np.array(state["last_episode_starts"], dtype=bool)
@@ -450,3 +488,28 @@ class OptionsAdapter:
         self._batch_n_skills = state["batch_n_skills"]
         self._rng_states = state["rng_states"]
         self._trajectories = []
+
+    def load_pickled(self, directory: Path) -> None:
+        """Restore a checkpoint of an earlier version (``model.zip``, ``skills.pkl``,
+        ``state.pkl``): this unpickles them, which runs any code they hold. Only
+        ``asa convert-checkpoint --trust`` calls it, to write them again with :meth:`save`."""
+        import pickle
+
+        directory = Path(directory)
+
+        def unpickle(path: Path) -> Any:
+            with open(path, "rb") as f:
+                return pickle.load(f)  # the user trusts this folder (--trust)
+
+        state = unpickle(directory / "state.pkl")
+        added = unpickle(directory / "skills.pkl")
+        base = self._check_base_skills(directory, state)
+        self.vec_env = self._make_vec_env(base + list(added))
+        self.vec_env.load_state_dict(state["vec_env"])
+        with self._own_rngs():
+            self.model = self._algorithm_class().load(directory / "model.zip", env=self.vec_env,
+                                                      device="cpu")
+        if self.params.algorithm == "trpo":  # the params choose the update, not the zip
+            for name, value in self._trpo_update_options().items():
+                setattr(self.model, name, value)
+        self._restore(state, added)

@@ -25,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from asa_plugin.errors import AsaError
+from asa_plugin.plain_state import checkpointable
 from asa_plugin.protocols import REQUIRED_METRICS, TrainedSkill
 from asa_plugin.records import Batch, Candidate, HighLevelStep, Trajectory
 
@@ -227,6 +228,7 @@ def check_iteration(adapter: Any, metrics: Any, batch: Any, n_skills: int,
     check_batch(batch, n_skills, require_states)
 
 
+@checkpointable
 class _StaySkill:
     """A skill for :func:`check_adapter`'s add_skill test: repeats the first action."""
 

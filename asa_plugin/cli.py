@@ -8,6 +8,7 @@
     asa detect TRAJECTORIES.jsonl    ASA's missing-skill detection on an offline log
     asa run SPEC.yaml                train with ASA (see asa_plugin.runner)
     asa experiment EXPERIMENT.yaml   conditions x seeds (see asa_plugin.experiment)
+    asa convert-checkpoint --trust DIR   rewrite a run's pickled checkpoints (earlier versions)
 
 Exit status: 0 on success, 2 on any user error, 1 when the machine refused (disk full, read-only
 file system, no rights, out of memory); either way one line on stderr says what and where.
@@ -170,6 +171,17 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def cmd_convert_checkpoint(args: argparse.Namespace) -> int:
+    from asa_plugin.checkpoints import convert_checkpoints
+
+    converted = convert_checkpoints(args.dir, trust=args.trust,
+                                    log=lambda line: print(line, file=sys.stderr, flush=True))
+    if converted:
+        print(f"{args.dir}: {len(converted)} checkpoint(s) converted; continue the run with "
+              f"`asa run --resume {args.dir}`")
+    return 0
+
+
 # ---- parser --------------------------------------------------------------------------------
 
 
@@ -261,6 +273,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--aggregate-only", action="store_true",
                    help="start no run; aggregate the finished runs (plots, summary) only")
     p.set_defaults(func=cmd_experiment)
+
+    p = sub.add_parser(
+        "convert-checkpoint",
+        help="rewrite the pickled checkpoints of a run (written by earlier versions) in the "
+        "format that cannot run code; loading them runs their code, so only with --trust")
+    p.add_argument("dir", metavar="DIR", help="the run directory (holding spec.yaml and "
+                   "checkpoint/)")
+    p.add_argument("--trust", action="store_true",
+                   help="you trust DIR: its pickles are loaded once, running any code they hold")
+    p.set_defaults(func=cmd_convert_checkpoint)
     return parser
 
 

@@ -31,6 +31,8 @@ from typing import Any
 
 import numpy as np
 
+from asa_plugin.plain_state import checkpointable
+
 #: relative tolerance below which a dimension counts as constant: std <= tol * max(1, |mean|)
 CONSTANT_TOLERANCE = 1e-8
 
@@ -48,6 +50,7 @@ def _as_rows(x: Any, name: str) -> np.ndarray:
     return arr
 
 
+@checkpointable
 class RunningNormalizer:
     """Per-dimension running mean and variance, and the standardisation phi built from them.
 

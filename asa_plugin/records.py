@@ -16,7 +16,10 @@ from typing import Any
 
 import numpy as np
 
+from asa_plugin.plain_state import checkpointable
 
+
+@checkpointable
 @dataclass
 class HighLevelStep:
     """One execution of a skill by the high-level agent.
@@ -41,6 +44,7 @@ class HighLevelStep:
     reward: float = 0.0
 
 
+@checkpointable
 @dataclass
 class Trajectory:
     """Consecutive high-level steps of one episode (or of its part sampled in one iteration)."""
@@ -102,6 +106,7 @@ class Trajectory:
         return cls(steps)
 
 
+@checkpointable
 @dataclass
 class Batch:
     """The high-level trajectories of one training iteration.
@@ -127,6 +132,7 @@ class Batch:
         return np.concatenate(parts, axis=0) if parts else np.zeros((0, 0), dtype=np.float32)
 
 
+@checkpointable
 @dataclass
 class Candidate:
     """A skill sequence proposed as a new skill.

@@ -98,14 +98,20 @@ def event_line(path: Path, record: dict[str, Any]) -> str:
 # ---------------------------------------------------------------------- checkpoint copies
 
 
+def digest(data: bytes) -> str:
+    """The sha256 of ``data`` as hex: what a checkpoint records of each of its files."""
+    return hashlib.sha256(data).hexdigest()
+
+
 def _rows(name: str, data: bytes) -> int:
     """Lines of a log (``metrics.csv``: without its header)."""
     lines = data.count(b"\n")
     return max(0, lines - 1) if name == METRICS else lines
 
 
-def save_log_copies(out_dir: Path, checkpoint: Path) -> None:
-    """Copy both logs of ``out_dir`` into the checkpoint being written, with their record."""
+def save_log_copies(out_dir: Path, checkpoint: Path) -> dict[str, dict[str, Any]]:
+    """Copy both logs of ``out_dir`` into the checkpoint being written, with their record
+    (``{log: {"bytes", "rows", "sha256"}}``, also returned)."""
     record = {}
     for name in LOGS:
         try:
@@ -114,8 +120,9 @@ def save_log_copies(out_dir: Path, checkpoint: Path) -> None:
             data = b""
         (checkpoint / name).write_bytes(data)
         record[name] = {"bytes": len(data), "rows": _rows(name, data),
-                        "sha256": hashlib.sha256(data).hexdigest()}
+                        "sha256": digest(data)}
     (checkpoint / LOG_RECORD).write_text(json.dumps(record, indent=1) + "\n")
+    return record
 
 
 def _load_record(path: Path) -> dict[str, dict[str, Any]]:
@@ -130,7 +137,7 @@ def _load_record(path: Path) -> dict[str, dict[str, Any]]:
 
 def _matches(data: bytes | None, entry: dict[str, Any]) -> bool:
     return (data is not None and len(data) == entry["bytes"]
-            and hashlib.sha256(data).hexdigest() == entry["sha256"])
+            and digest(data) == entry["sha256"])
 
 
 def _damage(data: bytes | None, entry: dict[str, Any]) -> str:

@@ -20,7 +20,6 @@ from __future__ import annotations
 import csv
 import json
 import os
-import pickle
 import random
 import shutil
 import sys
@@ -32,6 +31,17 @@ from typing import Any
 import numpy as np
 
 from asa_plugin.boundary import PluginOutputError, non_finite_parameters
+from asa_plugin.checkpoints import (
+    COMPLETE,
+    LEGACY_RUNNER_STATE,
+    RUNNER_STATE,
+    CheckpointRefused,
+    check_checkpoint,
+    pickled_files,
+    read_runner_state,
+    write_record,
+    write_runner_state,
+)
 from asa_plugin.checks import ContractError, check_iteration, check_members
 from asa_plugin.decision import policy_entropy
 from asa_plugin.errors import AsaError
@@ -45,6 +55,7 @@ from asa_plugin.files import (
     read_back,
     unlock_run_dir,
 )
+from asa_plugin.plain_state import NotPlainData
 from asa_plugin.plugins import PluginError, did_you_mean
 from asa_plugin.protocols import TrainedSkill, optional_member, skill_names
 from asa_plugin.provenance import record_provenance
@@ -65,20 +76,21 @@ METRIC_FIELDS = [
 ]
 BUDGET_KEYS = ("iterations", "steps_per_iteration")
 CHECKPOINT = "checkpoint"
-RUNNER_STATE = "runner_state.pkl"
-COMPLETE = "COMPLETE"  # written last into a new checkpoint
 
 
 def checkpoint_candidates(out_dir: Path) -> list[Path]:
     """The checkpoints of a run directory a resume may load, newest first: ``checkpoint``,
     ``checkpoint.tmp`` if it was completed (a crash between the two renames of
-    :meth:`Run.save_checkpoint`), ``checkpoint.old`` (the previous one)."""
+    :meth:`Run.save_checkpoint`), ``checkpoint.old`` (the previous one). A checkpoint of an
+    earlier version (its runner state pickled) is listed too: a resume refuses it, naming
+    ``asa convert-checkpoint``, and a new run does not overwrite it."""
     out_dir = Path(out_dir)
     found = []
     for name, needs_marker in ((CHECKPOINT, False), (CHECKPOINT + ".tmp", True),
                                (CHECKPOINT + ".old", False)):
         path = out_dir / name
-        if (path / RUNNER_STATE).exists() and (not needs_marker or (path / COMPLETE).exists()):
+        state = (path / RUNNER_STATE).exists() or (path / LEGACY_RUNNER_STATE).exists()
+        if state and (not needs_marker or (path / COMPLETE).exists()):
             found.append(path)
     return found
 
@@ -133,11 +145,6 @@ def plugin_failure(exc: BaseException, where: str | None = None) -> PluginError 
         f"plugin {plugin!r} ({source}){what} raised {type(exc).__name__}: {exc}{place}, at "
         f"{filename}:{line} in {function}(); fix the plugin or leave its strategies out of the spec"
     )
-
-
-def _unpickle(path: Path) -> Any:
-    with open(path, "rb") as f:
-        return pickle.load(f)
 
 
 def _damage(exc: BaseException, checkpoint: Path) -> str:
@@ -358,7 +365,9 @@ class Run:
         The new checkpoint is written to ``checkpoint.tmp`` and marked complete last; then
         ``checkpoint`` becomes ``checkpoint.old`` and ``checkpoint.tmp`` becomes ``checkpoint``.
         A crash at any moment leaves at least one complete checkpoint (see
-        :func:`checkpoint_candidates`).
+        :func:`checkpoint_candidates`). Nothing in it is a pickle (the runner's state is JSON;
+        an adapter that writes one is stopped here), and ``COMPLETE`` records the sha256 of
+        every file and of ``spec.yaml`` (see :mod:`asa_plugin.checkpoints`).
         """
         self._check_finite_weights()
         started = time.perf_counter()
@@ -366,12 +375,21 @@ class Run:
         old = self.out_dir / (CHECKPOINT + ".old")
         shutil.rmtree(tmp, ignore_errors=True)
         tmp.mkdir(parents=True)
-        self.adapter.save(tmp / "adapter")
-        self.state.decision_rule_state = self.decision_rule.state_dict()
-        with open(tmp / RUNNER_STATE, "wb") as f:
-            pickle.dump(self.state, f)
-        save_log_copies(self.out_dir, tmp)  # what a resume rebuilds damaged logs from
-        (tmp / COMPLETE).write_text(f"iteration {self.state.next_iteration}\n")
+        not_now = f"{self.out_dir}: not checkpointing iteration {self.state.next_iteration}: "
+        try:
+            self.adapter.save(tmp / "adapter")
+            self.state.decision_rule_state = self.decision_rule.state_dict()
+            write_runner_state(tmp / RUNNER_STATE, self.state)
+        except NotPlainData as exc:
+            raise RunError(f"{not_now}{exc}") from None
+        for path, what in pickled_files(tmp / "adapter"):
+            raise RunError(
+                f"{not_now}the adapter {self.spec.adapter.kind!r} wrote {path}, {what}, which "
+                "could run code when a resume reads it; an adapter must save without pickle "
+                "(state dicts read by torch.load(weights_only=True), the rest with "
+                "asa_plugin.plain_state: see docs/writing_an_adapter.md)")
+        logs = save_log_copies(self.out_dir, tmp)  # what a resume rebuilds damaged logs from
+        write_record(tmp, self.out_dir, self.state.next_iteration, logs)  # COMPLETE, last
         if self.checkpoint_dir.exists():
             shutil.rmtree(old, ignore_errors=True)
             os.replace(self.checkpoint_dir, old)
@@ -396,7 +414,10 @@ class Run:
 
     def load_checkpoint(self) -> None:
         """Restore the newest loadable checkpoint (``checkpoint``, a complete
-        ``checkpoint.tmp``, then ``checkpoint.old``); a damaged one is reported and skipped."""
+        ``checkpoint.tmp``, then ``checkpoint.old``); a damaged one (a file that does not
+        match the sha256 recorded in its ``COMPLETE``) is reported and skipped. A checkpoint
+        holding a pickle, or a ``spec.yaml`` changed since the checkpoint, is refused
+        (:class:`~asa_plugin.checkpoints.CheckpointRefused`), never loaded."""
         candidates = checkpoint_candidates(self.out_dir)
         if not candidates:
             raise RunError(
@@ -406,8 +427,11 @@ class Run:
         problems = []
         for path in candidates:
             try:
+                check_checkpoint(path, self.out_dir, RESUMABLE_CHANGES)  # before reading it
                 self._load_checkpoint_from(path)
                 logs = checked_logs(self.out_dir, path)  # damaged logs and their copies too
+            except CheckpointRefused:
+                raise
             except Exception as exc:  # noqa: BLE001 - damaged: say which file, try the next
                 problems.append(f"{path}: {_damage(exc, path)}")
                 self._log(f"cannot resume from {problems[-1]}; trying an older checkpoint")
@@ -423,10 +447,7 @@ class Run:
         )
 
     def _load_checkpoint_from(self, path: Path) -> None:
-        state = read_back(path / RUNNER_STATE, _unpickle)
-        if not isinstance(state, RunnerState):
-            raise DamagedFileError(f"{path / RUNNER_STATE}: holds a {type(state).__name__}, "
-                                   "not a RunnerState")
+        state = read_back(path / RUNNER_STATE, read_runner_state)
         self.adapter.load(path / "adapter")
         self.state = state
         if self.state.decision_rule_state is not None:
@@ -830,9 +851,8 @@ def _flat_keys(overrides: dict, prefix: str = "") -> list[str]:
 def _iterations_done(out_dir: Path) -> int | None:
     """Iterations done according to the newest readable checkpoint (None: none readable)."""
     for path in checkpoint_candidates(out_dir):
-        try:
-            with open(path / RUNNER_STATE, "rb") as f:
-                return int(pickle.load(f).next_iteration)
+        try:  # JSON (a pickled runner state is not read: the resume refuses it)
+            return int(read_runner_state(path / RUNNER_STATE).next_iteration)
         except Exception:  # noqa: BLE001, S112 - damaged: the resume itself reports it
             continue
     return None

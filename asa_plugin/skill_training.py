@@ -29,6 +29,7 @@ from asa_plugin.algorithms import algorithm_class
 from asa_plugin.demonstrations import Demonstrations, fit_policy, replay_candidate
 from asa_plugin.normalization import RunningNormalizer
 from asa_plugin.numpy_policy import PackedLayers, numpy_actor, numpy_forward, pack_layers
+from asa_plugin.plain_state import checkpointable
 from asa_plugin.protocols import (
     SkillTrainingContext,
     StopFunction,
@@ -59,12 +60,14 @@ def _ignored_schedule(_progress: float) -> float:
     return 0.0
 
 
+@checkpointable
 class LearnedSkill:
     """A trained SB3 actor-critic policy acting as a :class:`~asa_plugin.protocols.Skill`.
 
     ``act`` runs one policy forward pass for all requested slots on
-    ``clip(phi(obs), -10, 10)``, the observations the policy was trained on. Pickling stores
-    the policy's constructor arguments and weights (as numpy) and rebuilds it on load.
+    ``clip(phi(obs), -10, 10)``, the observations the policy was trained on. Its saved state
+    (pickling, or :mod:`asa_plugin.plain_state` in checkpoints) is the policy's constructor
+    arguments and weights (as numpy); loading rebuilds the policy.
 
     :meth:`run` executes the skill to its end in one compiled call when the env offers
     ``run_mlp_skill`` (Coin-gatherer's :class:`~asa_plugin.envs.coin_gatherer.
@@ -256,8 +259,7 @@ class LearnedSkill:
         """Rebuild a skill from :meth:`state_dict`; ``normalizer`` defaults to a
         ``RunningNormalizer`` loaded from the stored statistics. A state written before
         ``compiled_run`` existed loads with it off: the skill is ticked, as it ran then."""
-        policy = state["policy_class"](lr_schedule=_ignored_schedule, **state["policy_kwargs"])
-        policy.load_state_dict({k: torch.as_tensor(v) for k, v in state["policy_state"].items()})
+        policy = _rebuilt_policy(state)
         if normalizer is None and state["normalizer"] is not None:
             from asa_plugin.normalization import RunningNormalizer
 
@@ -276,8 +278,7 @@ class LearnedSkill:
         return state
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        policy = state["policy_class"](lr_schedule=_ignored_schedule, **state["policy_kwargs"])
-        policy.load_state_dict({k: torch.as_tensor(v) for k, v in state["policy_state"].items()})
+        policy = _rebuilt_policy(state)
         self.__init__(policy, state["normalizer"], state["stop_function"], name=state["name"],
                       deterministic=state["deterministic"],
                       normalize_observations=state["normalize_observations"],
@@ -289,6 +290,24 @@ class LearnedSkill:
 
 
 # -- the training curve ----------------------------------------------------------------------
+
+
+def _rebuilt_policy(state: dict[str, Any]) -> ActorCriticPolicy:
+    """The policy of a :meth:`LearnedSkill.state_dict`, rebuilt and given its weights. The
+    classes it names (read from a checkpoint) must be an SB3 actor-critic policy and torch
+    modules or optimizers: nothing else is called."""
+    policy_class, kwargs = state["policy_class"], dict(state["policy_kwargs"])
+    if not (isinstance(policy_class, type) and issubclass(policy_class, ActorCriticPolicy)):
+        raise TypeError(f"a learned skill's policy_class must be an SB3 ActorCriticPolicy, not "
+                        f"{policy_class!r}")
+    for key, value in kwargs.items():
+        if isinstance(value, type) and not issubclass(value, (torch.nn.Module,
+                                                              torch.optim.Optimizer)):
+            raise TypeError(f"a learned skill's policy_kwargs.{key} must be a torch module or "
+                            f"optimizer class, not {value!r}")
+    policy = policy_class(lr_schedule=_ignored_schedule, **kwargs)
+    policy.load_state_dict({k: torch.as_tensor(v) for k, v in state["policy_state"].items()})
+    return policy
 
 
 class _CurveCallback(BaseCallback):

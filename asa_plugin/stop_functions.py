@@ -26,6 +26,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from asa_plugin.normalization import RunningNormalizer, matches_any
+from asa_plugin.plain_state import checkpointable
 from asa_plugin.protocols import StopFunctionContext
 
 # the params models live in a module without numpy (the registry imports only that one)
@@ -39,6 +40,7 @@ from asa_plugin.stop_function_params import (  # noqa: F401  (re-exported)
 )
 
 
+@checkpointable
 class StopFunctionBase:
     """Shared plumbing: per-slot memory sizing, the single-trajectory form, pickling.
 

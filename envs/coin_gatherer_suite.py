@@ -45,6 +45,7 @@ from asa_plugin.envs.coin_gatherer import (
     plot_heatmap,
 )
 from asa_plugin.envs.coin_gatherer_params import STEP_LENGTH, CoinGathererSuiteParams
+from asa_plugin.plain_state import checkpointable
 from asa_plugin.stop_functions import StopFunctionBase
 
 #: Targets of the 13 region skills, in high-level action order.
@@ -160,12 +161,14 @@ def observation_cells(observations: np.ndarray, cols: int) -> np.ndarray:
 # --------------------------------------------------------------------------------------------
 
 
+@checkpointable
 def in_dropoff(observations: np.ndarray) -> np.ndarray:
     """Bool ``(k,)``: the agent stands in the drop-off area."""
     game_map = load_map()
     return game_map.dropoff[observation_cells(observations, game_map.cols)]
 
 
+@checkpointable
 def holding_coin(observations: np.ndarray) -> np.ndarray:
     """Bool ``(k,)``: the agent carries a coin."""
     obs = np.asarray(observations)
@@ -253,6 +256,7 @@ class BlockedOrDuration(TileStop):
 # --------------------------------------------------------------------------------------------
 
 
+@checkpointable
 class _SkillBase:
     """Per-slot plumbing shared by the skills: ``reset``/``begin`` forward to the stop function."""
 

@@ -35,6 +35,7 @@ from asa_plugin.envs.maze_bot_params import (  # noqa: F401  (re-exported)
     MazeBotSuiteParams,
     SkillName,
 )
+from asa_plugin.plain_state import checkpointable
 from asa_plugin.stop_functions import FixedDuration
 
 FORWARD_STEPS = 5
@@ -51,6 +52,7 @@ COMMANDS: dict[str, tuple[float, float]] = {
 }
 
 
+@checkpointable
 class _MazeBotSkill:
     """Shared plumbing: the stop function and per-slot reset."""
 

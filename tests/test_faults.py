@@ -66,12 +66,12 @@ def set_budget(out: Path, iterations: int) -> str:
 # -- damaged checkpoints ---------------------------------------------------------------------
 
 
-DAMAGES = {"empty": b"", "garbage": b"\x00not a pickle or a zip\xff" * 3}
+DAMAGES = {"empty": b"", "garbage": b"\x00not JSON, npz or a zip\xff" * 3}
 
 
 @pytest.mark.parametrize("damage", ["empty", "truncated", "garbage"])
-@pytest.mark.parametrize("name", ["runner_state.pkl", "adapter/model.zip", "adapter/state.pkl",
-                                  "adapter/skills.pkl"])
+@pytest.mark.parametrize("name", ["runner_state.json", "adapter/policy.pt", "adapter/state.npz",
+                                  "adapter/skills.npz"])
 def test_a_damaged_checkpoint_file_falls_back_to_the_previous_checkpoint(
         tmp_path, reference, name, damage):
     out = stopped_after(tmp_path / "run", 9)  # checkpoints after iterations 6 (old) and 9
@@ -84,12 +84,12 @@ def test_a_damaged_checkpoint_file_falls_back_to_the_previous_checkpoint(
 
 def test_damaged_files_without_an_older_checkpoint_are_named(tmp_path):
     out = stopped_after(tmp_path / "run", 9)
-    for path in (out / "checkpoint" / "runner_state.pkl", out / "checkpoint.old" / "runner_state.pkl"):
+    for path in (out / "checkpoint" / "runner_state.json", out / "checkpoint.old" / "runner_state.json"):
         path.write_bytes(b"garbage")
     with pytest.raises(RunError) as info:
         run(out, resume=True)
     text = str(info.value)
-    assert "no loadable checkpoint" in text and "runner_state.pkl" in text
+    assert "no loadable checkpoint" in text and "runner_state.json" in text
     assert "checkpoint.old" in text and "Traceback" not in text
 
 

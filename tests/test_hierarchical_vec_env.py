@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from gymnasium import spaces
 
+from asa_plugin.plain_state import checkpointable
 from asa_plugin.records import Trajectory
 from asa_plugin.vec_env import HierarchicalVecEnv
 
@@ -73,6 +74,7 @@ class ToyBatch:
         return self.pos[index].astype(np.float32)
 
 
+@checkpointable  # the adapters' checkpoints save added skills without pickle
 class Duration:
     """Stop after a fixed number of primitive actions."""
 
@@ -105,6 +107,7 @@ class Never(Duration):
         return np.zeros(len(slots), dtype=bool)
 
 
+@checkpointable
 class Move:
     """Repeat one direction; counts its calls (one batched call per tick is the point)."""
 

@@ -25,6 +25,7 @@ from asa_plugin.adapters.hippo import (
     time_remaining,
 )
 from asa_plugin.integrators import RandomIntegrator, StartObsAvgIntegrator
+from asa_plugin.plain_state import checkpointable
 from asa_plugin.protocols import HRLAdapter, TrainedSkill
 from asa_plugin.records import Batch
 from asa_plugin.stop_functions import FixedDuration
@@ -108,6 +109,7 @@ class CorridorSuite:
         return [object()] * self.n_skills
 
 
+@checkpointable  # saved with the adapter's checkpoint, without pickle
 class WalkRight:
     """A hand-made skill: move right, stop after ``n`` steps."""
 
@@ -400,7 +402,7 @@ def test_save_load_round_trip_continues_identically(tmp_path):
     a.add_skill(TrainedSkill(WalkRight()), RandomIntegrator(), None)
     a.train_iteration()
     a.save(tmp_path)
-    assert [p.name for p in tmp_path.iterdir()] == ["hippo_adapter.pt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["state.npz", "weights.pt"]
     expected = learning([a.train_iteration() for _ in range(2)])
     b = make(seed=2)
     b.load(tmp_path)

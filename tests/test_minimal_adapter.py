@@ -96,7 +96,7 @@ def test_asa_run_loop_adds_a_skill_checkpoints_and_resumes(installed, tmp_path):
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     [added] = [e for e in events if e["event"] == "skill_added"]
     assert added["iteration"] == 0 and added["skill_index"] == 17 and added["source"] == "asa"
-    assert (out / "checkpoint" / "adapter" / "linear_softmax.pt").exists()
+    assert (out / "checkpoint" / "adapter" / "weights.pt").exists()
 
     resumed = prepare_run(None, resume=str(out), budget=["iterations=3"], show_progress=False)
     resumed.run(resume=True)

@@ -10,7 +10,7 @@ from test_hierarchical_vec_env import Duration, Move, ToyBatch
 from test_options_adapter import ToySuite
 
 from asa_plugin.adapters.option_critic import (
-    CHECKPOINT_FILE,
+    CHECKPOINT_FILES,
     OptionCriticAdapter,
     OptionCriticParams,
     lambda_returns,
@@ -272,7 +272,7 @@ def test_save_load_continues_identically(tmp_path):
                 candidate())
     a.train_iteration()
     a.save(tmp_path / "ckpt")
-    assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == [CHECKPOINT_FILE]
+    assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == sorted(CHECKPOINT_FILES)
     ma = [a.train_iteration() for _ in range(2)]
     batch_a = a.collect_batch()
 

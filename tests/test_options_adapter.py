@@ -154,7 +154,7 @@ def test_save_load_continues_identically(tmp_path):
     a.train_iteration()
     a.save(tmp_path / "ckpt")
     assert sorted(p.name for p in (tmp_path / "ckpt").iterdir()) == [
-        "model.zip", "skills.pkl", "state.pkl"
+        "policy.pt", "skills.npz", "state.npz"
     ]
     ma = [a.train_iteration() for _ in range(2)]
     batch_a = a.collect_batch()

@@ -65,7 +65,7 @@ def test_full_pipeline_detect_train_integrate_continue(tmp_path):
     assert run.adapter.n_skills == 18
     assert (out / "spec.yaml").exists() and (out / "curve.png").stat().st_size > 1000
     assert (out / "visitation.png").stat().st_size > 1000
-    assert (out / "checkpoint" / "runner_state.pkl").exists()
+    assert (out / "checkpoint" / "runner_state.json").exists()
     assert any((out / "tensorboard").iterdir())
 
 

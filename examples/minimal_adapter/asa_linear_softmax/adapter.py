@@ -15,9 +15,9 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from asa_plugin.files import atomic_path
 from asa_plugin.hierarchy import HierarchySampler
 from asa_plugin.integrators import grow_linear_head
+from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
 from asa_plugin.protocols import IntegrationContext, decision_reward
 from asa_plugin.records import Batch
 
@@ -121,16 +121,19 @@ class LinearSoftmaxAdapter:
         self.added_skills.append(trained.skill)
 
     def save(self, directory: Path) -> None:
+        # no pickle, so that loading a checkpoint cannot run code: the weights as state dicts
+        # (torch.load(weights_only=True) reads them), the rest as plain data (skills included)
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
-        state = {"head": self.head.state_dict(), "optimizer": self.optimizer.state_dict(),
-                 "added_skills": self.added_skills, "sampler": self.sampler.state_dict(),
-                 "rng": self.rng.bit_generator.state, "iteration": self.iteration}
-        with atomic_path(directory / "linear_softmax.pt") as tmp:  # write, then rename
-            torch.save(state, tmp)
+        write_weights(directory / "weights.pt", {"head": self.head.state_dict(),
+                                                 "optimizer": self.optimizer.state_dict()})
+        write_state(directory / "state.npz", {  # each file: write, then rename
+            "added_skills": self.added_skills, "sampler": self.sampler.state_dict(),
+            "rng": self.rng.bit_generator.state, "iteration": self.iteration})
 
     def load(self, directory: Path) -> None:
-        state = torch.load(Path(directory) / "linear_softmax.pt", weights_only=False)
+        state = {**read_state(Path(directory) / "state.npz"),
+                 **read_weights(Path(directory) / "weights.pt")}
         self.added_skills = list(state["added_skills"])
         self.sampler = self._make_sampler(list(self.suite.skills()) + self.added_skills)
         self.sampler.load_state_dict(state["sampler"])
