@@ -417,9 +417,8 @@ class OptionsAdapter:
             "ep_success_buffer": (None if model.ep_success_buffer is None
                                   else list(model.ep_success_buffer)),
         }
-        names = [getattr(s, "name", type(s).__name__) for s in self.added_skills]
         write_state(directory / SKILLS_FILE, self.added_skills,
-                    f"{type(self).__name__}.save: the added skills {names}")
+                    f"{type(self).__name__}.save: added_skills")
         write_state(directory / STATE_FILE, state, f"{type(self).__name__}.save: state")
         write_weights(directory / POLICY_FILE, {"policy": self.policy.state_dict(),
                                                 "optimizer": self.policy.optimizer.state_dict()})

@@ -150,20 +150,48 @@ def write_record(checkpoint: Path, run_dir: Path, iteration: int,
     return record
 
 
+_RECORD_KEYS = {"format", "iteration", "files", "spec_sha256", "log_rows"}
+
+
 def _load_record(path: Path) -> dict[str, Any]:
     record = json.loads(path.read_text())
     if not isinstance(record, dict) or record.get("format") != RECORD_FORMAT:
         raise ValueError(f"not an integrity record of format {RECORD_FORMAT}")
-    files = record.get("files")
+    if set(record) != _RECORD_KEYS:
+        raise ValueError(f"its entries are {sorted(record)}, not {sorted(_RECORD_KEYS)}")
+    files = record["files"]
     if not isinstance(files, dict) or not all(
             isinstance(k, str) and isinstance(v, str) for k, v in files.items()):
         raise ValueError("'files' must map file names to sha256")
+    if record["spec_sha256"] != files.get(SPEC_COPY):
+        raise ValueError(f"spec_sha256 is not the sha256 it records for {SPEC_COPY}")
+    if type(record["iteration"]) is not int or not isinstance(record["log_rows"], dict):
+        raise ValueError("iteration must be an integer and log_rows a mapping")
     return record
 
 
+def _consistent(checkpoint: Path, record: dict[str, Any]) -> None:
+    """The record's iteration and log rows are those of the runner state and log record it
+    lists (their checksums were compared already)."""
+    from asa_plugin.run_logs import LOG_RECORD
+
+    marker = checkpoint / COMPLETE
+    state = read_back(checkpoint / RUNNER_STATE, read_runner_state)
+    if state.next_iteration != record["iteration"]:
+        raise DamagedFileError(f"{marker}: records iteration {record['iteration']}, but "
+                               f"{checkpoint / RUNNER_STATE} is at {state.next_iteration}")
+    logs = (json.loads((checkpoint / LOG_RECORD).read_text())
+            if LOG_RECORD in record["files"] else {})
+    rows = {name: entry.get("rows") for name, entry in logs.items()}
+    if rows != record["log_rows"]:
+        raise DamagedFileError(f"{marker}: records log rows {record['log_rows']}, but "
+                               f"{checkpoint / LOG_RECORD} counts {rows}")
+
+
 def verify_record(checkpoint: Path) -> dict[str, Any]:
-    """The checkpoint's integrity record, after comparing every file with it; a missing,
-    changed or unrecorded file raises :class:`~asa_plugin.files.DamagedFileError` naming it."""
+    """The checkpoint's integrity record, after comparing every file with it and the record
+    with the runner state and log record it lists; a missing, changed or unrecorded file, or a
+    record that does not fit, raises :class:`~asa_plugin.files.DamagedFileError` naming it."""
     marker = checkpoint / COMPLETE
     try:
         record = read_back(marker, _load_record)
@@ -188,6 +216,7 @@ def verify_record(checkpoint: Path) -> dict[str, Any]:
         if path.name != COMPLETE and path not in listed:
             raise DamagedFileError(f"{path}: not recorded in {marker}; it was added after the "
                                    "checkpoint was written")
+    _consistent(checkpoint, record)
     return record
 
 

@@ -383,7 +383,8 @@ class HRLAdapter(Protocol):
     candidate), ``skill_cap`` (the primitive-step cap of one execution, else the suite's) and
     ``action_probabilities(observations)`` (the high-level policy's skill probabilities, shape
     ``(k, n_skills)``: the host logs their mean normalised entropy over the batch's decision
-    points as ``policy_entropy``).
+    points as ``policy_entropy``) and ``load_pickled(directory)`` (restore a checkpoint an
+    earlier version wrote with pickle: only ``asa convert-checkpoint --trust`` calls it).
     """
 
     n_skills: int
@@ -403,7 +404,10 @@ class HRLAdapter(Protocol):
         ...
 
     def save(self, directory: Path) -> None:
-        """Write the whole hierarchy (added skills included) atomically into ``directory``."""
+        """Write the whole hierarchy (added skills included) atomically into ``directory``,
+        without pickle: reading it back must not be able to run code (networks as state dicts
+        for ``torch.load(weights_only=True)``, the rest through :mod:`asa_plugin.plain_state`;
+        the host refuses a checkpoint holding a pickle)."""
         ...
 
     def load(self, directory: Path) -> None:
@@ -418,7 +422,8 @@ REQUIRED_METRICS = ("avg_discounted_return", "avg_return", "avg_episode_length",
 #: The optional members of each contract and what the host uses when an object has none.
 OPTIONAL_MEMBERS: dict[str, dict[str, Any]] = {
     "EnvSuite": {"skill_cap": None, "decision_reward": 0.0, "predicates": {}, "plot_batch": None},
-    "HRLAdapter": {"skills": None, "skill_cap": None, "action_probabilities": None},
+    "HRLAdapter": {"skills": None, "skill_cap": None, "action_probabilities": None,
+                   "load_pickled": None},
     "DecisionRule": {"set_run_length": None, "observe": None, "required_metrics": ()},
     "SkillReward": {"eps": 0.1},
 }
