@@ -665,7 +665,8 @@ class HierarchySampler:
 
     # ------------------------------------------------------------------ checkpointing
     def state_dict(self) -> dict[str, Any]:
-        """Everything needed to continue sampling identically (picklable; between rollouts)."""
+        """Everything needed to continue sampling identically, as plain data (what
+        :func:`asa_plugin.plain_state.write_state` saves; taken between rollouts)."""
         found = find_generator(self.env)
         return {
             "seed": self.runner.seed,

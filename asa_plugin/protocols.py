@@ -46,7 +46,8 @@ class StatefulEnv(Protocol):
     """
 
     def get_state(self) -> Any:
-        """Return a picklable snapshot of the complete env state."""
+        """Return a snapshot of the complete env state, as plain data (numbers, numpy arrays,
+        lists, dicts: checkpoints save it without pickle)."""
         ...
 
     def set_state(self, state: Any) -> np.ndarray:

@@ -12,9 +12,10 @@ slots still executing the skill; ``steps`` counts the primitive actions taken so
 * :class:`AnyOf` / :class:`AllOf` - logical combinations.
 
 The ``make_*`` functions are the registry factories, called as
-``factory(context=StopFunctionContext, **params)``. Everything is picklable (skills are
-checkpointed together with their stop functions); a :class:`Predicate`'s function must be a
-module-level function for that.
+``factory(context=StopFunctionContext, **params)``. Every stop function is checkpointable
+(skills are checkpointed together with their stop functions, without pickle:
+:mod:`asa_plugin.plain_state`); a :class:`Predicate`'s function must be a module-level function
+marked ``@checkpointable`` for that (the bundled suites' predicates are).
 """
 
 from __future__ import annotations
