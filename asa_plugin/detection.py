@@ -25,6 +25,7 @@ import json
 import math
 import numbers
 import os
+import re
 import tempfile
 from collections.abc import Iterable, Iterator, Sequence
 from pathlib import Path
@@ -146,7 +147,8 @@ def skill_probabilities(
             )
     if null_model == "uniform":
         return np.full(n_skills, 1.0 / n_skills)
-    skills = np.concatenate(arrays) if arrays else np.zeros(0, dtype=np.int64)
+    skills = arrays[0] if len(arrays) == 1 else (
+        np.concatenate(arrays) if arrays else np.zeros(0, dtype=np.int64))
     if skills.size == 0:
         raise ValueError(
             "the batch holds no high-level steps, so empirical skill probabilities are "
@@ -204,8 +206,9 @@ class SubsequenceTrie:
     The tree is stored level by level in numpy arrays: the nodes of depth ``L`` are sorted edge
     keys ``parent * base + skill`` (``parent`` a node of depth ``L - 1``, the root is 0), so the
     children of a node are contiguous and a lookup walks one edge per level by binary search.
-    :meth:`add` only buffers a sequence; the levels are (re)built vectorised, one ``np.unique``
-    per depth, on the first query after an addition.
+    :meth:`add` only buffers a sequence; the levels are (re)built vectorised, one stable sort
+    per depth, on the first query after an addition. Building takes about 60 bytes per step of
+    the sequences at its peak and keeps about 25 (positions as int32 while they fit).
     """
 
     def __init__(self, min_length: int = 2, max_length: int = 5):
@@ -223,8 +226,10 @@ class SubsequenceTrie:
         self._occ_starts: list[np.ndarray] = []
         self._occ_offsets: list[np.ndarray] = []
         self._seqs: list[np.ndarray | None] = []
-        self._traj_of_pos = np.zeros(0, dtype=np.int64)
-        self._pos_in_traj = np.zeros(0, dtype=np.int64)
+        # where each added sequence ends among all positions, its length and its index
+        self._ends = np.zeros(0, dtype=np.int64)
+        self._lengths = np.zeros(0, dtype=np.int64)
+        self._tagged = np.zeros(0, dtype=np.int64)
 
     def add(self, skills: Sequence[int] | np.ndarray, trajectory_index: int) -> None:
         """Add every window of one trajectory's skill sequence, tagged with ``trajectory_index``."""
@@ -242,33 +247,55 @@ class SubsequenceTrie:
 
     def _build(self) -> None:
         seqs = self._sequences
-        lengths = np.array([len(s) for s in seqs], dtype=np.int64)
-        s = np.concatenate(seqs) if seqs else np.zeros(0, dtype=np.int64)
+        lengths = np.array([len(q) for q in seqs], dtype=np.int64)
+        s = seqs[0] if len(seqs) == 1 else (
+            np.concatenate(seqs) if seqs else np.zeros(0, dtype=np.int64))
         n = s.size
         self._base = int(s.max()) + 1 if n else 1
-        self._traj_of_pos = np.repeat(np.array(self._indices, dtype=np.int64), lengths)
-        first = np.repeat(np.cumsum(lengths) - lengths, lengths)
-        self._pos_in_traj = np.arange(n, dtype=np.int64) - first
-        remaining = np.repeat(lengths, lengths) - self._pos_in_traj  # steps left incl. this one
+        self._ends, self._lengths = np.cumsum(lengths), lengths
+        self._tagged = np.array(self._indices, dtype=np.int64)
+        position = np.int32 if n + self.max_length < 2**31 else np.int64
 
         self._keys, self._counts, self._occ_starts, self._occ_offsets = [], [], [], []
         self._seqs = []
-        starts = np.arange(n, dtype=np.int64)
+        starts = np.arange(n, dtype=position)  # the windows still long enough, ascending
         node = np.zeros(n, dtype=np.int64)  # every window's node at the previous depth (root 0)
         for depth in range(1, self.max_length + 1):
-            keep = remaining[starts] >= depth
-            starts, node = starts[keep], node[keep]
-            edge_keys = node * self._base + s[starts + depth - 1]
-            keys, node, counts = np.unique(edge_keys, return_inverse=True, return_counts=True)
-            node = node.reshape(-1)
-            self._keys.append(keys)
-            self._counts.append(counts.astype(np.int64))
+            if depth > 1:  # the windows that begin depth - 1 steps before their sequence's end
+                ended = (self._ends - (depth - 1))[lengths >= depth - 1]
+                keep = np.ones(starts.size, dtype=bool)
+                keep[np.searchsorted(starts, ended)] = False
+                starts, node = starts[keep], node[keep]
+                del keep
+            edge_keys = node
+            edge_keys *= self._base
+            edge_keys += s[starts + (depth - 1)]
+            # one stable sort: the sorted keys give the nodes, their counts and each window's
+            # node; the same order groups the occurrences by node, in ascending start order
+            order = np.argsort(edge_keys, kind="stable")
+            sorted_keys = edge_keys[order]
+            del edge_keys
+            first = np.empty(sorted_keys.size, dtype=bool)
+            first[:1] = True
+            np.not_equal(sorted_keys[1:], sorted_keys[:-1], out=first[1:])
+            self._keys.append(sorted_keys[first])
+            del sorted_keys
+            begins = np.flatnonzero(first)
+            counts = np.diff(np.append(begins, first.size)).astype(np.int64)
+            self._counts.append(counts)
+            rank = np.cumsum(first, dtype=np.int64)
+            rank -= 1
+            del first
+            node = np.empty(rank.size, dtype=np.int64)
+            node[order] = rank
+            del rank
             if depth >= self.min_length:
-                self._occ_starts.append(starts[np.argsort(node, kind="stable")])
+                self._occ_starts.append(starts[order])
                 self._occ_offsets.append(np.concatenate([[0], np.cumsum(counts)]))
             else:
-                self._occ_starts.append(np.zeros(0, dtype=np.int64))
+                self._occ_starts.append(np.zeros(0, dtype=position))
                 self._occ_offsets.append(np.zeros(1, dtype=np.int64))
+            del order
             self._seqs.append(None)
         self._built = True
 
@@ -322,8 +349,10 @@ class SubsequenceTrie:
             return np.zeros((0, 2), dtype=np.int64)
         d = len(seq) - 1
         lo, hi = self._occ_offsets[d][node], self._occ_offsets[d][node + 1]
-        starts = self._occ_starts[d][lo:hi]
-        return np.stack([self._traj_of_pos[starts], self._pos_in_traj[starts]], axis=1)
+        starts = self._occ_starts[d][lo:hi].astype(np.int64)
+        sequence = np.searchsorted(self._ends, starts, side="right")
+        begin = self._ends[sequence] - self._lengths[sequence]
+        return np.stack([self._tagged[sequence], starts - begin], axis=1)
 
     def nodes(self, length: int) -> tuple[np.ndarray, np.ndarray]:
         """All counted sequences of one length at once: ``(sequences (n, length), counts (n,))``.
@@ -365,6 +394,14 @@ class SubsequenceTrie:
 # ----------------------------------------------------------------------------------------------
 
 
+def _own_arrays(tau: Trajectory) -> tuple[np.ndarray, np.ndarray] | None:
+    """A :class:`LoggedTrajectory`'s own ``(skills, observations)`` arrays (not the copies its
+    properties give; :func:`detect` only reads them), or None for any other trajectory."""
+    if isinstance(tau, LoggedTrajectory) and tau._steps is None:
+        return tau._skill_array, tau._observation_array
+    return None
+
+
 def _observation_table(trajectories: Sequence[Trajectory]) -> tuple[np.ndarray, np.ndarray]:
     """All observations stacked ``(sum(|tau| + 1), d)`` and each trajectory's first row."""
     parts, offsets, total = [], [], 0
@@ -372,7 +409,8 @@ def _observation_table(trajectories: Sequence[Trajectory]) -> tuple[np.ndarray, 
     for tau in trajectories:
         offsets.append(total)
         if len(tau):
-            obs = tau.observations.reshape(len(tau) + 1, -1)
+            own = _own_arrays(tau)
+            obs = (tau.observations if own is None else own[1]).reshape(len(tau) + 1, -1)
             dims.add(obs.shape[1])
             parts.append(obs)
             total += obs.shape[0]
@@ -381,7 +419,8 @@ def _observation_table(trajectories: Sequence[Trajectory]) -> tuple[np.ndarray, 
             f"trajectories have observations of different sizes {sorted(dims)}; every "
             "observation in one batch must have the same size."
         )
-    table = np.concatenate(parts, axis=0) if parts else np.zeros((0, 0), dtype=np.float32)
+    table = parts[0] if len(parts) == 1 else (
+        np.concatenate(parts, axis=0) if parts else np.zeros((0, 0), dtype=np.float32))
     return table, np.asarray(offsets, dtype=np.int64)
 
 
@@ -428,7 +467,8 @@ def detect(
     else:
         trajectories = list(batch)
         n_skills = max((int(t.skills.max()) + 1 for t in trajectories if len(t)), default=0)
-    skill_arrays = [t.skills for t in trajectories]
+    skill_arrays = [t.skills if _own_arrays(t) is None else _own_arrays(t)[0]
+                    for t in trajectories]  # a logged trajectory's own array: not copied
     lengths = [a.size for a in skill_arrays]
     if sum(lengths) == 0:
         return []
@@ -472,7 +512,8 @@ def detect(
         order = order[:top_k]
 
     obs_table, obs_offset = _observation_table(trajectories)
-    states = [t.states for t in trajectories]
+    states = [t.states if _own_arrays(t) is None else None  # a log holds no states
+              for t in trajectories]
     if max_duration is not None:
         # steps_before[row]: primitive steps of a trajectory before its high-level step `row`
         durations = [np.fromiter((st.low_level_steps for st in t.steps), dtype=np.int64,
@@ -501,8 +542,10 @@ def detect(
                 f_score=float(f_all[i]),
                 start_observations=obs_table[rows_start],
                 end_observations=obs_table[rows_start + m],
-                start_states=[states[j][t] for j, t in occ.tolist()],
-                end_states=[states[j][t + m] for j, t in occ.tolist()],
+                start_states=[None if states[j] is None else states[j][t]
+                              for j, t in occ.tolist()],
+                end_states=[None if states[j] is None else states[j][t + m]
+                            for j, t in occ.tolist()],
             )
         )
     return candidates
@@ -746,6 +789,141 @@ def _parse_line(
     return np.array(skills, dtype=np.int64), observations
 
 
+#: a line longer than this (in characters) is parsed in pieces of about this size (whole rows
+#: and skill indices; :func:`_parse_long_line`), so that its numbers do not all exist as
+#: Python objects at once (about 30 bytes each, 10 to 20 times the line's text)
+LONG_LINE = 1 << 16
+
+_WS = re.compile(r"[ \t\n\r]*")  # JSON's whitespace, exactly
+_ROWS_END = re.compile(r"\][ \t\n\r]*\]")  # a row's end, then the end of the list of rows
+_COMMA = re.compile(r"[ \t\n\r]*,[ \t\n\r]*")
+
+
+def _loads_list(text: str) -> list | None:
+    """``text`` (a part of a JSON list, without its brackets) as a list, or None if it is not."""
+    try:
+        value = json.loads("[" + text + "]")
+    except (ValueError, RecursionError):  # invalid JSON, nested too deeply, a 4300-digit int
+        return None
+    return value
+
+
+def _long_skills(text: str, start: int, limit: int) -> tuple[np.ndarray, int] | None:
+    """The skill list opening at ``text[start] == "["``, read in pieces: ``(skills int64,
+    position after its "]")``, or None if it is not a list of integers ``0 .. limit - 1``."""
+    end = text.find("]", start)
+    if end < 0 or text.find("[", start + 1, end) >= 0:
+        return None
+    if _WS.match(text, start + 1).end() == end:
+        return np.zeros(0, dtype=np.int64), end + 1
+    skills = np.empty(text.count(",", start + 1, end) + 1, dtype=np.int64)
+    filled, a = 0, start + 1
+    while a < end:
+        b = text.find(",", min(a + LONG_LINE, end), end)
+        b = end if b < 0 else b
+        piece = _loads_list(text[a:b])
+        if (not piece or set(map(type, piece)) != {int} or min(piece) < 0
+                or max(piece) >= limit or filled + len(piece) > skills.size):
+            return None
+        skills[filled:filled + len(piece)] = piece
+        filled, a = filled + len(piece), b + 1
+    return (skills, end + 1) if filled == skills.size else None
+
+
+def _long_rows(text: str, start: int) -> tuple[np.ndarray, int] | None:
+    """The observation rows opening at ``text[start] == "["``, read a piece of whole rows at a
+    time: ``(observations (n, d) float32, position after the list's "]")``, or None if they
+    are not non-empty rows of one size holding finite numbers (float32)."""
+    first = _WS.match(text, start + 1).end()
+    ends = _ROWS_END.search(text, first)
+    if not text.startswith("[", first) or ends is None:
+        return None
+    last = ends.start()  # the last row's "]"
+    observations = None
+    n = text.count("[", first, last + 1)  # one "[" per row
+    filled, a = 0, first
+    while a <= last:
+        b = text.find("]", min(a + LONG_LINE, last), last + 1)
+        rows = _loads_list(text[a:b + 1])
+        if not rows or set(map(type, rows)) != {list}:
+            return None
+        sizes = set(map(len, rows))
+        if len(sizes) != 1 or 0 in sizes or (observations is not None
+                                             and sizes != {observations.shape[1]}):
+            return None
+        if not set(map(type, itertools.chain.from_iterable(rows))) <= {int, float}:
+            return None
+        try:
+            wide = np.array(rows, dtype=np.float64)
+        except OverflowError:
+            return None
+        with np.errstate(over="ignore", invalid="ignore"):
+            block = wide.astype(np.float32)
+        if not np.isfinite(block).all() or filled + len(block) > n:
+            return None
+        if observations is None:
+            observations = np.empty((n, block.shape[1]), dtype=np.float32)
+        observations[filled:filled + len(block)] = block
+        filled, a = filled + len(block), b + 1
+        if a <= last:
+            comma = _COMMA.match(text, a)
+            if comma is None:
+                return None
+            a = comma.end()
+    return (observations, ends.end()) if filled == n else None
+
+
+def _parse_long_line(text: str, first: tuple[int, int] | None,
+                     n_skills: int | None) -> tuple[np.ndarray, np.ndarray] | None:
+    """A long line's ``(skills, observations)`` as :func:`_parse_line` gives them, read in
+    pieces of about :data:`LONG_LINE` characters: at most one piece's numbers are Python
+    objects at a time, the arrays are allocated once, at their final size.
+
+    Returns None unless the line is a valid trajectory (the same checks as
+    :func:`_parse_line`, which then reads the line whole and says what is wrong with it). The
+    object's keys may come in either order and JSON's whitespace may be anywhere.
+    """
+    values: dict[str, np.ndarray] = {}
+    limit = MAX_SKILLS if n_skills is None else n_skills
+    pos = _WS.match(text).end()
+    if not text.startswith("{", pos):
+        return None
+    pos = _WS.match(text, pos + 1).end()
+    while True:
+        if not text.startswith('"', pos):
+            return None
+        try:
+            key, pos = json.decoder.scanstring(text, pos + 1)
+        except ValueError:
+            return None
+        if key in values or key not in ("skills", "observations"):
+            return None
+        pos = _WS.match(text, pos).end()
+        if not text.startswith(":", pos):
+            return None
+        pos = _WS.match(text, pos + 1).end()
+        if not text.startswith("[", pos):
+            return None
+        parsed = _long_skills(text, pos, limit) if key == "skills" else _long_rows(text, pos)
+        if parsed is None:
+            return None
+        values[key], pos = parsed
+        pos = _WS.match(text, pos).end()
+        if text.startswith(",", pos):
+            pos = _WS.match(text, pos + 1).end()
+            continue
+        if not text.startswith("}", pos) or _WS.match(text, pos + 1).end() != len(text):
+            return None
+        break
+    if len(values) != 2:
+        return None
+    skills, observations = values["skills"], values["observations"]
+    if len(observations) != len(skills) + 1 or (first is not None
+                                                 and observations.shape[1] != first[0]):
+        return None
+    return skills, observations
+
+
 def iter_trajectories_jsonl(
     path: str | Path, n_skills: int | None = None
 ) -> Iterator[LoggedTrajectory]:
@@ -785,18 +963,24 @@ def iter_trajectories_jsonl(
                 break
             except OSError as e:
                 raise unreadable(e) from None
-            try:
-                text = raw.decode("utf-8-sig" if number == 1 else "utf-8")
+            end = len(raw)  # without the line end, so that JSON errors count this line's columns
+            while end and raw[end - 1] in b"\r\n":
+                end -= 1
+            try:  # decoded in place: a long line is held once as bytes, once as text
+                text = str(memoryview(raw)[:end], "utf-8-sig" if number == 1 else "utf-8")
             except UnicodeDecodeError as e:
                 raise TrajectoryFileError(
                     f"{path}:{number}: not UTF-8 text (byte 0x{raw[e.start]:02x} at byte "
                     f"{e.start + 1} of the line); save the file as UTF-8 (JSON lines are UTF-8 "
                     "text), or check that it is a trajectory log and not, e.g., compressed"
                 ) from None
-            text = text.rstrip("\r\n")  # so that JSON errors count columns of this line
-            if not text.strip():
+            raw = None  # the bytes go before the line is parsed
+            if not text or text.isspace():  # (not text.strip(), without a copy of the line)
                 continue
-            skills, observations = _parse_line(text, f"{path}:{number}", first, n_skills)
+            parsed = _parse_long_line(text, first, n_skills) if len(text) > LONG_LINE else None
+            skills, observations = parsed or _parse_line(text, f"{path}:{number}", first,
+                                                         n_skills)
+            text = parsed = None  # not held while the caller works on the trajectory
             if first is None:
                 first = (observations.shape[1], number)
             yield LoggedTrajectory(skills, observations, line=number)
@@ -811,11 +995,15 @@ def iter_trajectories_jsonl(
 def load_trajectories_jsonl(path: str | Path, n_skills: int | None = None) -> list[Trajectory]:
     """All trajectories of a JSON-lines file, read by :func:`iter_trajectories_jsonl`.
 
-    The file is streamed: each line is checked and turned into two arrays as it is read, so
-    memory is about the size of the file's numbers (1.5 times the file, by tracemalloc). A
-    100 MB file (the sample file repeated 1671 times: 167,100 trajectories, 5.1 million steps)
-    loads in 5.2 s with 199 MB peak resident memory, interpreter and numpy included; it took
-    25 s and 2.4 GB when the whole text was read and every step was its own object.
+    The file is streamed: each line is checked and turned into two arrays as it is read, a
+    line longer than :data:`LONG_LINE` characters in pieces of whole rows, so memory is about
+    the size of the file's numbers plus twice the longest line's text (1.5 times the file by
+    tracemalloc on the sample repeated; under 4 times for one trajectory on a single line,
+    which took 14 times when such a line was decoded whole). A 100 MB file (the sample file
+    repeated 1671 times: 167,100 trajectories, 5.1 million steps) loads in 5.2 s with 199 MB
+    peak resident memory, interpreter and numpy included; it took 25 s and 2.4 GB when the
+    whole text was read and every step was its own object. ``benchmarks/bench_detect_memory.py``
+    measures a single-line file.
     """
     return list(iter_trajectories_jsonl(path, n_skills))
 

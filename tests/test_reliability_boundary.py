@@ -685,3 +685,105 @@ def test_a_failed_write_names_its_file_and_a_failed_cleanup_does_not_hide_it(tmp
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
     assert info.value.errno == errno.ENOSPC and info.value.filename == str(target)
     assert target.read_text() == "before\n"
+
+
+# -- asa detect: a long line read in pieces ----------------------------------------------------
+
+DETECT_CORPUS = Path(__file__).resolve().parent / "bad_inputs" / "detect"
+VALID_LINES = [
+    '{"skills": [0, 1], "observations": [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0]]}',
+    '{"observations":[[1e-3,-0],[2E+2,7],[-1.5e1,3]],"skills":[2,0]}',  # keys swapped, exponents
+    ' { "skills" :\t[ 3 , 4 ,5 ] , "observations" : [ [ 1 ] ,[2],\t[3] , [ 4 ] ] } ',
+    '{"skills": [], "observations": [[5.0, 5.0]]}',
+    ('{"skills": [1, 0, 1], "observations": [[12345678901234567890, 0.1], [3.4e38, -3.4e38], '
+     '[1e-50, 0.30000000000000004], [-0.0, 2]]}'),
+]
+
+
+def parsed_lines(path: Path, long_line: int, monkeypatch) -> list[tuple[list, list]] | str:
+    """The file's trajectories read with lines above ``long_line`` characters in pieces, or
+    the message that refused it."""
+    from asa_plugin import detection
+
+    monkeypatch.setattr(detection, "LONG_LINE", long_line)
+    try:
+        return [(t.skills.tolist(), t.observations.tolist())
+                for t in detection.iter_trajectories_jsonl(path)]
+    except detection.TrajectoryFileError as exc:
+        return str(exc)
+
+
+def test_a_long_line_read_in_pieces_gives_the_same_trajectories_and_refusals(tmp_path,
+                                                                             monkeypatch):
+    """Every line parsed in pieces (of 1 and 7 characters: pieces end at every row or skill)
+    reads to the same arrays, or the same message, as read whole: the bundled sample, lines of
+    every JSON form, and every file of the bad-input corpus."""
+    valid = tmp_path / "valid.jsonl"
+    valid.write_text("\n".join(VALID_LINES[:3]) + "\n")  # lines of one observation size
+    other = tmp_path / "other.jsonl"
+    other.write_text("\n".join(VALID_LINES[3:]) + "\r\n")
+    sample = EXAMPLES.parent / "asa_plugin" / "data" / "sample_trajectories.jsonl"
+    files = [sample, valid, other, *sorted(p for p in DETECT_CORPUS.iterdir()
+                                           if p.suffix == ".jsonl")]
+    for path in files:
+        whole = parsed_lines(path, 10**12, monkeypatch)
+        for piece in (1, 7):
+            assert parsed_lines(path, piece, monkeypatch) == whole, (path.name, piece)
+    assert isinstance(parsed_lines(sample, 1, monkeypatch), list)
+
+
+def test_mutated_long_lines_are_read_in_pieces_exactly_as_whole(monkeypatch):
+    """Lines one character away from valid ones (deleted, doubled or replaced by a character
+    that matters to JSON): the reader in pieces accepts exactly the lines read whole accepts,
+    with the same arrays; what it does not read itself it leaves to the whole-line reader."""
+    import random
+
+    from asa_plugin import detection
+
+    monkeypatch.setattr(detection, "LONG_LINE", 3)
+    rng = random.Random(0)
+    read_in_pieces = 0
+    for _ in range(3000):
+        line = rng.choice(VALID_LINES)
+        i = rng.randrange(len(line))
+        how = rng.randrange(3)
+        char = rng.choice('[]{},:"0123456789.-+eE tnaf\\')
+        line = line[:i] + (char if how else "") + line[i + (how < 2):]
+        try:
+            want = detection._parse_line(line, "x", None, None)
+        except detection.TrajectoryFileError:
+            want = None
+        got = detection._parse_long_line(line, None, None)
+        if got is None:
+            continue
+        read_in_pieces += 1
+        assert want is not None, line  # never accepts what the whole-line reader refuses
+        assert got[0].dtype == want[0].dtype and got[1].dtype == want[1].dtype
+        np.testing.assert_array_equal(got[0], want[0])
+        np.testing.assert_array_equal(got[1], want[1])
+    assert read_in_pieces > 300  # the mutations that keep a line valid (e.g. a digit changed)
+
+
+def test_a_single_line_trajectory_file_is_read_in_about_the_memory_of_its_text(tmp_path):
+    """One trajectory of 100,000 steps on one line (3.5 MB): the reader holds the line's text
+    and the arrays, not a Python float per number (which took 14 times the file)."""
+    import tracemalloc
+
+    from asa_plugin.detection import load_trajectories_jsonl
+
+    rng = np.random.default_rng(0)
+    n = 100_000
+    skills = rng.integers(10, size=n)
+    rows = np.round(rng.random((n + 1, 2)) * 2, 4).tolist()
+    path = tmp_path / "one.jsonl"
+    path.write_text(json.dumps({"skills": skills.tolist(), "observations": rows}) + "\n")
+    size = path.stat().st_size
+    tracemalloc.start()
+    try:
+        [trajectory] = load_trajectories_jsonl(path)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    np.testing.assert_array_equal(trajectory.skills, skills)
+    np.testing.assert_array_equal(trajectory.observations, np.array(rows, dtype=np.float32))
+    assert peak < 4 * size, f"peak {peak / size:.1f} x the file"
