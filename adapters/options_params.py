@@ -50,16 +50,16 @@ class OptionsAdapterParams(BaseModel):
     target_kl: float = Field(0.01, gt=0.0, description="TRPO: KL trust-region size.")
     cg_max_steps: int = Field(15, ge=1, description="TRPO: conjugate-gradient iterations.")
     fisher: Literal["autograd", "analytic"] = Field(
-        "autograd",
-        description="TRPO: Fisher-vector products of the conjugate gradient. autograd: "
-        "sb3-contrib's double backward through the KL (the committed results); analytic: the "
+        "analytic",
+        description="TRPO: Fisher-vector products of the conjugate gradient. analytic: the "
         "exact product J^T (diag p - p p^T) J v, one Jacobian-vector and one vector-Jacobian "
         "product of the logits (asa_plugin.trpo; the same step to float rounding, 2-4x faster "
-        "per product at the paper's batch). With fvp_sub_sampling 5 and critic_fit lbfgs an "
-        "update takes 5-7x less time (benchmarks/bench_trpo_update.py).",
+        "per product at the paper's batch); autograd: sb3-contrib's double backward through the "
+        "KL (the default before results/trpo_check/). With autograd, fvp_sub_sampling 1 and "
+        "critic_fit minibatch, sb3-contrib's own class runs, bit for bit as before.",
     )
     fvp_sub_sampling: int = Field(
-        1,
+        5,
         ge=1,
         description="TRPO: the Fisher-vector products use every k-th sample of the batch (the "
         "gradient and the line search keep all of it); 1: every sample, as sb3-contrib. With 5, "
@@ -67,12 +67,15 @@ class OptionsAdapterParams(BaseModel):
         "(benchmarks/bench_trpo_update.py).",
     )
     critic_fit: Literal["minibatch", "adam", "lbfgs"] = Field(
-        "minibatch",
-        description="TRPO: how the value function is fitted per update. minibatch: "
-        "sb3-contrib's n_critic_updates epochs of batch_size minibatches, one Adam step each "
-        "(the committed results); adam: critic_steps Adam steps on the whole batch (or on "
-        "critic_batch_size minibatches); lbfgs: one L-BFGS fit of at most critic_steps "
-        "iterations on the whole batch, as the original experiments fitted their baseline.",
+        "lbfgs",
+        description="TRPO: how the value function is fitted per update. lbfgs: one L-BFGS fit "
+        "of at most critic_steps iterations on the whole batch, as the original experiments "
+        "fitted their baseline; minibatch: sb3-contrib's n_critic_updates epochs of batch_size "
+        "minibatches, one Adam step each (the default before results/trpo_check/); adam: "
+        "critic_steps Adam steps on the whole batch (or on critic_batch_size minibatches). The "
+        "defaults (analytic, 5, lbfgs, 10) learn the Coin-gatherer base as well as sb3-contrib's "
+        "update on 8 seeds (results/trpo_check/: 6 of 8 deliver either way, mean +0.19, p 0.63) "
+        "in about a quarter of the time per run.",
     )
     critic_steps: int = Field(
         10, ge=1, description="TRPO, critic_fit adam / lbfgs: Adam steps or L-BFGS iterations."

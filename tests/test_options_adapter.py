@@ -40,6 +40,11 @@ class ToySuite:
         return {"ideal": make_skills()[4], "bad": make_skills()[5]}
 
 
+#: sb3-contrib's own TRPO update (the default until results/trpo_check/): the tests below that
+#: compare against SB3's optimiser state or its ``learn`` loop use it
+SB3_UPDATE = {"fisher": "autograd", "fvp_sub_sampling": 1, "critic_fit": "minibatch"}
+
+
 def make_adapter(algorithm="trpo", seed=0, **kw):
     params = {"num_envs": 4, "horizon": 5, "net_arch": [8, 8], "algorithm": algorithm}
     params.update(kw)
@@ -93,7 +98,7 @@ def test_same_seed_same_training():
 @pytest.mark.parametrize("integrator", [RandomIntegrator(), SubpathAvgIntegrator(),
                                         StartObsAvgIntegrator()])
 def test_add_skill_keeps_old_ratios_optimizer_and_training(integrator):
-    adapter = make_adapter()
+    adapter = make_adapter(**SB3_UPDATE)  # the Adam moments of its minibatch critic are kept
     adapter.train_iteration()
     policy = adapter.policy
     optimizer = policy.optimizer
@@ -127,6 +132,24 @@ def test_add_skill_keeps_old_ratios_optimizer_and_training(integrator):
     assert adapter.model.num_timesteps == timesteps + 40
     used = np.concatenate([t.skills for t in adapter.collect_batch().trajectories])
     assert used.max() <= 6
+
+
+def test_add_skill_with_the_default_update():
+    """The default TRPO update (analytic Fisher products on a sub-sample, L-BFGS critic) trains
+    the grown head: the old skills keep their relative probabilities, the new unit moves."""
+    adapter = make_adapter(seed=1)
+    assert adapter.model.critic_fit == "lbfgs"
+    adapter.train_iteration()
+    obs = np.random.default_rng(0).uniform(0, 5, size=(32, 2)).astype(np.float32)
+    before = adapter.action_probabilities(obs)
+    adapter.add_skill(TrainedSkill(skill=Move(1, Duration(1), "east1")), StartObsAvgIntegrator(),
+                      candidate_for(adapter))
+    after = adapter.action_probabilities(obs)
+    np.testing.assert_allclose(after[:, :6] / after[:, :6].sum(1, keepdims=True), before,
+                               rtol=1e-5, atol=1e-7)
+    head = adapter.policy.action_net.weight[6].detach().clone()
+    assert adapter.train_iteration()["n_skills"] == 7
+    assert not torch.equal(head, adapter.policy.action_net.weight[6])
 
 
 def test_start_obs_avg_favours_the_new_skill_at_the_start_observations():
@@ -251,7 +274,7 @@ def test_no_wait_collection_learns_exactly_what_sb3_learn_does(algorithm):
     for sampler in ("lockstep", "no_wait"):
         adapter = OptionsAdapter(suite=EqualDurationSuite(), seed=4, steps_per_iteration=40,
                                  num_envs=4, horizon=3, net_arch=[8, 8], algorithm=algorithm,
-                                 sampler=sampler)
+                                 sampler=sampler, **(SB3_UPDATE if algorithm == "trpo" else {}))
         metrics = [untimed(adapter.train_iteration()) for _ in range(3)]
         adapters[sampler] = (adapter, metrics)
     (a, ma), (b, mb) = adapters["lockstep"], adapters["no_wait"]

@@ -232,7 +232,12 @@ def test_options_adapter_runs_the_new_class_same_seed_same_metrics():
         runs.append(untimed([adapter.train_iteration() for _ in range(2)]))
         assert any(not torch.equal(a, b) for a, b in zip(start, adapter.policy.parameters()))
     assert_same_metrics(runs[0], runs[1])
-    assert type(coin_adapter().model) is ContribTRPO  # the defaults keep sb3-contrib's class
+    default = coin_adapter().model  # the defaults chosen by results/trpo_check/
+    assert type(default) is TRPO
+    assert (default.fisher, default.fvp_sub_sampling, default.critic_fit, default.critic_steps) \
+        == ("analytic", 5, "lbfgs", 10)
+    before = coin_adapter(fisher="autograd", fvp_sub_sampling=1, critic_fit="minibatch").model
+    assert type(before) is ContribTRPO  # the earlier update: sb3-contrib's class, bit for bit
 
 
 def test_options_adapter_checkpoint_keeps_the_update(tmp_path):
