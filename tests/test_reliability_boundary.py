@@ -18,8 +18,10 @@ bundled Coin-gatherer pieces; runs take a few iterations of a few steps.
 
 from __future__ import annotations
 
+import builtins
 import csv
 import errno
+import io
 import json
 import os
 import shutil
@@ -530,15 +532,16 @@ def leftovers(out: Path) -> list[str]:
 
 
 class FullDisk:
-    """``open`` for the runner: the ``n``-th append to ``name`` writes half of what it is given,
-    then fails as a full disk does (ENOSPC, no file name: ``write`` does not know it)."""
+    """``open`` (``builtins.open``, ``io.open``: ``Path.open`` too): the ``n``-th append to a
+    file called ``name`` writes half of what it is given, then fails as a full disk does
+    (ENOSPC, no file name: ``write`` does not know it); every other open is the real one."""
 
     def __init__(self, name: str, n: int):
-        self.name, self.n, self.seen = name, n, 0
+        self.name, self.n, self.seen, self.real_open = name, n, 0, io.open
 
     def __call__(self, file, mode="r", *args, **kwargs):
-        f = open(file, mode, *args, **kwargs)  # noqa: SIM115 - the runner closes it
-        if Path(file).name == self.name and "a" in mode:
+        f = self.real_open(file, mode, *args, **kwargs)
+        if isinstance(file, (str, os.PathLike)) and Path(file).name == self.name and "a" in mode:
             self.seen += 1
             if self.seen == self.n:
                 real_write = f.write
@@ -555,10 +558,10 @@ class FullDisk:
 @pytest.mark.parametrize("log", ["metrics.csv", "events.jsonl"])
 def test_a_full_disk_ends_in_one_line_and_the_run_resumes_losing_nothing(
         tmp_path, logged_reference, monkeypatch, capsys, log):
-    import asa_plugin.runner
-
     out = tmp_path / "run"
-    monkeypatch.setattr(asa_plugin.runner, "open", FullDisk(log, 4), raising=False)  # iteration 3
+    full = FullDisk(log, 4)  # the append of iteration 3
+    monkeypatch.setattr(builtins, "open", full)
+    monkeypatch.setattr(io, "open", full)
     assert asa_run(out) == 1
     message = one_error_line(capsys.readouterr().err)
     assert message == (f"{out / log}: No space left on device (ENOSPC); free space on its file "
