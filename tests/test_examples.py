@@ -10,7 +10,10 @@ import yaml
 from asa_plugin.spec import load_spec
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
-RUN_SPECS = sorted(p for p in EXAMPLES.glob("*.yaml") if not p.stem.endswith(("experiment", "sweep")))
+RUN_SPECS = sorted(p for p in EXAMPLES.glob("*.yaml")
+                   if not p.stem.endswith(("experiment", "sweep"))
+                   and not p.stem.startswith("reproduction_"))
+REPRODUCTION = [EXAMPLES / "reproduction_coin_gatherer.yaml", EXAMPLES / "reproduction_maze_bot.yaml"]
 
 #: the ASA method: every section but the env, the agent and the budgets
 METHOD_SECTIONS = ("detector", "decision_rule", "reward", "skill_goal", "stop_function",
@@ -53,3 +56,31 @@ def test_the_other_asa_specs_use_the_same_method():
     assert hippo["skill_training"].pop("warm_start") == "none"
     maze["skill_training"].pop("warm_start")
     assert hippo == maze
+
+
+def _overrides(path: Path, condition: str) -> dict:
+    (c,) = [c for c in yaml.safe_load(path.read_text())["conditions"] if c["name"] == condition]
+    return c.get("overrides", {})
+
+
+def test_the_reproduction_grids_validate_and_share_their_methods():
+    """Both pre-registered grids run the same three methods: the shared block, the original
+    code's online method, and that method with the paper's null count; asa_paper_method differs
+    from asa_original only in the null count."""
+    from asa_plugin.cli import main
+
+    for path in REPRODUCTION:
+        assert main(["validate", str(path)]) == 0
+    coin, maze = REPRODUCTION
+    for name in ("asa_original", "asa_paper_method"):
+        assert _overrides(coin, name) == _overrides(maze, name)
+    original, paper = _overrides(coin, "asa_original"), _overrides(coin, "asa_paper_method")
+    assert original["detector"] == {**paper["detector"], "null_model": "uniform",
+                                    "drop_last_step": True}
+    assert {k: v for k, v in original.items() if k != "detector"} == \
+        {k: v for k, v in paper.items() if k != "detector"}
+    assert original["decision_rule"]["deadline"] is None
+    assert original["decision_rule"]["max_policy_entropy"] is None
+    for path in REPRODUCTION:  # the shared block runs unchanged
+        (asa,) = [c for c in yaml.safe_load(path.read_text())["conditions"] if c["name"] == "asa"]
+        assert "overrides" not in asa
