@@ -165,6 +165,13 @@ def check_skill_reward(reward: Any, result: Any, k: int) -> tuple[np.ndarray, np
 _MAX_ITEMS = 256
 
 
+def _key(key: Any) -> str:
+    """A dict key as a path shows it: the repr of a plain key, the type of any other (an
+    optimizer's state is keyed by parameters, whose repr prints every value)."""
+    plain = isinstance(key, (str, int, float, bool, type(None)))
+    return repr(key) if plain else f"<{type(key).__name__}>"
+
+
 def _networks(obj: Any, path: str, seen: set[int], depth: int):
     """``(path, module or parameter)`` of the torch networks reachable from ``obj`` through
     attributes, lists, tuples and dicts, at most ``depth`` levels down."""
@@ -180,7 +187,8 @@ def _networks(obj: Any, path: str, seen: set[int], depth: int):
                                       torch.Tensor, type)):
         return
     if isinstance(obj, dict):
-        items = [(f"{path}[{k!r}]", v) for k, v in obj.items()] if len(obj) <= _MAX_ITEMS else []
+        items = ([(f"{path}[{_key(k)}]", v) for k, v in obj.items()]
+                 if len(obj) <= _MAX_ITEMS else [])
     elif isinstance(obj, (list, tuple)):
         items = [(f"{path}[{i}]", v) for i, v in enumerate(obj)] if len(obj) <= _MAX_ITEMS else []
     else:

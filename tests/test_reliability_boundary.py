@@ -354,6 +354,21 @@ def test_non_finite_weights_are_never_checkpointed_and_the_last_checkpoint_is_ke
     assert finite_checkpoint(out) == 1
 
 
+def test_the_weight_check_names_a_dict_key_by_its_type_not_by_printing_it():
+    """An optimizer's state is keyed by parameters: the path names such a key by its type (the
+    check runs after every update; printing every key's values took 0.25 s on HiPPO)."""
+    from asa_plugin.boundary import non_finite_parameters
+
+    class Holder:
+        pass
+
+    holder = Holder()
+    key = torch.nn.Parameter(torch.zeros(100_000))
+    holder.state = {key: {"shadow": torch.nn.Parameter(torch.tensor([0.0, float("nan")]))}}
+    assert non_finite_parameters(holder, "x") == [
+        "x.state[<Parameter>]['shadow'] (a parameter): 1 non-finite value (e.g. nan)"]
+
+
 def test_a_detectors_nan_f_score_is_refused_naming_it_and_events_stay_strict_json(
         tmp_path, faulty_plugin):
     out = tmp_path / "run"
