@@ -615,9 +615,9 @@ class Run:
                 )
 
     def _check_updated_weights(self, iteration: int) -> None:
-        """The adapter's weights finite after its update (about a millisecond): a diverged
-        update is reported here, naming the adapter, not as a torch error about NaN logits in
-        the next sampling or policy-entropy pass; nothing of the iteration is kept."""
+        """The adapter's weights finite after its update (1 to 15 ms for the bundled adapters):
+        a diverged update is reported here, naming the adapter, not as a torch error about NaN
+        logits in the next sampling or policy-entropy pass; nothing of the iteration is kept."""
         bad = non_finite_parameters(self.adapter, "adapter")
         if bad:
             raise PluginError(
