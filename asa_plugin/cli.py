@@ -130,8 +130,23 @@ def cmd_detect(args: argparse.Namespace) -> int:
                                "in them; asa detect holds the numbers of every trajectory in "
                                "memory: run it with more memory, or on a part of the file "
                                "(whole lines)")
-    print(json.dumps(result, indent=2))
+    print(json.dumps(result, indent=2) if args.json else candidates_table(result))
     return 0
+
+
+def candidates_table(candidates: list[dict]) -> str:
+    """What ``asa detect`` prints without ``--json``: one line per candidate, best first."""
+    if not candidates:
+        return ("no candidate: no skill sequence occurs at least --min-count times with an "
+                "f-score of at least --min-f-score (lower them to see weaker ones)")
+    rows = [(str(i), f"{c['f_score']:.2f}", str(c["count"]), f"{c['null_count']:.4g}",
+             " ".join(str(s) for s in c["skills"])) for i, c in enumerate(candidates, 1)]
+    header = ("rank", "f-score", "count", "null count", "skills")
+    widths = [max(len(r[i]) for r in [header, *rows]) for i in range(4)]
+    lines = ["  ".join(cell.rjust(w) for cell, w in zip(row[:4], widths)) + "  " + row[4]
+             for row in [header, *rows]]
+    return "\n".join(lines + [(f"{len(candidates)} candidate(s), best first (f-score = count / "
+                              "null count; --json for the full output)")])
 
 
 def cmd_run(args: argparse.Namespace) -> int:
@@ -148,6 +163,15 @@ def cmd_run(args: argparse.Namespace) -> int:
     run = prepare_run(args.spec, seed=args.seed, out=args.out, budget=args.budget,
                       resume=args.resume, show_progress=not args.quiet)
     out_dir = run.run(resume=bool(args.resume))
+    timings = Path(out_dir) / "timings.json"
+    if args.quiet and timings.exists():  # without --quiet the runner prints it (stderr)
+        from asa_plugin.runner import format_timings
+
+        report = format_timings(json.loads(timings.read_text()))
+        print("where the time went:\n" + report, file=sys.stderr, flush=True)
+    from asa_plugin.run_summary import summarize_run
+
+    print(summarize_run(out_dir))
     print(f"run written to {out_dir}")
     return 0
 
@@ -242,6 +266,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--n-skills", type=_positive_int,
                    help="size of the skill set, at most 100000 (default: largest skill index "
                    "+ 1); every skill index of the file must be below it")
+    p.add_argument("--json", action="store_true",
+                   help="print the candidates as JSON (skills, count, null_count, f_score) "
+                   "instead of a table")
     p.set_defaults(func=cmd_detect)
 
     p = sub.add_parser("run", help="train an HRL agent with ASA")
@@ -253,7 +280,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="override spec entries, e.g. --set iterations=20 adapter.num_envs=8 "
                    "(iterations / steps_per_iteration address budget; --budget is an alias)")
     p.add_argument("--resume", metavar="DIR", help="continue the run in DIR")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bar or log lines (the time report and summary stay)")
     p.set_defaults(func=cmd_run)
 
     p = sub.add_parser("experiment", help="run conditions x seeds of an experiment")

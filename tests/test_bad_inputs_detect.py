@@ -161,11 +161,11 @@ def test_missing_file_and_directory_name_the_path(tmp_path, capsys):
 def test_sample_flag_runs_on_the_packaged_sample_file(capsys):
     path = sample_trajectories_path()
     assert path.is_file() and path.read_bytes() == SAMPLE.read_bytes()
-    code, out, err, _ = run(capsys, "detect", "--sample", "--top", "3")
+    code, out, err, _ = run(capsys, "detect", "--sample", "--top", "3", "--json")
     assert (code, err) == (0, "")
     top = json.loads(out)
     assert top[0]["skills"] == PLANTED_IN_SAMPLE and len(top) == 3
-    assert run(capsys, "detect", SAMPLE, "--top", "3")[1] == out
+    assert run(capsys, "detect", SAMPLE, "--top", "3", "--json")[1] == out
 
 
 def test_pyproject_ships_the_sample_file_as_package_data():
@@ -212,7 +212,7 @@ def test_streamed_file_gives_the_same_candidates_as_before(tmp_path, options):
 def test_a_first_line_without_skills_no_longer_refuses_the_file(tmp_path, capsys):
     path = tmp_path / "log.jsonl"
     path.write_text('{"skills": [], "observations": [[5.0, 5.0]]}\n' + (GOOD + "\n") * 12)
-    code, out, err, _ = run(capsys, "detect", path, "--min-count", "12")
+    code, out, err, _ = run(capsys, "detect", path, "--min-count", "12", "--json")
     assert (code, err) == (0, "")
     assert json.loads(out)[0]["skills"] == [0, 1]
     assert [len(t) for t in load_trajectories_jsonl(path)][:2] == [0, 2]

@@ -70,7 +70,8 @@ def test_detect_prints_candidates_and_honours_options(tmp_path, capsys):
             for s in ([2, 3, 0, 1, 1, 0, 0, 1], [2, 3, 1, 0, 0, 1, 1, 0],
                       [2, 3, 0, 0, 1, 1, 0, 1], [2, 3, 1, 1, 0, 0, 1, 0])]
     path = _log(tmp_path, rows)
-    args = ["detect", str(path), "--min-count", "3", "--max-length", "3", "--min-f-score", "1"]
+    args = ["detect", str(path), "--min-count", "3", "--max-length", "3", "--min-f-score", "1",
+            "--json"]
     assert cli.main(args + ["--top", "2"]) == 0
     result = json.loads(capsys.readouterr().out)
     assert [c["skills"] for c in result] == [[2, 3], [0, 0, 1]]
@@ -79,6 +80,54 @@ def test_detect_prints_candidates_and_honours_options(tmp_path, capsys):
     assert sorted(c["skills"] for c in json.loads(capsys.readouterr().out)) == [[0, 1], [1, 0]]
     assert cli.main(args + ["--min-count", "7"]) == 0
     assert json.loads(capsys.readouterr().out) == []
+
+
+def test_detect_prints_a_table_by_default_one_line_per_candidate(tmp_path, capsys):
+    rows = [{"skills": s, "observations": [[float(i)] for i in range(len(s) + 1)]}
+            for s in ([2, 3, 0, 1, 1, 0, 0, 1], [2, 3, 1, 0, 0, 1, 1, 0],
+                      [2, 3, 0, 0, 1, 1, 0, 1], [2, 3, 1, 1, 0, 0, 1, 0])]
+    args = ["detect", str(_log(tmp_path, rows)), "--min-count", "3", "--max-length", "3",
+            "--min-f-score", "1"]
+    assert cli.main(args + ["--json"]) == 0
+    found = json.loads(capsys.readouterr().out)
+    assert cli.main(args) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].split() == ["rank", "f-score", "count", "null", "count", "skills"]
+    assert len(lines) == len(found) + 2
+    for rank, (line, c) in enumerate(zip(lines[1:], found), 1):
+        assert line.split() == [str(rank), f"{c['f_score']:.2f}", str(c["count"]),
+                                f"{c['null_count']:.4g}", *map(str, c["skills"])]
+    assert lines[-1] == f"{len(found)} candidate(s), best first (f-score = count / null count; " \
+        "--json for the full output)"
+    assert cli.main(args + ["--min-count", "7"]) == 0
+    assert capsys.readouterr().out.startswith("no candidate: no skill sequence occurs at least "
+                                              "--min-count times")
+
+
+def test_run_prints_a_summary_and_quiet_keeps_the_time_report(tmp_path, monkeypatch, capsys):
+    from asa_plugin import runner
+
+    (tmp_path / "spec.yaml").write_text("name: tiny\nseed: 0\nenv: {kind: me/Env-v0}\n"
+                                        "budget: {iterations: 1}\ndecision_rule: {kind: never}\n")
+    (tmp_path / "metrics.csv").write_text("iteration,avg_discounted_return,avg_return\n0,0.5,1\n")
+    (tmp_path / "timings.json").write_text(json.dumps({"sampling": 3.0, "learner_update": 1.0}))
+
+    class FakeRun:  # what a finished run leaves: the folder
+        def run(self, resume=False):
+            return tmp_path
+
+    monkeypatch.setattr(runner, "prepare_run", lambda spec, **kwargs: FakeRun())
+    assert cli.main(["run", "s.yaml", "--quiet"]) == 0
+    out, err = capsys.readouterr()
+    assert err.splitlines()[:4] == ["where the time went:", *runner.format_timings(
+        {"sampling": 3.0, "learner_update": 1.0}).splitlines()[:3]]
+    assert out.splitlines()[0] == f"What happened in {tmp_path} (tiny, seed 0, env me/Env-v0): " \
+        "1 of 1 iterations."
+    assert "No skill added: the decision rule is 'never'" in out
+    assert out.splitlines()[-1] == f"run written to {tmp_path}"
+    assert cli.main(["run", "s.yaml"]) == 0  # the runner prints the report itself then
+    out, err = capsys.readouterr()
+    assert "where the time went" not in err and "What happened in" in out
 
 
 def test_detect_bad_file_gives_file_line(tmp_path, capsys):

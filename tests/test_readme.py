@@ -23,8 +23,9 @@ def test_python_snippet_runs_and_finds_the_planted_sequence(monkeypatch, capsys)
     assert first.startswith("(2, 2, 5, 8, 8)")  # the sample's planted sequence ranks first
 
 
-def test_quick_look_command_detects_trains_and_integrates(tmp_path):
-    """The README's quick look adds a skill (detection, training, integration) in a short run."""
+def test_quick_look_command_detects_trains_and_integrates(tmp_path, capsys):
+    """The README's quick look adds a skill (detection, training, integration) in a short run,
+    and says so at its end, with the time report (kept by --quiet)."""
     import json
     import shlex
 
@@ -39,6 +40,10 @@ def test_quick_look_command_detects_trains_and_integrates(tmp_path):
     assert cli.main(argv + ["--quiet"]) == 0
     events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     assert [e["event"] for e in events].count("skill_added") == 1
+    printed, err = capsys.readouterr()
+    assert err.startswith("where the time went:\n")
+    assert "\nSkill asa_1 added after iteration 5, for the sequence [" in printed
+    assert f"Where to look, in {out}: events.jsonl" in printed
 
 
 def test_yaml_snippet_validates(tmp_path):
