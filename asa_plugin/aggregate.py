@@ -29,6 +29,7 @@ from asa_plugin.experiment import (
     run_dir_of,
 )
 from asa_plugin.files import atomic_write_text
+from asa_plugin.names import name_in
 from asa_plugin.plotting import plot_conditions, read_metrics, skill_added_events
 from asa_plugin.protocols import skill_names
 from asa_plugin.provenance import run_commits
@@ -37,6 +38,10 @@ from asa_plugin.provenance import run_commits
 def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
     """Write aggregate.csv, summary.csv, summary.json and the plots from finished runs."""
     out = Path(exp.output_dir)
+    # the plots' files, checked to lie in the output folder before anything is written
+    pngs: dict[Any, Path] = {m: name_in(out, m, f"metric {m!r}", ".png") for m in exp.metrics}
+    pngs.update({(fig.name, m): name_in(out, f"{fig.name}_{m}", f"figure {fig.name!r}", ".png")
+                 for fig in exp.figures for m in exp.metrics})
     out.mkdir(parents=True, exist_ok=True)
     rows: list[dict[str, Any]] = []
     curves: dict[str, dict[str, list[np.ndarray]]] = {m: {} for m in exp.metrics}
@@ -152,7 +157,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                         if seeds is None or s in seeds for k in ks] for n in names}
 
         if stacked:
-            plot_conditions(stacked, out / f"{m}.png", ylabel=m.replace("_", " "), title=exp.name,
+            plot_conditions(stacked, pngs[m], ylabel=m.replace("_", " "), title=exp.name,
                             band=tuple(exp.band), decisions=marks(stacked))
         for fig in exp.figures:
             subset = {name: stacked[name] for name in fig.conditions if name in stacked}
@@ -162,7 +167,7 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
                 subset = {name: finals_on(stacked, seeds_of, name, common)
                           for name in subset} if common else {}
             if subset:
-                plot_conditions(subset, out / f"{fig.name}_{m}.png", ylabel=m.replace("_", " "),
+                plot_conditions(subset, pngs[fig.name, m], ylabel=m.replace("_", " "),
                                 title=f"{exp.name}: {', '.join(subset)}", band=tuple(exp.band),
                                 decisions=marks(subset, common))
     atomic_write_text(out / "summary.json", json.dumps(summary, indent=2))

@@ -26,10 +26,16 @@ from pathlib import Path
 from typing import Annotated, Any, Literal
 
 import yaml
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
 from asa_plugin.errors import AsaError
+from asa_plugin.names import PathEscapeError, check_name, checked_name, no_links_below
 from asa_plugin.spec import ReferenceSkill
+
+#: a name that becomes a file or folder name (a condition's run folder, a figure's file, a
+#: metric's plot): letters, digits, ``_``, ``.`` and ``-`` only, so nothing is written outside
+#: the experiment's output folder (:mod:`asa_plugin.names`)
+FileName = Annotated[str, AfterValidator(check_name)]
 
 
 class ReferenceSkillChoice(ReferenceSkill):
@@ -46,7 +52,8 @@ _STRICT = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
 
 class Condition(BaseModel):
     model_config = _STRICT
-    name: str = Field(description="condition name (folder name and plot label)")
+    name: FileName = Field(description="condition name (folder name and plot label; letters, "
+                           "digits, '_', '.' and '-')")
     spec: str = Field(description="run spec YAML, relative to the experiment file")
     reference_skill: ReferenceSkillChoice | None = Field(default=None)
     overrides: dict[str, Any] = Field(default_factory=dict, description="nested spec overrides")
@@ -103,7 +110,8 @@ class Hypothesis(BaseModel):
 
 class Figure(BaseModel):
     model_config = _STRICT
-    name: str = Field(description="file stem: the figure is written as <name>_<metric>.png")
+    name: FileName = Field(description="file stem: the figure is written as <name>_<metric>.png "
+                           "(letters, digits, '_', '.' and '-')")
     conditions: list[str] = Field(min_length=1, description="conditions drawn, in this order")
     common_seeds: bool = Field(
         False,
@@ -114,7 +122,8 @@ class Figure(BaseModel):
 
 class ExperimentSpec(BaseModel):
     model_config = _STRICT
-    name: str
+    name: FileName = Field(description="experiment name ({name} in output_dir; letters, digits, "
+                           "'_', '.' and '-')")
     output_dir: str = Field(
         "runs/experiments/{name}",
         description="where runs/ and the aggregate files go (relative to the working directory; "
@@ -135,7 +144,9 @@ class ExperimentSpec(BaseModel):
         description="CPUs Ray reserves for each run (the ray backend; a run trains with one torch "
         "thread, so more only leaves room for what an adapter or env runs besides)",
     )
-    metrics: list[str] = Field(default_factory=lambda: ["avg_return", "avg_discounted_return"])
+    metrics: list[FileName] = Field(
+        default_factory=lambda: ["avg_return", "avg_discounted_return"],
+        description="metrics.csv columns summarised and plotted (each plot is <metric>.png)")
     final_window: int = Field(default=10, ge=1, description="last iterations averaged for finals")
     overrides: dict[str, Any] = Field(default_factory=dict, description="applied to every condition")
     conditions: list[Condition]
@@ -173,6 +184,27 @@ class ExperimentSpec(BaseModel):
         "<metric>.png is always written)",
     )
 
+    @field_validator("output_dir")
+    @classmethod
+    def _placeholders(cls, value: str) -> str:
+        import string
+
+        try:
+            names = {f for _, f, _, _ in string.Formatter().parse(value) if f is not None}
+        except ValueError as exc:
+            raise ValueError(f"{value!r} is not a valid template ({exc}); write {{name}} or "
+                             "no braces") from None
+        unknown = sorted(names - {"name"})
+        if unknown:
+            raise ValueError(f"{value!r} uses {unknown}; only {{name}} (the experiment's name) "
+                             "is filled in")
+        try:  # a conversion or format spec a name cannot take, e.g. {name!x} or {name:d}
+            value.format(name="name")
+        except (ValueError, TypeError) as exc:
+            raise ValueError(f"{value!r} cannot be filled in ({exc}); write plain {{name}}"
+                             ) from None
+        return value
+
 
 def load_experiment(path: Path) -> ExperimentSpec:
     """Read and validate an experiment file; problems raise ``file:LINE field: message``."""
@@ -209,7 +241,8 @@ def load_experiment(path: Path) -> ExperimentSpec:
         lines = []
         for e in exc.errors():
             line, _ = node_at(root, list(e["loc"]))
-            lines.append(f"{path}:{line} {'.'.join(str(p) for p in e['loc'])}: {e['msg']}")
+            message = e["msg"].removeprefix("Value error, ")
+            lines.append(f"{path}:{line} {'.'.join(str(p) for p in e['loc'])}: {message}")
         raise ExperimentError("\n".join(lines)) from None
     names = [c.name for c in exp.conditions]
     problems = []
@@ -336,7 +369,12 @@ def quality_trios(exp: ExperimentSpec) -> list[QualityChoice]:
 
 
 def run_dir_of(exp: ExperimentSpec, condition: str, seed: int) -> Path:
-    return Path(exp.output_dir) / "runs" / condition / f"seed{seed}"
+    """``OUTPUT/runs/CONDITION/seedS``, the condition's name checked (when the file is loaded
+    too; this holds for a model built or changed in code), so the path lies in ``OUTPUT/runs``.
+    A symbolic link planted on that path is refused when the run starts (:func:`run_dir_problem`).
+    """
+    return Path(exp.output_dir) / "runs" / checked_name(condition, f"condition {condition!r}") / \
+        f"seed{seed}"
 
 
 def is_finished(run_dir: Path) -> bool:
@@ -350,9 +388,28 @@ def _first_skill_iteration(run_dir: Path) -> int | None:
     return added[0][0] if added else None
 
 
+def run_dir_problem(run_dir: str | Path) -> str | None:
+    """Why the package must not write the run folder ``OUTPUT/runs/CONDITION/seedS``: a
+    symbolic link at ``runs``, ``CONDITION`` or ``seedS`` (the package makes those folders
+    itself, so a link there was planted and would lead writes and a start-over elsewhere)."""
+    run_dir = Path(run_dir)
+    try:
+        no_links_below(run_dir.parents[2], run_dir, "run folder")
+    except PathEscapeError as exc:
+        return str(exc)
+    return None
+
+
 def _job(args: tuple) -> tuple[str, int, str]:
-    """Worker: run (or resume) one condition x seed. Returns (condition, seed, status)."""
+    """Worker: run (or resume) one condition x seed. Returns (condition, seed, status).
+
+    A run with a checkpoint is resumed; one without is started, or started over when it was
+    stopped before its first checkpoint (``prepare_run`` removes only the files a run writes).
+    """
     spec_path, overrides, run_dir, condition, seed = args
+    problem = run_dir_problem(run_dir)
+    if problem is not None:  # before the lock, which would create folders through the link
+        return condition, seed, f"failed: {problem}"
     import torch
 
     torch.set_num_threads(1)
@@ -368,10 +425,6 @@ def _job(args: tuple) -> tuple[str, int, str]:
         if checkpoint_candidates(run_dir):
             prepare_run(None, resume=str(run_dir), show_progress=False).run(resume=True)
         else:
-            # a run that died before its first checkpoint: start over (keep the lock file)
-            for child in run_dir.iterdir():
-                if child.is_file() and child.name != ".lock":
-                    child.unlink()
             prepare_run(spec_path, out=str(run_dir), overrides=overrides,
                         show_progress=False).run()
         (run_dir / "DONE").write_text("finished\n")
@@ -396,7 +449,7 @@ def run_experiment(
     """
     path = Path(path)
     exp = check_experiment(path)  # every condition's spec valid and buildable, before any run
-    exp.output_dir = out or exp.output_dir.format(name=exp.name)
+    exp.output_dir = out or exp.output_dir.format(name=exp.name)  # {name} only: checked
     backend = backend or exp.backend
     if address is not None and backend != "ray":
         raise ExperimentError(f"--address {address} is the Ray cluster to join; it needs "

@@ -57,8 +57,9 @@ class RunLockedError(OSError):
 _held: dict[str, int] = {}  # run directory -> file descriptor of the lock this process holds
 
 
-def lock_run_dir(run_dir: str | Path) -> None:
-    """Take the lock of ``run_dir`` for this process (one writer per run directory).
+def lock_run_dir(run_dir: str | Path) -> bool:
+    """Take the lock of ``run_dir`` for this process (one writer per run directory); True if
+    this call took it, False if this process held it already.
 
     An exclusive ``flock`` on ``run_dir/.lock``; the kernel releases it when the process ends,
     however it ends (kill -9 included), so a lock left by a dead process is taken over at
@@ -72,10 +73,19 @@ def lock_run_dir(run_dir: str | Path) -> None:
     run_dir = Path(run_dir)
     key = str(run_dir.resolve())
     if key in _held:
-        return
+        return False
     run_dir.mkdir(parents=True, exist_ok=True)
     path = run_dir / ".lock"
-    fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    try:  # O_NOFOLLOW: a planted link would have the lock truncate the file it points to
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+    except OSError as exc:
+        if exc.errno != errno.ELOOP:
+            raise
+        from asa_plugin.names import PathEscapeError
+
+        raise PathEscapeError(
+            f"{path} is a symbolic link (to {os.readlink(path)}); a run's lock file is the "
+            "package's own and is never written through a link: remove the link") from None
     try:
         fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
@@ -89,6 +99,7 @@ def lock_run_dir(run_dir: str | Path) -> None:
     os.ftruncate(fd, 0)
     os.pwrite(fd, f"pid {os.getpid()} on {os.uname().nodename}\n".encode(), 0)
     _held[key] = fd
+    return True
 
 
 def unlock_run_dir(run_dir: str | Path) -> None:

@@ -24,6 +24,8 @@ import random
 import shutil
 import sys
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -60,6 +62,7 @@ from asa_plugin.plugins import PluginError, did_you_mean
 from asa_plugin.protocols import TrainedSkill, optional_member, skill_names
 from asa_plugin.provenance import record_provenance
 from asa_plugin.records import Candidate
+from asa_plugin.run_folder import CHECKPOINTS, clear_for_restart
 from asa_plugin.run_logs import checked_logs, event_line, restore_logs, save_log_copies
 
 METRIC_FIELDS = [
@@ -422,7 +425,9 @@ class Run:
         if not candidates:
             raise RunError(
                 f"{self.out_dir}: no checkpoint to resume from ({self.checkpoint_dir}/"
-                f"{RUNNER_STATE} is missing); start a new run without --resume"
+                f"{RUNNER_STATE} is missing: the run stopped before its first checkpoint); "
+                f"start it over with `asa run SPEC --out {self.out_dir}` (without --resume: "
+                "the files it wrote are removed first)"
             )
         problems = []
         for path in candidates:
@@ -899,33 +904,58 @@ def prepare_run(
     if resume:
         out_dir = Path(resume)
         resolved = out_dir / "spec.yaml"
-        if not resolved.exists():
+        if not out_dir.is_dir():  # not locked: the lock would create the folder
             raise RunError(f"--resume {out_dir}: {resolved} not found; is this an asa run directory?")
-        _check_resume_overrides(out_dir, overrides)
-        spec, _ = load_spec(resolved, overrides=overrides or None)
-        done = _iterations_done(out_dir)
-        if done is not None and spec.budget.iterations < done:
-            raise RunError(
-                f"--resume {out_dir}: budget.iterations {spec.budget.iterations} is below the "
-                f"{done} iterations the run has done; a budget can only be extended"
-            )
-        run = _build_run(spec, out_dir, resolved, show_progress)
-        if overrides:  # a longer budget is part of the run from now on (a later resume keeps it)
-            atomic_write_text(resolved, dump_resolved(spec))
+        with _run_lock(out_dir):  # before reading: a live run may be writing the folder
+            if not resolved.exists():
+                raise RunError(f"--resume {out_dir}: {resolved} not found; is this an asa run "
+                               "directory?")
+            _check_resume_overrides(out_dir, overrides)
+            spec, _ = load_spec(resolved, overrides=overrides or None)
+            done = _iterations_done(out_dir)
+            if done is not None and spec.budget.iterations < done:
+                raise RunError(
+                    f"--resume {out_dir}: budget.iterations {spec.budget.iterations} is below the "
+                    f"{done} iterations the run has done; a budget can only be extended"
+                )
+            run = _build_run(spec, out_dir, resolved, show_progress)
+            if overrides:  # a longer budget is part of the run from now on (a later resume keeps it)
+                atomic_write_text(resolved, dump_resolved(spec))
         return run
     if spec_path is None:
         raise RunError("asa run needs a SPEC.yaml (or --resume DIR)")
     spec, _ = load_spec(spec_path, overrides=overrides or None)
     out_dir = resolve_output_dir(spec, out)
-    if checkpoint_candidates(out_dir) or (out_dir / "metrics.csv").exists():
-        raise RunError(
-            f"{out_dir} already holds a run; continue it with `asa run --resume {out_dir}`, "
-            "or pick another directory with --out"
-        )
-    run = _build_run(spec, out_dir, spec_path, show_progress)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out_dir / "spec.yaml", dump_resolved(spec))
+    run = _build_run(spec, out_dir, spec_path, show_progress)  # reads nothing of out_dir
+    with _run_lock(out_dir):  # before reading or writing it: a live run may be writing there
+        if checkpoint_candidates(out_dir) or any((out_dir / name).exists() for name in CHECKPOINTS):
+            raise RunError(
+                f"{out_dir} already holds a run; continue it with `asa run --resume {out_dir}`, "
+                "or pick another directory with --out"
+            )
+        removed = clear_for_restart(out_dir)  # a run stopped before its first checkpoint
+        if removed and show_progress:
+            print(f"{out_dir}: starting over the run stopped there before its first checkpoint "
+                  f"(removed the {len(removed)} files it wrote)", file=sys.stderr, flush=True)
+        atomic_write_text(out_dir / "spec.yaml", dump_resolved(spec))
     return run
+
+
+@contextmanager
+def _run_lock(out_dir: Path) -> Iterator[None]:
+    """Take ``out_dir``'s run lock (:class:`RunError` when a live process holds it); the block
+    runs holding it. On success it stays held for :meth:`Run.run`, which releases it at the end;
+    if the block raises, a lock this call took is released."""
+    try:
+        took = lock_run_dir(out_dir)
+    except RunLockedError as exc:
+        raise RunError(str(exc)) from None
+    try:
+        yield
+    except BaseException:
+        if took:
+            unlock_run_dir(out_dir)
+        raise
 
 
 def check_run_spec(path: str | Path, overrides: list[dict] | None = None,

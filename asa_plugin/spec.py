@@ -41,6 +41,7 @@ from typing import Annotated, Any, Literal, Union
 
 import yaml
 from pydantic import (
+    AfterValidator,
     BaseModel,
     ConfigDict,
     Field,
@@ -51,6 +52,7 @@ from pydantic import (
 )
 
 from asa_plugin.errors import AsaError
+from asa_plugin.names import check_name, inside, name_in
 from asa_plugin.plugins import Registration, Registry, get_registry
 from asa_plugin.spec_diagnostics import (
     DEFAULT_KINDS,
@@ -124,10 +126,17 @@ class ReferenceSkill(_Strict):
 
 def resolve_output_dir(spec: Any, out: str | None = None) -> Path:
     """The run directory: ``out`` if given, else the spec's ``output_dir`` with ``{name}`` and
-    ``{seed}`` filled in."""
+    ``{seed}`` filled in, checked to lie inside the folder the template names before its first
+    ``{`` (``runs`` of ``runs/{name}``): the name is checked when the file is loaded, this holds
+    for a spec built or changed in code too, and for a planted symbolic link."""
     if out:
         return Path(out)
-    return Path(spec.output_dir.format(name=spec.name, seed=spec.seed))
+    template = spec.output_dir
+    root = Path(template.split("{", 1)[0] + "x").parent  # "runs/{name}" -> runs, "{name}" -> .
+    if "{name}" in template:
+        name_in(root, spec.name, f"name {spec.name!r}")
+    return inside(root, Path(template.format(name=spec.name, seed=spec.seed)),
+                  f"output_dir {template!r} with name {spec.name!r}")
 
 
 class SkillGoal(_Strict):
@@ -218,7 +227,8 @@ def _strategy_field(role: str, registry: Registry, union: Any, variants: dict[st
 def build_spec_model(registry: Registry) -> type[BaseModel]:
     """The ``AsaSpec`` model of every strategy in ``registry``."""
     fields: dict[str, Any] = {
-        "name": (str, Field(description="run name (used in output_dir)")),
+        "name": (Annotated[str, AfterValidator(check_name)], Field(
+            description="run name ({name} in output_dir; letters, digits, '_', '.' and '-')")),
         "seed": (int, Field(0, ge=0, le=2**32 - 1, description="seed of every RNG of the run")),
         "output_dir": (
             str,

@@ -113,11 +113,14 @@ def test_same_seed_same_metrics(tmp_path):
 
 
 def test_refuses_to_overwrite_an_existing_run(tmp_path):
+    """A folder with a checkpoint holds a run to resume (one without is started over:
+    tests/test_reliability_crashes.py)."""
     out = tmp_path / "run"
-    out.mkdir()
+    (out / "checkpoint").mkdir(parents=True)
     (out / "metrics.csv").write_text("iteration\n0\n")
     with pytest.raises(RunError, match="already holds a run; continue it with `asa run --resume"):
         prepare_run(EXAMPLES / "coin_gatherer.yaml", out=str(out), budget=TINY, show_progress=False)
+    assert (out / "metrics.csv").read_text() == "iteration\n0\n"
 
 
 def test_bad_spec_writes_nothing(tmp_path):
