@@ -3,6 +3,7 @@
 ::
 
     asa validate SPEC.yaml           check a spec; one ``file:LINE path: message`` line per problem
+    asa check SPEC.yaml              check its components against their contracts (a table)
     asa schema                       JSON Schema of the spec (every registered strategy)
     asa plugins                      every registered strategy and where it comes from
     asa detect TRAJECTORIES.jsonl    ASA's missing-skill detection on an offline log
@@ -11,7 +12,8 @@
     asa convert-checkpoint --trust DIR   rewrite a run's pickled checkpoints (earlier versions)
 
 Exit status: 0 on success, 2 on any user error, 1 when the machine refused (disk full, read-only
-file system, no rights, out of memory); either way one line on stderr says what and where.
+file system, no rights, out of memory) or a check of ``asa check`` failed; either way stderr or
+the table says what and where.
 """
 
 from __future__ import annotations
@@ -64,6 +66,19 @@ def cmd_validate(args: argparse.Namespace) -> int:
     check_run_spec(args.spec)
     print(f"{args.spec}: ok")
     return 0
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    """Every checker that applies to the spec's components, built with tiny budgets: a table
+    of passed / failed / not applicable; exit 1 when a check failed."""
+    from asa_plugin.spec import load_spec
+
+    load_spec(args.spec)  # SpecError: every field problem, nothing heavy imported yet
+    from asa_plugin.check_command import FAILED, check_components, format_rows
+
+    rows = check_components(args.spec, seed=args.seed)
+    print(format_rows(rows))
+    return 1 if any(row.status == FAILED for row in rows) else 0
 
 
 def cmd_schema(args: argparse.Namespace) -> int:
@@ -239,6 +254,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("validate", help="check a YAML spec")
     p.add_argument("spec", metavar="SPEC.yaml")
     p.set_defaults(func=cmd_validate)
+
+    p = sub.add_parser("check", help="check a spec's components against their contracts "
+                       "(tiny budgets): a table of passed / failed / not applicable")
+    p.add_argument("spec", metavar="SPEC.yaml")
+    p.add_argument("--seed", type=int, help="override the spec's seed")
+    p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("schema", help="print the JSON Schema of specs")
     p.set_defaults(func=cmd_schema)

@@ -573,6 +573,12 @@ class TrieDetector:
         """Candidates of ``batch``, best first."""
         return detect(batch, **self.params.model_dump())
 
+    @staticmethod
+    def rank_key(candidate: Candidate) -> tuple:
+        """The order of :func:`detect`'s candidates: f-score, count and length descending,
+        then the skills ascending."""
+        return (-candidate.f_score, -candidate.count, -candidate.length, candidate.skills)
+
 
 # ----------------------------------------------------------------------------------------------
 # Offline logs: JSON lines

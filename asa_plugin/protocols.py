@@ -156,7 +156,14 @@ class Skill(Protocol):
 
 @runtime_checkable
 class Detector(Protocol):
-    """Finds candidate skill sequences in a batch (the ``detector:`` of a spec)."""
+    """Finds candidate skill sequences in a batch (the ``detector:`` of a spec).
+
+    Optional member (default in :data:`OPTIONAL_MEMBERS`): ``rank_key(candidate)``, a sortable
+    value by which :meth:`detect` orders its candidates, ascending (what "best first" means
+    for this detector; ``asa check`` tests the order against it). Without it, best first means
+    the highest f-score first: the decision rules read ``candidates[0].f_score`` as the
+    batch's best.
+    """
 
     def detect(self, batch: Batch) -> list[Candidate]:
         """Candidates of ``batch``, best first (the host adds ``candidates[0]``); may be empty.
@@ -425,6 +432,7 @@ OPTIONAL_MEMBERS: dict[str, dict[str, Any]] = {
     "EnvSuite": {"skill_cap": None, "decision_reward": 0.0, "predicates": {}, "plot_batch": None},
     "HRLAdapter": {"skills": None, "skill_cap": None, "action_probabilities": None,
                    "load_pickled": None},
+    "Detector": {"rank_key": None},
     "DecisionRule": {"set_run_length": None, "observe": None, "required_metrics": ()},
     "SkillReward": {"eps": 0.1},
 }
