@@ -17,8 +17,12 @@ policy); median of interleaved repeats:
 5. ``raw``: ``CoinGathererVectorEnv.step`` with random primitive actions (low-level steps/s only).
 
 Slot use: the share of (copy, tick-or-round) pairs in which the copy's skill advanced. Then one
-options-adapter TRPO iteration at the paper's budget (its split into sampling and update) and,
-with ``--whole-runs``, whole ``asa run`` s at the paper's budget with their time split.
+options-adapter TRPO iteration at the paper's budget (its split into sampling and update), with
+today's update and sb3-contrib's side by side. With ``--whole-runs``: the CLI's start-up against
+the commit before its imports were made lazy, Maze-bot's physics per agent step for both robots,
+and the four whole ``asa run`` s at the paper's budget with their time split and the learner's
+time per update, each with today's defaults and then with the code paths before the second speed
+round (:data:`WHOLE_RUNS`: every one is still a spec field).
 
 Run: ``python benchmarks/bench_sampling.py [--repeats 5] [--whole-runs]``.
 """
@@ -145,23 +149,81 @@ def run_raw(batch, rng, n_ticks: int) -> tuple[float, int, int, float]:
     return time.perf_counter() - started, 0, n_ticks * batch.num_envs, 1.0
 
 
-def whole_runs(out: Path) -> None:
-    """``asa run`` at the paper's budget, one at a time; print wall time and the time split."""
-    runs = [
-        ("Coin-gatherer base", "coin_gatherer_base.yaml", []),
-        ("Coin-gatherer ASA", "coin_gatherer.yaml", []),
-        ("Maze-bot ASA", "maze_bot.yaml", []),
-        ("Coin-gatherer HiPPO", "coin_gatherer_hippo.yaml", []),
-    ]
-    for label, spec, extra in runs:
-        run_dir = out / spec.replace(".yaml", "")
-        started = time.perf_counter()
-        subprocess.run([sys.executable, "-m", "asa_plugin.cli", "run", str(ROOT / "examples" / spec),
-                        "--out", str(run_dir), "--quiet", *extra], check=True)
-        wall = time.perf_counter() - started
-        timings = json.loads((run_dir / "timings.json").read_text())
-        split = ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
-        print(f"{label:22s} {wall:7.0f} s wall ({split})")
+#: the learner and skill code paths the whole runs had before the second speed round (issue 27):
+#: sb3-contrib's TRPO update, learned skills ticked one numpy forward per low-level step, the
+#: wheeled Maze-bot robot; every one is still a spec field, so "today" and "before" run side by side
+BEFORE_LEARNER = ["adapter.fisher=autograd", "adapter.fvp_sub_sampling=1",
+                  "adapter.critic_fit=minibatch"]
+BEFORE_SKILLS = ["skill_training.compiled_run=false"]
+WHOLE_RUNS = [  # label, spec, the --set of the code paths before, the target (s) of today's
+    ("Coin-gatherer base", "coin_gatherer_base.yaml", BEFORE_LEARNER, 45),
+    ("Coin-gatherer ASA", "coin_gatherer.yaml", BEFORE_LEARNER + BEFORE_SKILLS, 120),
+    ("Maze-bot ASA", "maze_bot.yaml", BEFORE_LEARNER + BEFORE_SKILLS + ["env.robot=wheels"], 300),
+    ("Coin-gatherer HiPPO", "coin_gatherer_hippo.yaml", [], 240),
+]
+
+
+def whole_run(spec: str, run_dir: Path, settings: list[str]) -> tuple[float, dict[str, float]]:
+    """One ``asa run`` at the paper's budget in a fresh process: (wall seconds, time split)."""
+    sets = [a for s in settings for a in ("--set", s)]
+    started = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "asa_plugin.cli", "run", str(ROOT / "examples" / spec),
+                    "--out", str(run_dir), "--quiet", *sets], check=True)
+    wall = time.perf_counter() - started
+    return wall, json.loads((run_dir / "timings.json").read_text())
+
+
+def whole_runs(out: Path, before: bool = True) -> None:
+    """``asa run`` at the paper's budget, one at a time, each with today's defaults and (if
+    ``before``) right after it with the code paths before this round: wall time, time split and
+    the high-level learner's time per update (``learner_update`` / iterations)."""
+    print(f"# whole runs at the paper budget, one at a time; load {os.getloadavg()[0]:.2f}")
+    for label, spec, settings, target in WHOLE_RUNS:
+        pairs = [("today", [])] + ([("before", settings)] if before and settings else [])
+        for which, extra in pairs:
+            run_dir = out / f"{spec.replace('.yaml', '')}_{which}"
+            wall, timings = whole_run(spec, run_dir, extra)
+            iterations = sum(1 for _ in open(run_dir / "metrics.csv")) - 1
+            split = ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
+            per_update = timings.get("learner_update", 0.0) / max(iterations, 1)
+            verdict = ((f"target <= {target} s: " + ("met" if wall <= target else "missed"))
+                       if which == "today" else ", ".join(extra))
+            print(f"{label:20s} {which:6s} {wall:6.0f} s wall, {per_update * 1e3:4.0f} ms per "
+                  f"update ({split}; load {os.getloadavg()[0]:.2f}; {verdict})", flush=True)
+        if not settings:
+            print(f"{label:20s} no code path of this round applies (the defaults are the "
+                  "earlier ones)")
+
+
+def maze_robot_costs() -> None:
+    """Maze-bot's physics per agent step, both robots side by side (benchmarks/bench_maze_robot)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_maze_robot import cost_part
+
+    cost = cost_part({"wheels": None, "planar": None}, num_envs=16, rounds=5)
+    print("Maze-bot, CPU microseconds per copy and agent step (median of 5 interleaved rounds, "
+          "16 copies; run_commands: a bundled skill's whole execution)")
+    for robot in ("wheels", "planar"):
+        sub = cost["substep"][robot]
+        row = [cost["us"][(robot, how, label)] for how in ("step", "run_commands")
+               for label in ("turn", "forward")]
+        print(f"  {robot:7s} {sub['frame_skip']:2d} x {sub['timestep']:.3f} s substeps, mj_step "
+              f"{sub['us']:5.1f} us; step turn {row[0]:6.1f}, forward {row[1]:6.1f}; "
+              f"run_commands turn {row[2]:6.1f}, forward {row[3]:6.1f}")
+    ratio = (cost["us"][("wheels", "step", "forward")] / cost["us"][("planar", "step", "forward")])
+    print(f"  wheels / planar per agent step (forward): {ratio:.2f}x")
+
+
+def cli_startup(repeats: int) -> None:
+    """The CLI's start-up, today against the commit before this round (benchmarks/bench_cli)."""
+    sys.path.insert(0, str(ROOT / "benchmarks"))
+    from bench_cli import bench_cli
+
+    bench_cli(repeats=repeats, baseline=CLI_BASELINE)
+
+
+#: the last commit before the CLI imported its heavy modules lazily
+CLI_BASELINE = "798d3d0"
 
 
 def main() -> None:
@@ -171,7 +233,11 @@ def main() -> None:
                         help="vec steps of the naive loop per repeat (it is slow)")
     parser.add_argument("--iterations", type=int, default=3, help="TRPO iterations to time")
     parser.add_argument("--whole-runs", action="store_true",
-                        help="also time whole asa runs at the paper budget (about 15 minutes)")
+                        help="also time the four whole asa runs at the paper budget, today's "
+                        "code paths and the earlier ones side by side (about 45 minutes), "
+                        "Maze-bot's physics per step for both robots and the CLI start-up")
+    parser.add_argument("--no-before", action="store_true",
+                        help="with --whole-runs: only today's code paths")
     args = parser.parse_args()
     suite = CoinGathererSuite()
     rng = np.random.default_rng(0)
@@ -216,17 +282,32 @@ def main() -> None:
 
     from asa_plugin.adapters.options import OptionsAdapter
 
-    adapter = OptionsAdapter(suite=suite, seed=0, steps_per_iteration=STEPS_PER_ITERATION,
-                             num_envs=NUM_ENVS, horizon=HORIZON, gae_lambda=1.0)
-    adapter.train_iteration()  # warm-up
-    rows = [adapter.train_iteration() for _ in range(args.iterations)]
-    sampling = statistics.median(r["time_sampling"] for r in rows)
-    update = statistics.median(r["time_update"] for r in rows)
-    print(f"options adapter, TRPO, one iteration: sampling {sampling:.3f} s + update {update:.3f} s "
-          f"(median of {args.iterations}); 300 iterations ~ {300 * (sampling + update):.0f} s")
+    learners = {"today's defaults": {},
+                "sb3-contrib's update (before)": {"fisher": "autograd", "fvp_sub_sampling": 1,
+                                                  "critic_fit": "minibatch"}}
+    adapters = {name: OptionsAdapter(suite=suite, seed=0, steps_per_iteration=STEPS_PER_ITERATION,
+                                     num_envs=NUM_ENVS, horizon=HORIZON, gae_lambda=1.0, **options)
+                for name, options in learners.items()}
+    for adapter in adapters.values():
+        adapter.train_iteration()  # warm-up
+    rows: dict[str, list] = {name: [] for name in adapters}
+    for _ in range(args.iterations):  # interleaved
+        for name, adapter in adapters.items():
+            rows[name].append(adapter.train_iteration())
+    updates = {}
+    for name in adapters:
+        sampling = statistics.median(r["time_sampling"] for r in rows[name])
+        updates[name] = statistics.median(r["time_update"] for r in rows[name])
+        print(f"options adapter, TRPO, {name}, one iteration: sampling {sampling:.3f} s + update "
+              f"{updates[name]:.3f} s (median of {args.iterations}); 300 iterations ~ "
+              f"{300 * (sampling + updates[name]):.0f} s")
+    before, today = updates["sb3-contrib's update (before)"], updates["today's defaults"]
+    print(f"TRPO update, before / today: {before / today:.1f}x (target: today's <= 0.080 s)")
     if args.whole_runs:
+        cli_startup(args.repeats)
+        maze_robot_costs()
         with tempfile.TemporaryDirectory() as tmp:
-            whole_runs(Path(tmp))
+            whole_runs(Path(tmp), before=not args.no_before)
 
 
 if __name__ == "__main__":
