@@ -449,17 +449,25 @@ def _global_generators() -> dict[str, tuple[Callable, Callable, Callable]]:
 
 
 @contextmanager
-def _global_seeds(seeds: dict[str, int]) -> Iterator[None]:
-    """Run with each global generator seeded (``seeds``: name -> seed), then restore them."""
+def _kept_globals() -> Iterator[None]:
+    """Run the block, then put every global generator's state back as it was."""
     generators = _global_generators()
     saved = {name: get() for name, (_, get, _) in generators.items()}
-    for name, (seed, _, _) in generators.items():
-        seed(seeds.get(name, 1))
     try:
         yield
     finally:
         for name, (_, _, put) in generators.items():
             put(saved[name])
+
+
+def _seed_globals(run: int, phase: int, only: str | None = None) -> None:
+    """Seed the global generators for ``phase`` (0: building the adapter, i: before its
+    iteration i) of the checks' ``run`` 1, 2, 3 ...: seed ``100 * run + phase``, so that every
+    phase of every run starts them anew (an adapter that seeds them once when built and then
+    draws from them is caught too). With ``only``, that generator gets this run's seed and
+    the others run 1's."""
+    for name, (seed, _, _) in _global_generators().items():
+        seed(100 * (run if only in (None, name) else 1) + phase)
 
 
 def _iterate(adapter: Any, n_skills: int) -> tuple[dict, Batch]:
@@ -482,13 +490,19 @@ def _close(adapter: Any) -> None:
             return
 
 
-def _run_fresh(make_adapter: Callable[[], Any], seeds: dict[str, int], iterations: int,
-               n_skills: int) -> list[tuple]:
-    """Fingerprints of ``iterations`` iterations of a fresh adapter built under ``seeds``."""
-    with _global_seeds(seeds):
+def _run_fresh(make_adapter: Callable[[], Any], run: int, iterations: int, n_skills: int,
+               only: str | None = None) -> list[tuple]:
+    """Fingerprints of ``iterations`` iterations of a fresh adapter, the global generators
+    seeded for ``run`` (:func:`_seed_globals`) before it is built and before each iteration."""
+    with _kept_globals():
+        _seed_globals(run, 0, only)
         adapter = calling("the adapter's factory", make_adapter)
         try:
-            return [_fingerprint(*_iterate(adapter, n_skills)) for _ in range(iterations)]
+            found = []
+            for i in range(1, iterations + 1):
+                _seed_globals(run, i, only)
+                found.append(_fingerprint(*_iterate(adapter, n_skills)))
+            return found
         finally:
             _close(adapter)
 
@@ -496,15 +510,14 @@ def _run_fresh(make_adapter: Callable[[], Any], seeds: dict[str, int], iteration
 def check_global_rng(make_adapter: Callable[[], Any], reference: list[tuple],
                      n_skills: int) -> None:
     """A fresh adapter built and trained with the global generators (``random``, numpy's
-    ``np.random``, torch's) seeded differently gives the same results as ``reference`` (the
-    fingerprints of the adapter built under seed 1); else say which generator it uses, or
-    that it is not reproducible at all."""
-    other = _run_fresh(make_adapter, {name: 2 for name in _global_generators()},
-                       len(reference), n_skills)
+    ``np.random``, torch's) seeded otherwise (:func:`_seed_globals` run 2) gives the same
+    results as ``reference`` (the fingerprints of the first iterations of run 1); else say
+    which generator it depends on, or that it is not reproducible at all."""
+    other = _run_fresh(make_adapter, 2, len(reference), n_skills)
     difference = _first_difference(reference, other)
     if difference is None:
         return
-    again = _run_fresh(make_adapter, {}, len(reference), n_skills)
+    again = _run_fresh(make_adapter, 1, len(reference), n_skills)
     if _first_difference(reference, again) is not None:
         raise ContractError(
             f"HRLAdapter: two adapters built alike with the same seed gave different results "
@@ -512,13 +525,13 @@ def check_global_rng(make_adapter: Callable[[], Any], reference: list[tuple],
             "seed: seed every generator it makes (np.random.default_rng(seed)), and do not use "
             "the clock or unseeded generators")
     used = [name for name in _global_generators()
-            if _first_difference(reference, _run_fresh(make_adapter, {name: 2},
-                                                       len(reference), n_skills)) is not None]
+            if _first_difference(reference, _run_fresh(make_adapter, 2, len(reference),
+                                                       n_skills, only=name)) is not None]
     raise ContractError(
         f"HRLAdapter: the results depend on the global random generator(s) "
-        f"{', '.join(used) or 'together'} ({difference} when they were seeded differently); "
-        "an adapter must keep its own generators (np.random.default_rng(seed), "
-        "torch.Generator, or save and restore the global states around its work, as "
+        f"{', '.join(used) or 'together'} ({difference} when they were seeded otherwise); "
+        "an adapter must keep its own generators (np.random.default_rng(seed), a "
+        "torch.Generator, or the global states saved and restored around its work, as "
         "OptionsAdapter._own_rngs does): other components reseed the global ones, and a "
         "resumed run does not restore them")
 
@@ -546,13 +559,11 @@ class _StaySkill:
         return self.inner.act(observations, steps, slots)
 
 
-#: how far above every old bias :class:`_FavourNew` puts the new skill's logit
-FAVOUR = 10.0
-
-
 class _FavourNew:
-    """An integrator for the add_skill test: a zero row and a bias ``FAVOUR`` above the old
-    ones', so the new skill is by far the most likely one at once."""
+    """An integrator for the add_skill test: a zero row and the bias ``logsumexp`` of the old
+    ones, so that where the old rows add little (a young policy) the new skill is about as
+    likely as all the others together: chosen at once, and the sampling still random (what
+    the resume check needs)."""
 
     def __call__(self, weight: Any, bias: Any, context: Any) -> tuple[Any, Any]:
         import torch
@@ -562,7 +573,7 @@ class _FavourNew:
         if bias is None:
             return grown, None
         bias = torch.as_tensor(bias).detach()
-        return grown, torch.cat([bias, (bias.max() + FAVOUR).reshape(1)], dim=0)
+        return grown, torch.cat([bias, torch.logsumexp(bias, 0).reshape(1)], dim=0)
 
 
 def _fresh_skill(suite: Any, adapter: Any) -> Any:
@@ -702,14 +713,17 @@ def check_adapter(make_adapter: Callable[[], Any], integrator: Any = None, suite
     checks = Checks(record, ADAPTER_CHECKS, "HRLAdapter")
     adapter = None
     try:
-        with _global_seeds({}):  # the reference the global-generator check compares with
+        with _kept_globals():  # run 1: what the global-generator check compares with
             with checks.check("members"):
+                _seed_globals(1, 0)
                 adapter = calling("the adapter's factory", make_adapter)
                 checks.who = f"HRLAdapter ({_name(adapter)})"
                 check_adapter_members(adapter)
             n = int(adapter.n_skills)
             with checks.check("metrics and batch"):
+                _seed_globals(1, 1)
                 first = _iterate(adapter, n)
+                _seed_globals(1, 2)
                 second = _iterate(adapter, n)
         _check_batches(make_adapter, first, second, n, checks)
         _check_add_skill(adapter, suite, second[1], checks, sample_iterations)
@@ -776,9 +790,10 @@ def _check_add_skill(adapter: Any, suite: Any, batch: Batch, checks: Checks,
         raise ContractError(
             f"HRLAdapter.add_skill: the added skill (high-level action {n}) was not chosen "
             f"once in {sample_iterations} iterations ({decisions} decisions) after add_skill, "
-            f"though the integrator it was given put its logit {FAVOUR:g} above every other "
-            "skill's bias; the agent must sample from the grown head and run trained.skill "
-            "for the new action (e.g. HierarchySampler.add_skill(trained.skill))")
+            "though the integrator it was given made it about as likely as all the others "
+            "together (its bias the logsumexp of theirs); the agent must sample from the "
+            "grown head and run trained.skill for the new action (e.g. "
+            "HierarchySampler.add_skill(trained.skill))")
 
 
 def _check_save_load(adapter: Any, make_adapter: Callable[[], Any], checks: Checks) -> None:
@@ -795,9 +810,11 @@ def _check_save_load(adapter: Any, make_adapter: Callable[[], Any], checks: Chec
                     raise ContractError(f"HRLAdapter.save: wrote {path.name}, {what}, which "
                                         "could run code when read; save without pickle "
                                         "(asa_plugin.plain_state: write_weights / write_state)")
-                with _global_seeds({}):
+                with _kept_globals():
+                    _seed_globals(1, 9)
                     uninterrupted = _fingerprint(*_iterate(adapter, n))
-                with _global_seeds({name: 3 for name in _global_generators()}):
+                with _kept_globals():
+                    _seed_globals(3, 0)
                     other = calling("the adapter's factory", make_adapter)
                     try:
                         other.load(directory)
@@ -818,7 +835,8 @@ def _check_save_load(adapter: Any, make_adapter: Callable[[], Any], checks: Chec
                     raise ContractError(f"HRLAdapter.save/load: the loaded adapter's skills "
                                         f"are {loaded}, the saved one's {names}")
             with checks.check("resume equals an uninterrupted run"):
-                with _global_seeds({name: 4 for name in _global_generators()}):
+                with _kept_globals():
+                    _seed_globals(3, 9)
                     resumed = _fingerprint(*_iterate(other, n))
                 difference = _difference(uninterrupted, resumed, "the iteration after loading")
                 if difference:
