@@ -80,7 +80,7 @@ class Broken(OptionsAdapter):
         if self.breaks != "global rng":
             with super()._own_rngs():
                 yield
-        else:  # seeds torch's global generator when built, then samples from it
+        else:  # the global generators, not its own
             yield
 
     def _decide(self, observations, copies):
@@ -106,10 +106,23 @@ class Broken(OptionsAdapter):
             write_state(Path(directory) / "state.npz", state)
 
 
+class SeedsTheGlobals(Broken):
+    """Seeds the global generators when built, then samples from them (``breaks`` is
+    ``global rng``): reproducible alone, not when another component reseeds them."""
+
+    breaks = "global rng"
+
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        torch.manual_seed(self.seed)
+        np.random.seed(self.seed)
+
+
 def broken(breaks):
     def make():
-        adapter = Broken(suite=ToySuite(), seed=0, steps_per_iteration=20, num_envs=4,
-                         horizon=5, net_arch=[8, 8], algorithm="ppo", n_epochs=1)
+        cls = SeedsTheGlobals if breaks == "global rng" else Broken
+        adapter = cls(suite=ToySuite(), seed=0, steps_per_iteration=20, num_envs=4, horizon=5,
+                      net_arch=[8, 8], algorithm="ppo", n_epochs=1)
         adapter.breaks = breaks
         return adapter
     return make
