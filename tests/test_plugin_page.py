@@ -79,3 +79,23 @@ def test_the_pages_spec_runs_with_every_strategy(installed, tmp_path):
     skill = run.adapter.skills[-1]
     assert type(skill.stop_function).__name__ == "StillOrN"
     assert len(added[0]["curve"]) == 2  # quick_sb3's two iterations
+
+
+def test_asa_check_passes_the_pages_strategies(installed, tmp_path, capsys):
+    """`asa check` on the page's spec is green, and its Python block of checkers runs."""
+    from asa_plugin.cli import main
+
+    _, files = installed
+    spec = tmp_path / "my_spec.yaml"
+    spec.write_text(files["my_spec.yaml"])
+    assert main(["check", str(spec)]) == 0, capsys.readouterr().out
+    out = capsys.readouterr().out
+    for role, kind in [("detector", "shortest_first"), ("decision_rule", "from_iteration"),
+                       ("reward", "manhattan"), ("stop_function", "still_or_n"),
+                       ("integrator", "copy_first"), ("skill_factory", "quick_sb3")]:
+        assert re.search(rf"^{role} +{kind} ", out, flags=re.MULTILINE), (role, kind)
+    assert re.search(r"^detector +shortest_first +ranked best first +passed$", out,
+                     flags=re.MULTILINE)
+    (block,) = [b for b in re.findall(r"```python\n(.*?)```", PAGE.read_text(), flags=re.DOTALL)
+                if "asa_plugin.checks_roles" in b]
+    exec(compile(block, "writing_a_plugin.md", "exec"), {})
