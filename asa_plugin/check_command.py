@@ -80,6 +80,7 @@ class _Table:
 
     def __init__(self) -> None:
         self.rows: list[CheckRow] = []
+        self.notes: list[str] = []  # warnings of checks only partly made
 
     def recorder(self, role: str, component: str) -> Callable[[str, str, str], None]:
         def record(check: str, status: str, detail: str) -> None:
@@ -91,19 +92,28 @@ class _Table:
         check is in the rows already; anything raised before the first check (the component
         or its inputs could not be made) becomes a failed row of its own."""
         before = len(self.rows)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", CheckWarning)  # the table says it
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", CheckWarning)
             try:
                 checks(self.recorder(role, component))
             except Exception as exc:  # noqa: BLE001 - reported in the table
                 if len(self.rows) == before or not isinstance(exc, ContractError):
                     self.rows.append(CheckRow(role, component, "inputs for the checks", FAILED,
                                               f"{type(exc).__name__}: {exc}"))
+        for warning in caught:
+            text = str(warning.message)
+            if not issubclass(warning.category, CheckWarning):
+                warnings.warn_explicit(warning.message, warning.category, warning.filename,
+                                       warning.lineno)
+            elif "' not checked: " not in text:  # a skipped check is a row already
+                self.notes.append(f"{role} {component}: {text}")
 
 
-def check_components(path: str | Path, seed: int | None = None) -> list[CheckRow]:
+def check_components(path: str | Path,
+                     seed: int | None = None) -> tuple[list[CheckRow], list[str]]:
     """Build the components of the spec at ``path`` with tiny budgets and run every checker
-    that applies; the rows of the table, in role order."""
+    that applies; the rows of the table, in role order, and the warnings of the checks that
+    could be made only in part (:class:`~asa_plugin.checks.CheckWarning`)."""
     from asa_plugin.checks import check_adapter, check_suite
     from asa_plugin.checks_roles import (
         candidate_of,
@@ -191,12 +201,12 @@ def check_components(path: str | Path, seed: int | None = None) -> list[CheckRow
     close = getattr(getattr(run.adapter, "vec_env", None), "close", None)
     if callable(close):
         close()
-    return table.rows
+    return table.rows, table.notes
 
 
-def format_rows(rows: list[CheckRow]) -> str:
-    """The table ``asa check`` prints, then the failures' messages and the reasons of the
-    checks not applicable, and a count."""
+def format_rows(rows: list[CheckRow], notes: list[str] = ()) -> str:
+    """The table ``asa check`` prints, then the failures' messages, the reasons of the
+    checks not applicable, the ``notes`` (what a passed check could not tell), and a count."""
     header = CheckRow("ROLE", "COMPONENT", "CHECK", "RESULT")
     cells = [(r.role, r.component, r.check, r.status) for r in [header, *rows]]
     widths = [max(len(c[i]) for c in cells) for i in range(3)]
@@ -206,6 +216,8 @@ def format_rows(rows: list[CheckRow]) -> str:
         if chosen:
             lines += ["", f"{title}:"]
             lines += [f"  {r.role} {r.component}, {r.check}: {r.detail}" for r in chosen]
+    if notes:
+        lines += ["", "warnings:"] + [f"  {note}" for note in notes]
     counts = {s: sum(r.status == s for r in rows) for s in (PASSED, FAILED, NOT_APPLICABLE,
                                                              NOT_RUN)}
     lines += ["", ", ".join(f"{n} {s}" for s, n in counts.items() if n or s in (PASSED,

@@ -76,8 +76,8 @@ def cmd_check(args: argparse.Namespace) -> int:
     load_spec(args.spec)  # SpecError: every field problem, nothing heavy imported yet
     from asa_plugin.check_command import FAILED, check_components, format_rows
 
-    rows = check_components(args.spec, seed=args.seed)
-    print(format_rows(rows))
+    rows, notes = check_components(args.spec, seed=args.seed)
+    print(format_rows(rows, notes))
     return 1 if any(row.status == FAILED for row in rows) else 0
 
 

@@ -552,3 +552,23 @@ def test_asa_check_on_a_broken_plugin_is_red(tmp_path, capsys):
     assert re.search(r"^adapter +options +resume equals an uninterrupted run +passed$", out,
                      flags=re.MULTILINE)
     assert re.search(r"^\d+ passed, 1 failed", out, flags=re.MULTILINE)
+
+
+class NoReferences(ToySuite):
+    def reference_skills(self):
+        return {}
+
+
+def test_a_suite_without_reference_skills_passes_with_a_warning_the_table_shows():
+    from asa_plugin.check_command import _Table, format_rows
+    from asa_plugin.checks import check_suite
+
+    with pytest.warns(CheckWarning, match=r"reference_skills\(\) is empty: the skill-quality "
+                      "experiment"):
+        check_suite(NoReferences())
+    table = _Table()
+    table.run("env", "toy/Grid-v0", lambda record: check_suite(NoReferences(), record=record))
+    assert {row.status for row in table.rows} == {PASSED}
+    text = format_rows(table.rows, table.notes)
+    assert "warnings:\n  env toy/Grid-v0: EnvSuite (NoReferences).reference_skills() is empty" \
+        in text
