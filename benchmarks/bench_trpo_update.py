@@ -51,6 +51,9 @@ from asa_plugin.trpo import TRPO
 PAPER = {"num_envs": 100, "horizon": 50, "gamma": 0.99, "gae_lambda": 1.0, "net_arch": [32, 32]}
 STEPS_PER_ITERATION = 5000
 REFERENCE = "sb3-contrib TRPO.train"
+#: the options adapter's fields that select sb3-contrib's own update (its defaults before
+#: results/trpo_check/)
+SB3_UPDATE = {"fisher": "autograd", "fvp_sub_sampling": 1, "critic_fit": "minibatch"}
 
 # name -> (class, asa_plugin.trpo.TRPO options, torch threads); the options are the adapter
 # fields of the same names (``--set adapter.fisher=analytic ...``)
@@ -79,7 +82,8 @@ def prepared_adapter(warmup: int, checkpoint: Path | None, seed: int = 0):
     """The adapter after ``warmup`` iterations (or loaded), its buffer filled with one rollout,
     and a held-out rollout's ``(observations, returns)`` from the same policy."""
     adapter = OptionsAdapter(CoinGathererSuite(), seed=seed,
-                             steps_per_iteration=STEPS_PER_ITERATION, **PAPER)
+                             steps_per_iteration=STEPS_PER_ITERATION, **PAPER,
+                             **SB3_UPDATE)  # the warm-up with sb3-contrib's update, as documented
     if checkpoint is not None:
         adapter.load(checkpoint)
     for _ in range(warmup):
