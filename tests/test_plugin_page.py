@@ -14,6 +14,8 @@ import pytest
 
 from asa_plugin.plugins import get_registry, reset_registry
 
+pytestmark = pytest.mark.slow  # installs the page's package with pip
+
 PAGE = Path(__file__).resolve().parents[1] / "docs" / "writing_a_plugin.md"
 
 
@@ -98,4 +100,4 @@ def test_asa_check_passes_the_pages_strategies(installed, tmp_path, capsys):
                      flags=re.MULTILINE)
     (block,) = [b for b in re.findall(r"```python\n(.*?)```", PAGE.read_text(), flags=re.DOTALL)
                 if "asa_plugin.checks_roles" in b]
-    exec(compile(block, "writing_a_plugin.md", "exec"), {})
+    exec(compile(block, "writing_a_plugin.md", "exec"), {})  # noqa: S102 - the page's own block
