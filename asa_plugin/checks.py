@@ -777,8 +777,12 @@ def _check_add_skill(adapter: Any, suite: Any, batch: Batch, checks: Checks,
                     "yet, or not reachable through its attributes)")
     else:
         with checks.check("optimizer state kept"):
-            for path, opt, moments in stateful:
-                check_optimizer_kept(path, opt, moments)
+            now = dict(_optimizers(adapter))  # by path: the same optimizer, or one built anew
+            for path, _, moments in stateful:
+                if path not in now:
+                    raise ContractError(f"HRLAdapter.add_skill: the optimizer {path} is gone "
+                                        "after add_skill; keep it and grow its state")
+                check_optimizer_kept(path, now[path], moments)
     with checks.check("added skill sampled"):
         decisions = 0
         for _ in range(sample_iterations):

@@ -89,6 +89,11 @@ class Broken(OptionsAdapter):
             actions = np.minimum(actions, len(self.suite.skills()) - 1)
         return actions, extras
 
+    def add_skill(self, trained, integrator, candidate):
+        super().add_skill(trained, integrator, candidate)
+        if self.breaks == "new optimizer":  # the Adam moments of the old skills lost
+            self.policy.optimizer = torch.optim.Adam(self.policy.parameters(), lr=3e-4)
+
     def save(self, directory):
         if self.breaks == "save drops added skills":
             added, self.added_skills = self.added_skills, []
@@ -142,6 +147,9 @@ def test_the_options_adapter_passes_every_check():
     ("global rng", "no global random generators",
      (r"HRLAdapter: the results depend on the global random generator\(s\) .*torch's "
      r"\(iteration 1: ")),
+    ("new optimizer", "optimizer state kept",
+     (r"HRLAdapter.add_skill: dropped the optimizer state of adapter.model.policy.optimizer "
+     r"\(param group 0, parameter 0, state 'exp_avg'")),
     ("never chosen", "added skill sampled",
      (r"HRLAdapter.add_skill: the added skill \(high-level action 6\) was not chosen once in 3 "
      r"iterations \(60 decisions\)")),
