@@ -13,12 +13,20 @@ writes only its run folder, holding the folder's lock (``.lock``, ``flock``); th
 every node sees at the same path. A task whose worker process or node dies is retried by Ray
 (``RETRIES`` times) and resumes the run from its last checkpoint. Ray is imported only here,
 and only when a grid runs on it.
+
+A local Ray instance (no ``--address``, no ``RAY_ADDRESS``) listens on 127.0.0.1 only: Ray's
+GCS, raylet and workers take no authentication, so on an address other machines reach anyone
+there could run code as this user. Its processes end with the driver, however the driver ends
+(:mod:`asa_plugin.ray_reaper`).
 """
 
 from __future__ import annotations
 
 import os
+import secrets
 import signal
+import subprocess
+import sys
 import time
 from collections import Counter
 from pathlib import Path
@@ -30,6 +38,7 @@ from asa_plugin.experiment import (
     RunPlan,
     _exit_on_sigterm,
     _job,
+    run_dir_problem,
 )
 from asa_plugin.files import RunLockedError, lock_run_dir, unlock_run_dir
 
@@ -69,7 +78,7 @@ def schedule_on_ray(exp: ExperimentSpec, base_dir: Path, address: str | None = N
     if not plan.unfinished:  # every run finished: no need to start Ray
         plan.announce("on Ray")
         return plan.statuses
-    started, dashboard = _connect(ray, address)
+    started, dashboard, reaper = _connect(ray, address)
     task = ray.remote(num_cpus=exp.cpus_per_run, max_retries=RETRIES)(_run_task)
     refs: dict[Any, tuple[str, int]] = {}
     shown = ""
@@ -105,6 +114,8 @@ def schedule_on_ray(exp: ExperimentSpec, base_dir: Path, address: str | None = N
             signal.signal(signal.SIGTERM, previous)
         if started:
             ray.shutdown()
+        if reaper is not None:
+            _stop_reaper(reaper)
     return plan.statuses
 
 
@@ -119,21 +130,96 @@ def progress_line(plan: RunPlan) -> str:
     return line + (f", not run {states['not run']}" if states["not run"] else "")
 
 
-def _connect(ray: Any, address: str | None) -> tuple[bool, str | None]:
+#: the address a local Ray instance listens on: this machine only
+LOCAL_HOST = "127.0.0.1"
+
+
+def _connect(ray: Any, address: str | None) -> tuple[bool, str | None, Any]:
     """Join the cluster at ``address`` or ``RAY_ADDRESS``, else start a local Ray instance.
-    Returns (whether this call started Ray, the dashboard's URL if Ray runs one)."""
+    Returns (whether this call started Ray, the dashboard's URL if Ray runs one, the reaper
+    process that ends the local instance's processes after the driver, or None)."""
     if ray.is_initialized():
-        return False, None
+        return False, None, None
     address = address or os.environ.get("RAY_ADDRESS") or "local"
+    reaper = None
     try:
-        context = ray.init(address=address, logging_level="WARNING")
+        if address == "local":
+            context, reaper = _start_local(ray)
+        else:
+            context = ray.init(address=address, logging_level="WARNING")
     except ConnectionError as exc:
         raise ExperimentError(
             f"cannot join the Ray cluster at {address}: {exc}. Start its head with `ray start "
             "--head` (docs/ray.md), or leave out --address and RAY_ADDRESS to run on a local "
             "Ray instance") from None
     url = getattr(context, "dashboard_url", None)
-    return True, (url if not url or "://" in url else f"http://{url}")
+    return True, (url if not url or "://" in url else f"http://{url}"), reaper
+
+
+def _start_local(ray: Any) -> tuple[Any, Any]:
+    """``ray.init`` of a local instance bound to :data:`LOCAL_HOST`, its processes marked for
+    the reaper, which is started first. Returns (Ray's context, the reaper process).
+
+    Ray, on Linux, replaces a node address of 127.0.0.1 by the machine's outward address unless
+    ``RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER`` is 0 (its switch for single-machine instances, read
+    by the ``ray_constants`` module when imported): that switch is set for the instance's
+    processes (environment) and for this process (the module's constant) while Ray starts, and
+    put back afterwards. The instance's servers then bind to 127.0.0.1 (the dashboard already
+    does by default). If Ray still reports another address, the instance is shut down and the
+    grid refused rather than served on a reachable address.
+    """
+    from asa_plugin.ray_reaper import TAG
+
+    token = secrets.token_hex(8)
+    reaper = subprocess.Popen(
+        [sys.executable, "-m", "asa_plugin.ray_reaper", str(os.getpid()), token],
+        stdin=subprocess.PIPE, env={k: v for k, v in os.environ.items() if k != TAG},
+        start_new_session=True)  # Ctrl-C in a terminal is for this process, not the reaper
+    switch = "RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER"
+    saved = {name: os.environ.get(name) for name in (switch, TAG)}
+    constants = getattr(getattr(ray, "_private", None), "ray_constants", None)
+    saved_constant = getattr(constants, "ENABLE_RAY_CLUSTER", None)
+    os.environ[switch], os.environ[TAG] = "0", token
+    if constants is not None:
+        constants.ENABLE_RAY_CLUSTER = False
+    try:
+        context = ray.init(address="local", logging_level="WARNING",
+                           _node_ip_address=LOCAL_HOST, dashboard_host=LOCAL_HOST)
+    except BaseException:
+        _stop_reaper(reaper)
+        raise
+    finally:
+        for name, value in saved.items():
+            if value is None:
+                os.environ.pop(name, None)
+            else:
+                os.environ[name] = value
+        if constants is not None:
+            constants.ENABLE_RAY_CLUSTER = saved_constant
+    node = getattr(context, "address_info", {}).get("node_ip_address", LOCAL_HOST)
+    if node != LOCAL_HOST:
+        ray.shutdown()
+        _stop_reaper(reaper)
+        raise ExperimentError(
+            f"the local Ray instance came up on {node}, not on {LOCAL_HOST} only; Ray has no "
+            "authentication, so it would take work from anyone who reaches that address. "
+            f"Start a head bound to this machine yourself (`ray start --head --node-ip-address "
+            f"{LOCAL_HOST}`) and pass its address with --address, or use --backend local")
+    return context, reaper
+
+
+def _stop_reaper(reaper: Any, timeout: float = 30.0) -> None:
+    """Close the reaper's pipe (it then ends what is left of the local instance) and wait for
+    it."""
+    try:
+        reaper.stdin.close()
+    except OSError:
+        pass
+    try:
+        reaper.wait(timeout=timeout)
+    except subprocess.TimeoutExpired:
+        reaper.kill()
+        reaper.wait()
 
 
 def _cpus(ray: Any) -> float:
@@ -163,6 +249,9 @@ def _run_task(args: tuple) -> tuple[str, int, str]:
     """A run's Ray task: the local backend's job, once this process holds the run folder's lock
     (waiting up to ``LOCK_WAIT`` seconds for the lock of a dead node's process to lapse)."""
     run_dir = args[2]
+    problem = run_dir_problem(run_dir)
+    if problem is not None:  # before the lock, which would create folders through the link
+        return args[3], args[4], f"failed: {problem}"
     deadline = time.monotonic() + LOCK_WAIT
     while True:
         try:

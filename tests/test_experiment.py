@@ -360,50 +360,65 @@ def test_a_metric_a_condition_does_not_log_is_left_out_not_written_as_nan(tmp_pa
     assert (tmp_path / "out" / "termination_rate.png").exists()
 
 
-def test_pool_gets_a_run_only_when_a_worker_is_free(tmp_path, monkeypatch):
+def test_a_run_starts_only_when_a_worker_is_free(tmp_path, monkeypatch):
     from asa_plugin import experiment
 
-    submitted: list[str] = []
-    outstanding: list[object] = []
+    started: list[str] = []
+    workers: list[object] = []
 
-    class Result:
-        def __init__(self, args):
-            self.args, self.polls = args, 0
+    class Conn:
+        """The experiment's end of a worker's pipe: a run sent is done at once, its status
+        comes one look later."""
 
-        def ready(self):
-            self.polls += 1
-            return self.polls > 1
+        def __init__(self):
+            self.status, self.polls = None, 0
 
-        def get(self):
-            _, _, run_dir, condition, seed = self.args
+        def send(self, job):
+            if job is None:
+                return
+            assert self.status is None, "a run sent to a busy worker"
+            _, _, run_dir, condition, seed = job
             Path(run_dir).mkdir(parents=True, exist_ok=True)
             (Path(run_dir) / "DONE").write_text("finished\n")
             (Path(run_dir) / "events.jsonl").write_text(
                 json.dumps({"event": "skill_added", "iteration": 1}) + "\n")
-            outstanding.remove(self)
-            return condition, seed, "done"
+            started.append(condition)
+            self.status, self.polls = (condition, seed, "done"), 0
 
-    class Pool:
-        def __init__(self, n, initializer=None, initargs=()):
-            self.n = n
+        def poll(self):
+            self.polls += 1
+            return self.status is not None and self.polls > 1
 
-        def apply_async(self, fn, args):
-            outstanding.append(Result(args[0]))
-            assert len(outstanding) <= self.n, "more runs handed out than workers"
-            submitted.append(args[0][3])
-            return outstanding[-1]
+        def recv(self):
+            status, self.status = self.status, None
+            return status
 
         def close(self): ...
-        def join(self): ...
-        def terminate(self): ...
 
-    monkeypatch.setattr(experiment.mp, "get_context", lambda _: type("C", (), {"Pool": Pool}))
-    monkeypatch.setattr(experiment.time, "sleep", lambda _: None)
+    class Process:
+        pid, exitcode = 0, 0
+
+        def __init__(self, target, args, name, daemon): ...
+
+        def start(self):
+            workers.append(self)
+            assert len(workers) <= 2, "more worker processes than workers"
+
+        def join(self, timeout=None): ...
+
+        def is_alive(self):
+            return False
+
+    context = type("Context", (), {"Process": Process,
+                                   "Pipe": staticmethod(lambda: (Conn(), Conn()))})
+    monkeypatch.setattr(experiment.mp, "get_context", lambda _: context)
+    monkeypatch.setattr(experiment, "_wait_any", lambda conns, timeout: None)
     exp = load_experiment(_experiment(tmp_path, workers=2))
     statuses = experiment._schedule(exp, tmp_path, 2)
     assert sorted(c for c, _, _ in statuses) == ["asa", "bad", "base", "ideal"]
+    assert {st for _, _, st in statuses} == {"done"} and len(workers) == 2
     # bad (listed first) waits for asa; once asa is done it goes before the later-listed runs
-    assert submitted.index("bad") < submitted.index("ideal")
+    assert started.index("bad") < started.index("ideal")
 
 
 def test_condition_names_in_quality_and_figures_are_checked_with_file_and_line(tmp_path):
