@@ -183,7 +183,7 @@ def whole_runs(out: Path, before: bool = True) -> None:
         for which, extra in pairs:
             run_dir = out / f"{spec.replace('.yaml', '')}_{which}"
             wall, timings = whole_run(spec, run_dir, extra)
-            iterations = sum(1 for _ in open(run_dir / "metrics.csv")) - 1
+            iterations = len((run_dir / "metrics.csv").read_text().splitlines()) - 1
             split = ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
             per_update = timings.get("learner_update", 0.0) / max(iterations, 1)
             verdict = ((f"target <= {target} s: " + ("met" if wall <= target else "missed"))
