@@ -8,6 +8,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 import asa_plugin
 
 CORE = Path(asa_plugin.__file__).resolve().parent
@@ -46,6 +48,7 @@ def test_the_core_imports_nothing_from_adapters_or_envs():
     assert not problems, "the core must not import adapters or envs:\n" + "\n".join(problems)
 
 
+@pytest.mark.slow  # a fresh interpreter
 def test_every_core_module_imports_with_adapters_and_envs_blocked():
     modules = [f"asa_plugin.{p.stem}" for p in sorted(CORE.glob("*.py")) if p.stem != "__main__"]
     code = f"""
@@ -83,6 +86,7 @@ def test_bundled_adapters_and_envs_come_through_the_entry_point_group():
         assert (reg.plugin, reg.distribution) == (plugin, "asa-plugin")
 
 
+@pytest.mark.slow  # builds every role, several seconds
 def test_the_documented_factory_calls_are_the_ones_the_runner_makes(monkeypatch, tmp_path):
     """docs/architecture.md and hookspecs.py give each role's factory call; building a run
     makes exactly those calls (the host-supplied keyword arguments besides the params)."""

@@ -190,6 +190,7 @@ def same_candidates(got, want):
         assert a.start_states == b.start_states and a.end_states == b.end_states
 
 
+@pytest.mark.slow  # several seconds
 @pytest.mark.parametrize("options", [{}, {"min_count": 3, "max_length": 7, "min_f_score": 0.5},
                                      {"null_model": "uniform", "top_k": 5, "max_duration": 3}])
 def test_streamed_file_gives_the_same_candidates_as_before(tmp_path, options):
@@ -244,6 +245,7 @@ def test_iter_trajectories_jsonl_streams_line_by_line(tmp_path):
         next(lines)
 
 
+@pytest.mark.slow  # a large file, several seconds
 def test_loading_takes_about_the_memory_of_the_numbers(tmp_path):
     # measured once on a 100 MB file (the sample repeated 1671 times, 5.1 M steps): loading
     # 5.2 s, 199 MB peak resident set size (25.3 s and 2.4 GB before streaming; asa detect

@@ -192,6 +192,7 @@ def test_run_errors_exit_2_and_write_nothing(tmp_path, capsys):
     assert "you must write KEY=VALUE" in capsys.readouterr().err
 
 
+@pytest.mark.slow  # a subprocess
 def test_output_piped_into_a_reader_that_leaves_early_is_not_an_error():
     """``asa schema | head``: no BrokenPipeError traceback, exit status 0."""
     import subprocess

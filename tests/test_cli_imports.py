@@ -29,6 +29,8 @@ from asa_plugin.plugins import (
     reset_registry,
 )
 
+pytestmark = pytest.mark.slow  # each test starts a fresh interpreter
+
 ROOT = Path(__file__).resolve().parents[1]
 HEAVY = ("torch", "stable_baselines3", "sb3_contrib", "mujoco")
 NUMERIC = ("numpy", "gymnasium", "numba")

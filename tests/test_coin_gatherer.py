@@ -211,6 +211,7 @@ def test_batch_is_a_batched_env_and_seeded():
     assert obs.shape == (2, 9)
 
 
+@pytest.mark.slow  # several seconds
 def test_batch_equals_single_env_step_for_step():
     rng = np.random.default_rng(11)
     k = 24

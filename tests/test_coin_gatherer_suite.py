@@ -307,6 +307,7 @@ def test_crude_walker_stops_at_the_target_or_when_blocked():
     assert obs[0, :2].tolist() == [6, 5] and steps[0] == 2
 
 
+@pytest.mark.slow  # an exact search, several seconds
 def test_exact_search_original_skills_need_40_decisions_for_six_coins():
     """The original experiment's launcher: "ideal path is 40" next to the horizon 50."""
     from asa_plugin.envs.coin_gatherer_search import explore

@@ -63,6 +63,7 @@ def _overrides(path: Path, condition: str) -> dict:
     return c.get("overrides", {})
 
 
+@pytest.mark.slow  # builds every condition, several seconds
 def test_the_reproduction_grids_validate_and_share_their_methods():
     """Both pre-registered grids run the same three methods: the shared block, the original
     code's online method, and that method with the paper's null count; asa_paper_method differs

@@ -61,6 +61,7 @@ def _experiment(tmp_path: Path, workers: int = 1) -> Path:
     return path
 
 
+@pytest.mark.slow  # worker processes
 def test_grid_runs_dependencies_aggregates_and_skips_finished_runs(tmp_path):
     path = _experiment(tmp_path)
     summary = run_experiment(path)
@@ -114,6 +115,7 @@ def test_grid_runs_dependencies_aggregates_and_skips_finished_runs(tmp_path):
     assert "| bad |" not in (out / "summary.md").read_text()
 
 
+@pytest.mark.slow  # worker processes
 def test_parallel_workers_give_the_same_results(tmp_path):
     one = tmp_path / "one"
     two = tmp_path / "two"
@@ -151,6 +153,7 @@ def _children(pid: int) -> set[int]:
     return found
 
 
+@pytest.mark.slow  # an experiment in a subprocess
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="needs Linux /proc")
 def test_sigterm_stops_the_worker_processes_too(tmp_path):
     import signal

@@ -18,6 +18,8 @@ from test_experiment import _experiment
 
 from asa_plugin.experiment import run_experiment
 
+pytestmark = pytest.mark.slow  # starts Ray
+
 ray = pytest.importorskip("ray")
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

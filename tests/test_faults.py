@@ -19,6 +19,8 @@ import pytest
 from asa_plugin.files import RunLockedError, lock_run_dir, unlock_run_dir
 from asa_plugin.runner import RunError, prepare_run
 
+pytestmark = pytest.mark.slow  # every test damages and resumes a run, several seconds each
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 TINY = ["iterations=12", "steps_per_iteration=40", "adapter.num_envs=4", "checkpoint_every=3",
         "decision_rule.kind=manual", "decision_rule.iterations=[4]", "detector.min_count=2",

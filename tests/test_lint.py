@@ -7,6 +7,8 @@ from pathlib import Path
 
 import pytest
 
+pytestmark = pytest.mark.slow  # runs ruff in a subprocess
+
 ROOT = Path(__file__).resolve().parent.parent
 
 

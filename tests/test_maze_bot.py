@@ -257,6 +257,7 @@ print("RENDER_OK")
 """
 
 
+@pytest.mark.slow  # MuJoCo rendering in a subprocess
 def test_render_rgb_array_or_skip_without_gl():
     done = subprocess.run(
         [sys.executable, "-c", RENDER_SCRIPT], capture_output=True, text=True, timeout=120, check=False

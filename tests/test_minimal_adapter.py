@@ -20,6 +20,8 @@ from asa_plugin.protocols import TrainedSkill
 from asa_plugin.records import Candidate
 from asa_plugin.runner import prepare_run
 
+pytestmark = pytest.mark.slow  # installs the example package with pip
+
 
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory):

@@ -15,6 +15,8 @@ from asa_plugin.plugins import get_registry
 from asa_plugin.records import Batch, Trajectory
 from asa_plugin.spec import SpecError, load_spec
 
+pytestmark = pytest.mark.slow  # installs the example package with pip
+
 
 @pytest.fixture(scope="module")
 def installed(tmp_path_factory):

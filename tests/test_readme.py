@@ -5,6 +5,7 @@ from __future__ import annotations
 import re
 from pathlib import Path
 
+import pytest
 import yaml
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -23,6 +24,7 @@ def test_python_snippet_runs_and_finds_the_planted_sequence(monkeypatch, capsys)
     assert first.startswith("(2, 2, 5, 8, 8)")  # the sample's planted sequence ranks first
 
 
+@pytest.mark.slow  # a one-minute training run
 def test_quick_look_command_detects_trains_and_integrates(tmp_path, capsys):
     """The README's quick look adds a skill (detection, training, integration) in a short run,
     and says so at its end, with the time report (kept by --quiet)."""

@@ -782,6 +782,7 @@ def test_mutated_long_lines_are_read_in_pieces_exactly_as_whole(monkeypatch):
     assert read_in_pieces > 300  # the mutations that keep a line valid (e.g. a digit changed)
 
 
+@pytest.mark.slow  # a 3.5 MB file, several seconds
 def test_a_single_line_trajectory_file_is_read_in_about_the_memory_of_its_text(tmp_path):
     """One trajectory of 100,000 steps on one line (3.5 MB): the reader holds the line's text
     and the arrays, not a Python float per number (which took 14 times the file)."""

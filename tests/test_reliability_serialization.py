@@ -340,6 +340,7 @@ def flip(path: Path, position: int, bits: int = 0xFF) -> None:
     path.write_bytes(bytes(data))
 
 
+@pytest.mark.slow  # resumes a run per flipped byte
 def test_every_flipped_byte_of_a_checkpoint_is_detected(tmp_path, options_runs):
     """At the level of the checks a resume makes before reading a checkpoint: every byte of
     COMPLETE with its lowest bit flipped (ASCII stays ASCII: ``"iteration": 2`` becomes 3), two
@@ -421,6 +422,7 @@ def test_an_edited_spec_is_refused_naming_the_field_and_a_longer_budget_is_not(
 # -- resume gives the logs of an uninterrupted run, for each adapter -----------------------------
 
 
+@pytest.mark.slow  # trains end to end, several seconds
 @pytest.mark.parametrize("adapter", ["option_critic", "hippo"])
 def test_a_resumed_run_has_the_logs_of_an_uninterrupted_one(tmp_path, adapter):
     spec = spec_for(tmp_path, adapter)

@@ -69,6 +69,7 @@ def test_full_pipeline_detect_train_integrate_continue(tmp_path):
     assert any((out / "tensorboard").iterdir())
 
 
+@pytest.mark.slow  # trains end to end, several seconds
 def test_policy_entropy_is_logged_and_the_guard_holds_an_undecided_policy_back(tmp_path):
     """policy_entropy (1 = the near-uniform initial policy) is a metrics.csv column; with
     max_policy_entropy below it the deadline adds nothing, with 1.0 it adds at the deadline."""
@@ -86,6 +87,7 @@ def test_policy_entropy_is_logged_and_the_guard_holds_an_undecided_policy_back(t
     assert added == {0.5: [17, 17, 17], 1.0: [17, 18, 18]}
 
 
+@pytest.mark.slow  # trains end to end, several seconds
 def test_resume_continues_where_the_checkpoint_left_off(tmp_path):
     out = tmp_path / "run"
     short = [b for b in TINY if not b.startswith("iterations=")] + ["iterations=2"]
@@ -100,6 +102,7 @@ def test_resume_continues_where_the_checkpoint_left_off(tmp_path):
     assert int(rows[-1]["n_skills"]) == 18  # the skill added at iteration 1 survived the resume
 
 
+@pytest.mark.slow  # trains end to end, several seconds
 def test_same_seed_same_metrics(tmp_path):
     budget = [b for b in TINY if not b.startswith("iterations=")] + ["iterations=2"]
     results = []
@@ -148,6 +151,7 @@ def test_reference_skill_is_added_at_the_given_iteration(tmp_path):
     assert [int(r["n_skills"]) for r in _rows(out / "metrics.csv")] == [17, 18, 18]
 
 
+@pytest.mark.slow  # trains end to end, several seconds
 def test_skill_goal_changed_leaves_unchanged_dimensions_out_of_the_new_skill(tmp_path):
     out = tmp_path / "run"
     run = prepare_run(
@@ -183,6 +187,7 @@ def test_tensorboard_gets_the_adapters_diagnostics_too(tmp_path):
     assert all(0.0 <= float(r["policy_entropy"]) <= 1.0 for r in _rows(out / "metrics.csv"))
 
 
+@pytest.mark.slow  # trains end to end, several seconds
 def test_maze_bot_example_replays_its_candidate_to_warm_start_the_new_skill(tmp_path):
     """examples/maze_bot.yaml as committed (discrete commands, max_duration, replay warm start,
     time feature, keep_best), tiny budget: detect -> replay + fit -> train -> integrate."""

@@ -131,6 +131,7 @@ def test_minibatch_size_divides_the_rollout(rollout, n_minibatches):
 # -- training ---------------------------------------------------------------------------------
 
 
+@pytest.mark.slow  # trains a skill, several seconds
 def test_training_raises_success_rate_above_the_untrained_policy():
     result = trained()
     before = success_rate(untrained_skill())
@@ -162,6 +163,7 @@ def test_training_restores_torch_thread_count():
     assert torch.get_num_threads() == threads
 
 
+@pytest.mark.slow  # trains skills, several seconds
 def test_same_seed_same_result_and_different_seed_differs():
     def run(seed):
         factory = SB3SkillFactory(iterations=3, **TINY)
@@ -298,6 +300,7 @@ def test_factory_on_coin_gatherer_with_end_region_stop_function_pickles():
     assert restored.stop_function.should_stop(ends, np.ones(4, dtype=np.int64), np.arange(4)).all()
 
 
+@pytest.mark.slow  # trains a skill, several seconds
 def test_early_stop_ends_training_once_the_success_rate_holds():
     full = SB3SkillFactory(iterations=12, **TINY)(make_candidate(), make_context())
     rates = [c["success_rate"] for c in full.curve]
@@ -318,6 +321,7 @@ def test_early_stop_ends_training_once_the_success_rate_holds():
     assert stopped.info["iterations"] == expected and "early_stop" not in full.info
 
 
+@pytest.mark.slow  # trains a skill, several seconds
 def test_plateau_early_stop_ends_training_when_the_success_rate_stops_rising():
     full = SB3SkillFactory(iterations=12, **TINY)(make_candidate(), make_context())
     rates = [c["success_rate"] for c in full.curve]
@@ -376,6 +380,7 @@ class FailsLater(HypercubeReward):
         return rewards, success
 
 
+@pytest.mark.slow  # trains a skill, several seconds
 def test_keep_best_ends_with_the_policy_of_the_best_iteration_when_training_got_worse():
     def run(keep_best: bool, iterations: int = 8):
         context = make_context()
