@@ -33,6 +33,8 @@ from asa_plugin.experiment import run_experiment
 from asa_plugin.files import lock_run_dir, unlock_run_dir
 from asa_plugin.runner import RunError, prepare_run
 
+pytestmark = pytest.mark.slow  # every test runs asa in a subprocess (a run killed, Ray, workers)
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 BASE = EXAMPLES / "coin_gatherer_base.yaml"
 TINY = ["iterations=3", "steps_per_iteration=40", "adapter.num_envs=4", "checkpoint_every=1"]
@@ -267,7 +269,6 @@ def test_a_second_run_on_a_busy_folder_is_refused_before_it_reads_or_writes(faul
 # -- a killed worker ---------------------------------------------------------------------------
 
 
-@pytest.mark.slow
 def test_an_experiment_with_a_killed_worker_retries_or_fails_the_run_in_bounded_time(
         fault_plugin, tmp_path):
     """A real pool of 2 workers: the worker of run a is killed once after its first checkpoint
@@ -411,7 +412,6 @@ def ray_driver():
         driver.wait()
 
 
-@pytest.mark.slow
 def test_a_local_ray_instance_listens_on_127_0_0_1_only(ray_driver):
     driver, token = ray_driver
     members = {driver.pid} | _descendants(driver.pid) | _tagged(token)
@@ -422,7 +422,6 @@ def test_a_local_ray_instance_listens_on_127_0_0_1_only(ray_driver):
     assert {address for address, _ in addresses} <= loopback, addresses
 
 
-@pytest.mark.slow
 def test_no_ray_process_outlives_a_killed_driver(ray_driver):
     driver, token = ray_driver
     instance = _descendants(driver.pid) | _tagged(token)
