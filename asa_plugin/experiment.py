@@ -29,7 +29,13 @@ import yaml
 from pydantic import AfterValidator, BaseModel, ConfigDict, Field, field_validator
 
 from asa_plugin.errors import AsaError
-from asa_plugin.names import PathEscapeError, check_name, checked_name, no_links_below
+from asa_plugin.names import (
+    PathEscapeError,
+    check_name,
+    check_template,
+    checked_name,
+    no_links_below,
+)
 from asa_plugin.spec import ReferenceSkill
 
 #: a name that becomes a file or folder name (a condition's run folder, a figure's file, a
@@ -187,23 +193,7 @@ class ExperimentSpec(BaseModel):
     @field_validator("output_dir")
     @classmethod
     def _placeholders(cls, value: str) -> str:
-        import string
-
-        try:
-            names = {f for _, f, _, _ in string.Formatter().parse(value) if f is not None}
-        except ValueError as exc:
-            raise ValueError(f"{value!r} is not a valid template ({exc}); write {{name}} or "
-                             "no braces") from None
-        unknown = sorted(names - {"name"})
-        if unknown:
-            raise ValueError(f"{value!r} uses {unknown}; only {{name}} (the experiment's name) "
-                             "is filled in")
-        try:  # a conversion or format spec a name cannot take, e.g. {name!x} or {name:d}
-            value.format(name="name")
-        except (ValueError, TypeError) as exc:
-            raise ValueError(f"{value!r} cannot be filled in ({exc}); write plain {{name}}"
-                             ) from None
-        return value
+        return check_template(value, ("name",))
 
 
 def load_experiment(path: Path) -> ExperimentSpec:

@@ -118,3 +118,27 @@ def name_in(root: str | Path, name: str, what: str, suffix: str = "") -> Path:
     a link planted there would be written through); else :class:`PathEscapeError` naming
     ``what`` (e.g. ``figure 'main'``)."""
     return inside(root, Path(root) / f"{checked_name(name, what)}{suffix}", what)
+
+
+def check_template(value: str, placeholders: tuple[str, ...]) -> str:
+    """``value`` if it is a ``str.format`` template that uses only ``placeholders`` (e.g.
+    ``runs/{name}/seed{seed}``), plain; else ValueError saying what to write instead (the
+    message a pydantic validator reports as ``file:LINE field: message``)."""
+    import string
+
+    allowed = " and ".join("{" + p + "}" for p in placeholders)
+    try:
+        used = {f for _, f, _, _ in string.Formatter().parse(value) if f is not None}
+    except ValueError as exc:
+        raise ValueError(f"{value!r} is not a valid template ({exc}); write {allowed} or no "
+                         "braces") from None
+    unknown = sorted(used - set(placeholders))
+    if unknown:
+        verb = "is" if len(placeholders) == 1 else "are"
+        raise ValueError(f"{value!r} uses {unknown}; only {allowed} {verb} filled in")
+    try:  # a conversion or format spec a name cannot take, e.g. {name!x} or {name:d}
+        value.format(**{p: p for p in placeholders})
+    except (ValueError, TypeError) as exc:
+        raise ValueError(f"{value!r} cannot be filled in ({exc}); write plain {allowed}"
+                         ) from None
+    return value

@@ -52,7 +52,7 @@ from pydantic import (
 )
 
 from asa_plugin.errors import AsaError
-from asa_plugin.names import check_name, inside, name_in
+from asa_plugin.names import check_name, check_template, inside, name_in
 from asa_plugin.plugins import Registration, Registry, get_registry
 from asa_plugin.spec_diagnostics import (
     DEFAULT_KINDS,
@@ -164,18 +164,7 @@ class SpecBase(_Strict):
     @field_validator("output_dir", check_fields=False)
     @classmethod
     def _placeholders(cls, value: str) -> str:
-        import string
-
-        try:
-            names = {field for _, field, _, _ in string.Formatter().parse(value) if field is not None}
-        except ValueError as exc:
-            raise ValueError(f"output_dir {value!r} is not a valid template ({exc}); write "
-                             "{{name}} / {{seed}} or no braces") from None
-        unknown = names - {"name", "seed"}
-        if unknown:
-            raise ValueError(f"output_dir {value!r} uses {sorted(unknown)}; only {{name}} and "
-                             "{seed} are filled in")
-        return value
+        return check_template(value, ("name", "seed"))
 
 
 # ---- building the models from the registry -------------------------------------------------
