@@ -174,25 +174,28 @@ def whole_run(spec: str, run_dir: Path, settings: list[str]) -> tuple[float, dic
 
 
 def whole_runs(out: Path, before: bool = True) -> None:
-    """``asa run`` at the paper's budget, one at a time, each with today's defaults and (if
-    ``before``) right after it with the code paths before this round: wall time, time split and
-    the high-level learner's time per update (``learner_update`` / iterations)."""
+    """``asa run`` at the paper's budget, one at a time: the four runs with today's defaults,
+    then (if ``before``) those with code paths of this round again with the paths before it
+    (the slowest last, so an interrupted benchmark still has every run of today): wall time,
+    time split and the high-level learner's time per update (``learner_update`` / iterations)."""
     print(f"# whole runs at the paper budget, one at a time; load {os.getloadavg()[0]:.2f}")
-    for label, spec, settings, target in WHOLE_RUNS:
-        pairs = [("today", [])] + ([("before", settings)] if before and settings else [])
-        for which, extra in pairs:
-            run_dir = out / f"{spec.replace('.yaml', '')}_{which}"
-            wall, timings = whole_run(spec, run_dir, extra)
-            iterations = len((run_dir / "metrics.csv").read_text().splitlines()) - 1
-            split = ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
-            per_update = timings.get("learner_update", 0.0) / max(iterations, 1)
-            verdict = ((f"target <= {target} s: " + ("met" if wall <= target else "missed"))
-                       if which == "today" else ", ".join(extra))
-            print(f"{label:20s} {which:6s} {wall:6.0f} s wall, {per_update * 1e3:4.0f} ms per "
-                  f"update ({split}; load {os.getloadavg()[0]:.2f}; {verdict})", flush=True)
+    jobs = [(label, spec, "today", [], target) for label, spec, _, target in WHOLE_RUNS]
+    jobs += [(label, spec, "before", settings, target)
+             for label, spec, settings, target in WHOLE_RUNS if before and settings]
+    for label, spec, which, extra, target in jobs:
+        run_dir = out / f"{spec.replace('.yaml', '')}_{which}"
+        wall, timings = whole_run(spec, run_dir, extra)
+        iterations = len((run_dir / "metrics.csv").read_text().splitlines()) - 1
+        split = ", ".join(f"{k} {v:.0f} s" for k, v in timings.items())
+        per_update = timings.get("learner_update", 0.0) / max(iterations, 1)
+        verdict = ((f"target <= {target} s: " + ("met" if wall <= target else "missed"))
+                   if which == "today" else ", ".join(extra))
+        print(f"{label:20s} {which:6s} {wall:6.0f} s wall, {per_update * 1e3:4.0f} ms per "
+              f"update ({split}; load {os.getloadavg()[0]:.2f}; {verdict})", flush=True)
+    for label, _, settings, _ in WHOLE_RUNS:
         if not settings:
-            print(f"{label:20s} no code path of this round applies (the defaults are the "
-                  "earlier ones)")
+            print(f"{label:20s} no code path of this round applies (its defaults are the "
+                  "earlier ones), so it runs once")
 
 
 def maze_robot_costs() -> None:
