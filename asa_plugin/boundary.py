@@ -200,14 +200,24 @@ def _networks(obj: Any, path: str, seen: set[int], depth: int):
         yield from _networks(value, where, seen, depth - 1)
 
 
-def non_finite_parameters(obj: Any, name: str, depth: int = 5) -> list[str]:
+def networks(obj: Any, name: str, depth: int = 5) -> list[tuple[str, Any]]:
+    """``(path, module or parameter)`` of every torch network reachable from ``obj`` (``name``
+    starts each path). The walk visits every object below ``obj`` (tens of thousands for an
+    SB3-based adapter, ~50 ms): a caller that checks the same networks often keeps the list."""
+    return list(_networks(obj, name, set(), depth))
+
+
+def non_finite_parameters(obj: Any, name: str, depth: int = 5,
+                          found_networks: list[tuple[str, Any]] | None = None) -> list[str]:
     """Every parameter of the torch networks reachable from ``obj`` (an adapter, its skills)
     that holds a NaN or an infinity, as ``"<path> parameter <name>: <count> non-finite values
-    (e.g. nan)"``; ``name`` starts each path. One ``isfinite`` per parameter tensor."""
+    (e.g. nan)"``; ``name`` starts each path. One ``isfinite`` per parameter tensor.
+    ``found_networks``: the list :func:`networks` gave for ``obj``, to skip the walk."""
     import torch
 
     found = []
-    for path, net in _networks(obj, name, set(), depth):
+    for path, net in (found_networks if found_networks is not None
+                      else _networks(obj, name, set(), depth)):
         named = net.named_parameters() if isinstance(net, torch.nn.Module) else [("", net)]
         for pname, param in named:
             if not param.is_floating_point() or bool(torch.isfinite(param).all()):

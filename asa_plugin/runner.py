@@ -32,7 +32,7 @@ from typing import Any
 
 import numpy as np
 
-from asa_plugin.boundary import PluginOutputError, non_finite_parameters
+from asa_plugin.boundary import PluginOutputError, networks, non_finite_parameters
 from asa_plugin.checkpoints import (
     COMPLETE,
     LEGACY_RUNNER_STATE,
@@ -219,6 +219,9 @@ class Run:
         self.out_dir = Path(out_dir)
         self.show_progress = show_progress
         self.registry = get_registry()
+        #: the adapter's networks the check after each update looks at, found again whenever
+        #: its number of skills changes (an added skill grows or replaces heads)
+        self._updated_networks: tuple[int, list] | None = None
         seed_everything(spec.seed)
 
         build = self._build
@@ -620,10 +623,17 @@ class Run:
                 )
 
     def _check_updated_weights(self, iteration: int) -> None:
-        """The adapter's weights finite after its update (1 to 15 ms for the bundled adapters):
-        a diverged update is reported here, naming the adapter, not as a torch error about NaN
-        logits in the next sampling or policy-entropy pass; nothing of the iteration is kept."""
-        bad = non_finite_parameters(self.adapter, "adapter")
+        """The adapter's weights finite after its update: a diverged update is reported here,
+        naming the adapter, not as a torch error about NaN logits in the next sampling or
+        policy-entropy pass; nothing of the iteration is kept. The networks are found once per
+        number of skills (the walk over the adapter's objects took ~55 ms per iteration for the
+        options adapter; the check itself well under 1 ms); the check before each checkpoint
+        walks again."""
+        n_skills = self.adapter.n_skills
+        if self._updated_networks is None or self._updated_networks[0] != n_skills:
+            self._updated_networks = (n_skills, networks(self.adapter, "adapter"))
+        bad = non_finite_parameters(self.adapter, "adapter",
+                                    found_networks=self._updated_networks[1])
         if bad:
             raise PluginError(
                 f"{self._strategy('adapter')}: the update of iteration {iteration} left "

@@ -339,6 +339,31 @@ def test_an_adapter_update_that_diverges_is_stopped_naming_the_adapter(tmp_path)
     assert finite_checkpoint(out) == 1
 
 
+def test_a_diverged_update_of_a_head_grown_for_an_added_skill_is_stopped(tmp_path):
+    """The check after each update keeps the list of the adapter's networks between
+    iterations (their parameters are read anew each time) and finds it again once a skill is
+    added: a NaN in the head grown for the skill is caught in the next update."""
+    out = tmp_path / "run"
+    run = start(out, *REFERENCE_AT_1)
+    train = run.adapter.train_iteration
+    calls = []
+
+    def diverging():
+        metrics = train()
+        calls.append(1)
+        if len(calls) == 3:  # iteration 2, the first update with the skill added at 1
+            with torch.no_grad():
+                run.adapter.model.policy.action_net.weight[-1, 0] = float("nan")
+        return metrics
+
+    run.adapter.train_iteration = diverging
+    with pytest.raises(PluginError) as info:
+        run.run()
+    message = str(info.value)
+    assert "the update of iteration 2 left non-finite weights, adapter.model.policy parameter " \
+           "action_net.weight: 1 non-finite value (e.g. nan)" in message, message
+
+
 def test_non_finite_weights_are_never_checkpointed_and_the_last_checkpoint_is_kept(
         tmp_path, faulty_plugin):
     """A skill whose network holds a NaN, added at iteration 1: no checkpoint of iteration 2."""
