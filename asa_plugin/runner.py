@@ -209,6 +209,12 @@ def format_timings(timings: dict[str, float]) -> str:
     return "\n".join(lines)
 
 
+def _first_of(bad: list[str]) -> str:
+    """The first non-finite parameter of ``non_finite_parameters`` and how many more there are."""
+    more = f" (and {len(bad) - 1} more parameter(s))" if len(bad) > 1 else ""
+    return bad[0] + more
+
+
 class Run:
     """One ASA run: builds every component from a validated spec and drives the loop."""
 
@@ -410,8 +416,7 @@ class Run:
         if bad:
             raise RunError(
                 f"{self.out_dir}: not checkpointing iteration {self.state.next_iteration}: the "
-                f"adapter {self.spec.adapter.kind!r} has non-finite weights, {bad[0]}"
-                + (f" (and {len(bad) - 1} more parameter(s))" if len(bad) > 1 else "") +
+                f"adapter {self.spec.adapter.kind!r} has non-finite weights, {_first_of(bad)}"
                 "; the training diverged or a component (integrator, skill) wrote them. The "
                 f"last checkpoint ({self.checkpoint_dir}) is kept: find the cause (e.g. a "
                 "smaller learning rate or step size, another integrator), then resume from it "
@@ -637,8 +642,7 @@ class Run:
         if bad:
             raise PluginError(
                 f"{self._strategy('adapter')}: the update of iteration {iteration} left "
-                f"non-finite weights, {bad[0]}"
-                + (f" (and {len(bad) - 1} more parameter(s))" if len(bad) > 1 else "") +
+                f"non-finite weights, {_first_of(bad)}"
                 "; the training diverged: lower the adapter's step size or learning rate (or "
                 "scale the env's rewards), then resume from the last checkpoint with "
                 f"`asa run --resume {self.out_dir}` or start anew"
