@@ -5,5 +5,5 @@
 * ``hippo``: HiPPO-like jointly trained latent skills (``hippo.py``).
 
 They are registered through the ``asa_plugin`` entry-point group by ``plugin.py``, and sample
-through the core's ``asa_plugin.hierarchy`` (the options and option-critic agents).
+through the core's ``asa_plugin.sampling.sampler`` (the options and option-critic agents).
 """

@@ -19,7 +19,7 @@ the batch) makes the two terms the per-step average of the paper's sum over one 
 ``V(s, z, tau)`` for the skill term and its manager expectation ``sum_z pi(z|s) V(s, z, tau)``
 for the manager term (both unbiased). Advantages are GAE over low-level steps.
 
-Sampling runs ``num_envs`` copies of a :class:`~asa_plugin.protocols.VectorEnv` in lockstep:
+Sampling runs ``num_envs`` copies of a :class:`~asa_plugin.contracts.protocols.VectorEnv` in lockstep:
 per low-level tick one manager forward for the copies whose period ended, one skill-network
 forward for every copy executing a latent and one ``env.step``. The forwards run in numpy on
 float32 copies of the weights taken at the start of every rollout (``sampler: numpy``; the
@@ -49,7 +49,7 @@ which pays when observations repeat, as Coin-gatherer's grid positions do).
 ASA on HiPPO: :meth:`HippoAdapter.add_skill` appends a new latent index executed by the trained
 skill (its stop function ends the execution instead of the period, capped at ``skill_cap``
 low-level steps). The manager head grows by one row through
-:func:`asa_plugin.integrators.grow_linear_head`, and the skill network's (and a latent-dependent
+:func:`asa_plugin.integration.integrators.grow_linear_head`, and the skill network's (and a latent-dependent
 value network's) latent input grows by one zero-initialised column, so the old latents behave
 exactly as before; the Adam state is grown, not rebuilt.
 
@@ -79,14 +79,19 @@ import torch
 from torch import nn
 
 from asa_plugin.adapters.hippo_params import HippoParams
-from asa_plugin.files import read_back
-from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
-from asa_plugin.protocols import IntegrationContext, Integrator, TrainedSkill, decision_reward
-from asa_plugin.records import Batch, Candidate, HighLevelStep, Trajectory
-from asa_plugin.threads import torch_threads
+from asa_plugin.contracts.protocols import (
+    IntegrationContext,
+    Integrator,
+    TrainedSkill,
+    decision_reward,
+)
+from asa_plugin.contracts.records import Batch, Candidate, HighLevelStep, Trajectory
+from asa_plugin.storage.files import read_back
+from asa_plugin.storage.plain_state import read_state, read_weights, write_state, write_weights
+from asa_plugin.training.threads import torch_threads
 
 WEIGHTS_FILE = "weights.pt"  # the parameters and the optimizer's state dict (weights only)
-STATE_FILE = "state.npz"  # skills, generators, carried sampler state (asa_plugin.plain_state)
+STATE_FILE = "state.npz"  # skills, generators, carried sampler state (asa_plugin.storage.plain_state)
 CHECKPOINT_FILES = (STATE_FILE, WEIGHTS_FILE)
 PICKLED_FILE = "hippo_adapter.pt"  # checkpoints written before these: read by load_pickled only
 
@@ -597,10 +602,10 @@ class _TorchSampler:
 
 
 class HippoAdapter:
-    """HiPPO as an :class:`~asa_plugin.protocols.HRLAdapter` (see the module docstring).
+    """HiPPO as an :class:`~asa_plugin.contracts.protocols.HRLAdapter` (see the module docstring).
 
     Args:
-        suite: the env suite (:class:`~asa_plugin.protocols.EnvSuite`); only ``make_vector_env``,
+        suite: the env suite (:class:`~asa_plugin.contracts.protocols.EnvSuite`); only ``make_vector_env``,
             ``skill_cap`` and the number of its skills are used (HiPPO learns its skills from
             scratch).
         seed: seeds the networks, the samplers, the periods and the env copies.
@@ -1213,7 +1218,7 @@ class HippoAdapter:
         self, trained: TrainedSkill, integrator: Integrator, candidate: Candidate | None
     ) -> None:
         """Add ``trained.skill`` as latent index ``n_skills`` (see the module docstring)."""
-        from asa_plugin.integrators import grow_linear_head, grow_optimizer_state
+        from asa_plugin.integration.integrators import grow_linear_head, grow_optimizer_state
 
         skill = trained.skill
         if candidate is None:

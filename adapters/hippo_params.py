@@ -5,7 +5,7 @@ itself (:mod:`asa_plugin.adapters.hippo`, with torch) is imported only when a ru
 ``asa_plugin.adapters.hippo`` re-exports :class:`HippoParams`.
 
 The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec` derives from them, so importing this
+validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
 module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
@@ -15,7 +15,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from asa_plugin.spec_types import LayerSizes
+from asa_plugin.spec.types import LayerSizes
 
 
 class HippoParams(BaseModel):

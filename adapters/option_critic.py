@@ -1,10 +1,10 @@
 """The ``option_critic`` adapter: a fixed-duration option-critic agent written in plain torch.
 
 This module is meant to be read top to bottom as the model for writing an adapter: it drives
-the core :class:`~asa_plugin.hierarchy.HierarchySampler` directly (no RL library in between;
+the core :class:`~asa_plugin.sampling.sampler.HierarchySampler` directly (no RL library in between;
 ``collect`` runs the skills and asks :meth:`OptionCriticAdapter._choose_options` for the next
 option of every copy whose option has just ended) and implements
-:class:`~asa_plugin.protocols.HRLAdapter`.
+:class:`~asa_plugin.contracts.protocols.HRLAdapter`.
 
 The agent
 ---------
@@ -53,7 +53,7 @@ Observations are standardised by a running mean/std (updated after every update,
 Adding a skill
 --------------
 :meth:`OptionCriticAdapter.add_skill` grows *both* heads by one output row with
-:func:`asa_plugin.integrators.grow_linear_head`, keeping the Adam state of every parameter.
+:func:`asa_plugin.integration.integrators.grow_linear_head`, keeping the Adam state of every parameter.
 The integrator initialises the new row of the logits head and, with the same features
 ``f(s)`` at the candidate's start observations, the new row of the Q head too: a warm start
 that says "the new option behaves like these old ones" applies to its value as well (with
@@ -73,12 +73,7 @@ import torch
 from torch import nn
 
 from asa_plugin.adapters.option_critic_params import OptionCriticParams
-from asa_plugin.files import read_back
-from asa_plugin.hierarchy import Rollout
-from asa_plugin.integrators import RandomIntegrator, grow_linear_head
-from asa_plugin.normalization import RunningNormalizer
-from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
-from asa_plugin.protocols import (
+from asa_plugin.contracts.protocols import (
     EnvSuite,
     IntegrationContext,
     Integrator,
@@ -86,12 +81,17 @@ from asa_plugin.protocols import (
     TrainedSkill,
     decision_reward,
 )
-from asa_plugin.records import Batch, Candidate, Trajectory
-from asa_plugin.stop_functions import FixedDuration
-from asa_plugin.vec_env import HierarchicalVecEnv
+from asa_plugin.contracts.records import Batch, Candidate, Trajectory
+from asa_plugin.integration.integrators import RandomIntegrator, grow_linear_head
+from asa_plugin.sampling.sampler import Rollout
+from asa_plugin.sampling.vec_env import HierarchicalVecEnv
+from asa_plugin.storage.files import read_back
+from asa_plugin.storage.plain_state import read_state, read_weights, write_state, write_weights
+from asa_plugin.training.normalization import RunningNormalizer
+from asa_plugin.training.stop_functions import FixedDuration
 
 WEIGHTS_FILE = "weights.pt"  # network and optimizer state dicts (weights only)
-STATE_FILE = "state.npz"  # added skills, normaliser, sampler, generator (asa_plugin.plain_state)
+STATE_FILE = "state.npz"  # added skills, normaliser, sampler, generator (asa_plugin.storage.plain_state)
 CHECKPOINT_FILES = (STATE_FILE, WEIGHTS_FILE)
 PICKLED_FILE = "option_critic.pt"  # checkpoints written before these: read by load_pickled only
 OBS_CLIP = 10.0
@@ -212,7 +212,7 @@ def lambda_returns(
 
 
 class OptionCriticAdapter:
-    """Fixed-duration option-critic implementing :class:`~asa_plugin.protocols.HRLAdapter`.
+    """Fixed-duration option-critic implementing :class:`~asa_plugin.contracts.protocols.HRLAdapter`.
 
     Args:
         suite: the env suite (task + pre-trained skills).
@@ -471,7 +471,7 @@ class OptionCriticAdapter:
         """Write the network's and optimizer's state dicts (``weights.pt``) and the added
         skills, normaliser, sampler and generator state (``state.npz``), without pickle, each
         written to a temporary name and renamed into place. An added skill that cannot be
-        saved without pickle raises :class:`~asa_plugin.plain_state.NotPlainData` naming it."""
+        saved without pickle raises :class:`~asa_plugin.storage.plain_state.NotPlainData` naming it."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         state = {

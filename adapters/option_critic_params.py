@@ -5,7 +5,7 @@ itself (:mod:`asa_plugin.adapters.option_critic`, with torch) is imported only w
 builds it. ``asa_plugin.adapters.option_critic`` re-exports :class:`OptionCriticParams`.
 
 The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec` derives from them, so importing this
+validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
 module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
@@ -15,7 +15,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from asa_plugin.spec_types import LayerSizes
+from asa_plugin.spec.types import LayerSizes
 
 
 class OptionCriticParams(BaseModel):

@@ -3,7 +3,7 @@
 The high level is an SMDP policy over ``Discrete(n_skills)``: each of its actions runs one
 skill until the skill's stop function fires (or the env terminates, or ``skill_cap`` primitive
 steps), sampled for many env copies at once by the core
-:class:`~asa_plugin.hierarchy.HierarchySampler` without waiting: a copy whose skill stopped is
+:class:`~asa_plugin.sampling.sampler.HierarchySampler` without waiting: a copy whose skill stopped is
 decided again at once while the others keep running. One ASA iteration is one rollout of
 ``steps_per_iteration`` high-level steps (``n_steps`` consecutive steps of every copy, SB3's
 rollout-buffer layout) plus one SB3 policy update, exactly as ``model.learn`` would do it:
@@ -12,7 +12,7 @@ added to the reward of a step truncated by the horizon, per-copy GAE bootstrappe
 value of the last observation, then ``model.train()``.
 
 A new skill is integrated in place: the categorical head ``policy.action_net`` gains one output
-unit (:func:`asa_plugin.integrators.grow_linear_head`, Adam state kept), and the policy's action
+unit (:func:`asa_plugin.integration.integrators.grow_linear_head`, Adam state kept), and the policy's action
 space, distribution, rollout buffer and the vector env grow with it. The algorithm object, its
 value function, optimizer, logger and step counters stay the same.
 
@@ -41,25 +41,25 @@ from stable_baselines3.common.logger import Logger, make_output_format
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from asa_plugin.adapters.options_params import OptionsAdapterParams
-from asa_plugin.algorithms import algorithm_class
-from asa_plugin.files import read_back
-from asa_plugin.integrators import RandomIntegrator, grow_linear_head
-from asa_plugin.numpy_policy import NumpyCategoricalPolicy
-from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
-from asa_plugin.protocols import (
+from asa_plugin.contracts.protocols import (
     EnvSuite,
     IntegrationContext,
     Integrator,
     TrainedSkill,
     decision_reward,
 )
-from asa_plugin.records import Batch, Candidate, Trajectory
-from asa_plugin.threads import torch_threads
-from asa_plugin.vec_env import HierarchicalVecEnv
+from asa_plugin.contracts.records import Batch, Candidate, Trajectory
+from asa_plugin.integration.integrators import RandomIntegrator, grow_linear_head
+from asa_plugin.sampling.numpy_policy import NumpyCategoricalPolicy
+from asa_plugin.sampling.vec_env import HierarchicalVecEnv
+from asa_plugin.storage.files import read_back
+from asa_plugin.storage.plain_state import read_state, read_weights, write_state, write_weights
+from asa_plugin.training.algorithms import algorithm_class
+from asa_plugin.training.threads import torch_threads
 
 POLICY_FILE = "policy.pt"  # the policy's and its optimizer's state dicts (weights only)
-STATE_FILE = "state.npz"  # sampler, generators, counters (asa_plugin.plain_state)
-SKILLS_FILE = "skills.npz"  # the added skills (asa_plugin.plain_state)
+STATE_FILE = "state.npz"  # sampler, generators, counters (asa_plugin.storage.plain_state)
+SKILLS_FILE = "skills.npz"  # the added skills (asa_plugin.storage.plain_state)
 #: the files of checkpoints written before these (pickles: read by load_pickled only)
 PICKLED_FILES = ("model.zip", "skills.pkl", "state.pkl")
 #: the SB3 algorithm's counters a checkpoint keeps (the rest is rebuilt from the params)
@@ -75,7 +75,7 @@ def _default_batch_size(buffer_size: int, limit: int = 256) -> int:
 
 
 class OptionsAdapter:
-    """State-terminated options agent implementing :class:`~asa_plugin.protocols.HRLAdapter`.
+    """State-terminated options agent implementing :class:`~asa_plugin.contracts.protocols.HRLAdapter`.
 
     Args:
         suite: the env suite (task + pre-trained skills).
@@ -170,7 +170,7 @@ class OptionsAdapter:
         return self._algorithm_class()("MlpPolicy", **specific, **common)
 
     def _trpo_update_options(self) -> dict[str, Any]:
-        """The options of :class:`asa_plugin.trpo.TRPO`'s update, or ``{}`` when the params
+        """The options of :class:`asa_plugin.training.trpo.TRPO`'s update, or ``{}`` when the params
         keep sb3-contrib's update (then sb3-contrib's class itself is used, bit for bit)."""
         p = self.params
         if p.fisher == "autograd" and p.fvp_sub_sampling == 1 and p.critic_fit == "minibatch":
@@ -398,7 +398,7 @@ class OptionsAdapter:
         (``skills.npz``) and the sampler, generator and SB3 counter state (``state.npz``): no
         pickle, so loading them cannot run code. Each file is written to a temporary name,
         then renamed into place. An added skill that cannot be saved without pickle raises
-        :class:`~asa_plugin.plain_state.NotPlainData` naming it."""
+        :class:`~asa_plugin.storage.plain_state.NotPlainData` naming it."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         model = self.model

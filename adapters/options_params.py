@@ -5,7 +5,7 @@ itself (:mod:`asa_plugin.adapters.options`, with torch and SB3) is imported only
 builds it. ``asa_plugin.adapters.options`` re-exports :class:`OptionsAdapterParams`.
 
 The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec` derives from them, so importing this
+validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
 module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
@@ -15,7 +15,7 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
-from asa_plugin.spec_types import AlgorithmName, LayerSizes
+from asa_plugin.spec.types import AlgorithmName, LayerSizes
 
 
 class OptionsAdapterParams(BaseModel):
@@ -53,7 +53,7 @@ class OptionsAdapterParams(BaseModel):
         "analytic",
         description="TRPO: Fisher-vector products of the conjugate gradient. analytic: the "
         "exact product J^T (diag p - p p^T) J v, one Jacobian-vector and one vector-Jacobian "
-        "product of the logits (asa_plugin.trpo; the same step to float rounding, 2-4x faster "
+        "product of the logits (asa_plugin.training.trpo; the same step to float rounding, 2-4x faster "
         "per product at the paper's batch); autograd: sb3-contrib's double backward through the "
         "KL (the default before results/trpo_check/). With autograd, fvp_sub_sampling 1 and "
         "critic_fit minibatch, sb3-contrib's own class runs, bit for bit as before.",

@@ -11,7 +11,7 @@ from __future__ import annotations
 from asa_plugin.adapters.hippo_params import HippoParams
 from asa_plugin.adapters.option_critic_params import OptionCriticParams
 from asa_plugin.adapters.options_params import OptionsAdapterParams
-from asa_plugin.hookspecs import hookimpl
+from asa_plugin.plugins.hookspecs import hookimpl
 
 
 @hookimpl

@@ -5,7 +5,7 @@ that recurs more often than chance (a missing skill worked around), trains a new
 performs the same state transition directly, and integrates it into the agent.
 
 The records (``Batch``, ``Candidate``, ``HighLevelStep``, ``Trajectory``) are imported from
-:mod:`asa_plugin.records` on first access, so ``import asa_plugin`` (which every ``asa`` command
+:mod:`asa_plugin.contracts.records` on first access, so ``import asa_plugin`` (which every ``asa`` command
 does) needs no numpy.
 """
 
@@ -22,7 +22,7 @@ _RECORDS = ("Batch", "Candidate", "HighLevelStep", "Trajectory")
 
 def __getattr__(name: str) -> Any:
     if name in _RECORDS:
-        from asa_plugin import records
+        from asa_plugin.contracts import records
 
         return getattr(records, name)
     raise AttributeError(f"module 'asa_plugin' has no attribute {name!r}")

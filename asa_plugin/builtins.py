@@ -14,40 +14,40 @@ when it builds it.
 
 from __future__ import annotations
 
-from asa_plugin.decision_params import FScoreJumpParams, ManualParams, ThresholdParams
-from asa_plugin.detection_params import TrieDetectorParams
-from asa_plugin.hookspecs import hookimpl
-from asa_plugin.integrator_params import INTEGRATOR_PARAMS
-from asa_plugin.reward_params import HypercubeParams, L2ThresholdParams, ShapedParams
-from asa_plugin.skill_training_params import SB3SkillFactoryParams
-from asa_plugin.stop_function_params import STOP_FUNCTION_PARAMS
+from asa_plugin.detection.decision_params import FScoreJumpParams, ManualParams, ThresholdParams
+from asa_plugin.detection.params import TrieDetectorParams
+from asa_plugin.integration.params import INTEGRATOR_PARAMS
+from asa_plugin.plugins.hookspecs import hookimpl
+from asa_plugin.training.reward_params import HypercubeParams, L2ThresholdParams, ShapedParams
+from asa_plugin.training.sb3_params import SB3SkillFactoryParams
+from asa_plugin.training.stop_function_params import STOP_FUNCTION_PARAMS
 
 
 @hookimpl
 def asa_register_detectors(register):
-    register("trie", "asa_plugin.detection:TrieDetector", params=TrieDetectorParams,
+    register("trie", "asa_plugin.detection.trie:TrieDetector", params=TrieDetectorParams,
              description="subsequence trie; best f-score C/C_H over lengths min..max")
 
 
 @hookimpl
 def asa_register_decision_rules(register):
-    register("f_score_jump", "asa_plugin.decision:FScoreJumpRule", params=FScoreJumpParams,
+    register("f_score_jump", "asa_plugin.detection.decision:FScoreJumpRule", params=FScoreJumpParams,
              description="add a skill when the best f-score jumps by `factor` over the "
              "previous iteration")
-    register("threshold", "asa_plugin.decision:ThresholdRule", params=ThresholdParams,
+    register("threshold", "asa_plugin.detection.decision:ThresholdRule", params=ThresholdParams,
              description="add a skill when the best f-score reaches `min_f_score`")
-    register("manual", "asa_plugin.decision:ManualRule", params=ManualParams,
+    register("manual", "asa_plugin.detection.decision:ManualRule", params=ManualParams,
              description="add the best candidate at the listed iterations")
-    register("never", "asa_plugin.decision:NeverRule", description="never add a skill (base run)")
+    register("never", "asa_plugin.detection.decision:NeverRule", description="never add a skill (base run)")
 
 
 @hookimpl
 def asa_register_rewards(register):
-    register("hypercube", "asa_plugin.rewards:HypercubeReward", params=HypercubeParams,
+    register("hypercube", "asa_plugin.training.rewards:HypercubeReward", params=HypercubeParams,
              description="1 when every dimension of phi(s) is within eps of phi(s_e) (the paper's)")
-    register("l2_threshold", "asa_plugin.rewards:L2ThresholdReward", params=L2ThresholdParams,
+    register("l2_threshold", "asa_plugin.training.rewards:L2ThresholdReward", params=L2ThresholdParams,
              description="1 when ||s - s_e||_2 < eps on raw states (original ASA)")
-    register("shaped", "asa_plugin.rewards:ShapedHypercubeReward", params=ShapedParams,
+    register("shaped", "asa_plugin.training.rewards:ShapedHypercubeReward", params=ShapedParams,
              description="hypercube reward plus potential-based shaping towards s_e")
 
 
@@ -66,11 +66,11 @@ def asa_register_stop_functions(register):
     # The host calls factory(context=StopFunctionContext, **params) and builds nested any_of /
     # all_of items itself; the make_<kind> factories of stop_functions.py take exactly that call.
     for name, params in STOP_FUNCTION_PARAMS.items():
-        register(name, f"asa_plugin.stop_functions:make_{name}", params=params,
+        register(name, f"asa_plugin.training.stop_functions:make_{name}", params=params,
                  description=_STOP_FUNCTION_DESCRIPTIONS.get(name, ""))
 
 
-#: integrator kind -> its class in asa_plugin.integrators (imported when a run builds it)
+#: integrator kind -> its class in asa_plugin.integration.integrators (imported when a run builds it)
 INTEGRATOR_CLASSES: dict[str, str] = {
     "random": "RandomIntegrator",
     "random_biased": "RandomBiasedIntegrator",
@@ -103,11 +103,11 @@ _INTEGRATOR_DESCRIPTIONS: dict[str, str] = {
 @hookimpl
 def asa_register_integrators(register):
     for name, cls in INTEGRATOR_CLASSES.items():
-        register(name, f"asa_plugin.integrators:{cls}", params=INTEGRATOR_PARAMS.get(name),
+        register(name, f"asa_plugin.integration.integrators:{cls}", params=INTEGRATOR_PARAMS.get(name),
                  description=_INTEGRATOR_DESCRIPTIONS[name])
 
 
 @hookimpl
 def asa_register_skill_factories(register):
-    register("sb3", "asa_plugin.skill_training:SB3SkillFactory", params=SB3SkillFactoryParams,
+    register("sb3", "asa_plugin.training.sb3:SB3SkillFactory", params=SB3SkillFactoryParams,
              description="train the new skill with stable-baselines3 TRPO/PPO")

@@ -7,8 +7,8 @@
     asa schema                       JSON Schema of the spec (every registered strategy)
     asa plugins                      every registered strategy and where it comes from
     asa detect TRAJECTORIES.jsonl    ASA's missing-skill detection on an offline log
-    asa run SPEC.yaml                train with ASA (see asa_plugin.runner)
-    asa experiment EXPERIMENT.yaml   conditions x seeds (see asa_plugin.experiment)
+    asa run SPEC.yaml                train with ASA (see asa_plugin.run.loop)
+    asa experiment EXPERIMENT.yaml   conditions x seeds (see asa_plugin.experiment.grid)
     asa convert-checkpoint --trust DIR   rewrite a run's pickled checkpoints (earlier versions)
 
 Exit status: 0 on success, 2 on any user error, 1 when the machine refused (disk full, read-only
@@ -52,16 +52,16 @@ def cmd_validate(args: argparse.Namespace) -> int:
     """
     from pathlib import Path
 
-    from asa_plugin.experiment import check_experiment, is_experiment_file
+    from asa_plugin.experiment.grid import check_experiment, is_experiment_file
 
     if is_experiment_file(Path(args.spec)):
         exp = check_experiment(Path(args.spec))
         print(f"{args.spec}: ok (experiment, {len(exp.conditions)} conditions)")
         return 0
-    from asa_plugin.spec import load_spec
+    from asa_plugin.spec.models import load_spec
 
     load_spec(args.spec)  # SpecError: every field problem, nothing heavy imported yet
-    from asa_plugin.runner import check_run_spec
+    from asa_plugin.run.loop import check_run_spec
 
     check_run_spec(args.spec)
     print(f"{args.spec}: ok")
@@ -71,10 +71,10 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_check(args: argparse.Namespace) -> int:
     """Every checker that applies to the spec's components, built with tiny budgets: a table
     of passed / failed / not applicable; exit 1 when a check failed."""
-    from asa_plugin.spec import load_spec
+    from asa_plugin.spec.models import load_spec
 
     load_spec(args.spec)  # SpecError: every field problem, nothing heavy imported yet
-    from asa_plugin.check_command import FAILED, check_components, format_rows
+    from asa_plugin.checks.command import FAILED, check_components, format_rows
 
     rows, notes = check_components(args.spec, seed=args.seed)
     print(format_rows(rows, notes))
@@ -82,7 +82,7 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_schema(args: argparse.Namespace) -> int:
-    from asa_plugin.spec import spec_json_schema
+    from asa_plugin.spec.models import spec_json_schema
 
     print(json.dumps(spec_json_schema(), indent=2))
     return 0
@@ -90,7 +90,7 @@ def cmd_schema(args: argparse.Namespace) -> int:
 
 def plugins_table() -> str:
     """The text ``asa plugins`` prints: one row per strategy, then what is unavailable."""
-    from asa_plugin.plugins import get_registry
+    from asa_plugin.plugins.registry import get_registry
 
     registry = get_registry()
     header = ("ROLE", "NAME", "DISTRIBUTION", "DESCRIPTION")
@@ -112,7 +112,11 @@ def cmd_plugins(args: argparse.Namespace) -> int:
 
 
 def cmd_detect(args: argparse.Namespace) -> int:
-    from asa_plugin.detection import check_detect_options, detect_file, sample_trajectories_path
+    from asa_plugin.detection.trie import (
+        check_detect_options,
+        detect_file,
+        sample_trajectories_path,
+    )
 
     if args.sample and args.trajectories is not None:
         raise CliError(f"give TRAJECTORIES.jsonl or --sample, not both (got {args.trajectories} "
@@ -139,7 +143,7 @@ def cmd_detect(args: argparse.Namespace) -> int:
     except MemoryError:  # reported below, once the frames holding the file's data are gone
         out_of_memory = True
     if out_of_memory:
-        from asa_plugin.files import OutOfMemoryError
+        from asa_plugin.storage.files import OutOfMemoryError
 
         raise OutOfMemoryError(f"{path}: out of memory reading the trajectories and detecting "
                                "in them; asa detect holds the numbers of every trajectory in "
@@ -169,8 +173,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         raise CliError("asa run needs SPEC.yaml, or --resume DIR to continue a run")
     from pathlib import Path
 
-    from asa_plugin.experiment import is_experiment_file
-    from asa_plugin.runner import prepare_run
+    from asa_plugin.experiment.grid import is_experiment_file
+    from asa_plugin.run.loop import prepare_run
 
     if args.spec is not None and is_experiment_file(Path(args.spec)):
         raise CliError(f"{args.spec} is an experiment file; run it with `asa experiment "
@@ -180,11 +184,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     out_dir = run.run(resume=bool(args.resume))
     timings = Path(out_dir) / "timings.json"
     if args.quiet and timings.exists():  # without --quiet the runner prints it (stderr)
-        from asa_plugin.runner import format_timings
+        from asa_plugin.run.loop import format_timings
 
         report = format_timings(json.loads(timings.read_text()))
         print("where the time went:\n" + report, file=sys.stderr, flush=True)
-    from asa_plugin.run_summary import summarize_run
+    from asa_plugin.run.summary import summarize_run
 
     print(summarize_run(out_dir))
     print(f"run written to {out_dir}")
@@ -194,7 +198,7 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_experiment(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from asa_plugin.experiment import is_run_spec_file, run_experiment
+    from asa_plugin.experiment.grid import is_run_spec_file, run_experiment
 
     path = Path(args.experiment)
     if is_run_spec_file(path):
@@ -211,7 +215,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def cmd_convert_checkpoint(args: argparse.Namespace) -> int:
-    from asa_plugin.checkpoints import convert_checkpoints
+    from asa_plugin.run.checkpoints import convert_checkpoints
 
     converted = convert_checkpoints(args.dir, trust=args.trust,
                                     log=lambda line: print(line, file=sys.stderr, flush=True))
@@ -347,7 +351,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         _silence_stdout()
         return 0
     except Exception as exc:
-        from asa_plugin.files import is_resource_fault, resource_fault_message
+        from asa_plugin.storage.files import is_resource_fault, resource_fault_message
 
         if is_resource_fault(exc):  # disk full, read-only, no rights, out of memory
             print(f"asa {args.command}: error: {resource_fault_message(exc)}", file=sys.stderr)

@@ -52,7 +52,7 @@ import torch
 import yaml
 
 from asa_plugin.adapters import hippo as new_hippo
-from asa_plugin.threads import torch_threads
+from asa_plugin.training.threads import torch_threads
 
 REPO = Path(__file__).resolve().parent.parent
 #: adapters/hippo.py before the numpy sampler and the cheaper update
@@ -82,7 +82,7 @@ def old_module() -> Any:
 
 def spec_settings(path: Path) -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """(suite, adapter params, budget) of a HiPPO spec file."""
-    from asa_plugin.plugins import get_registry
+    from asa_plugin.plugins.registry import get_registry
 
     raw = yaml.safe_load(path.read_text())
     env = dict(raw["env"])

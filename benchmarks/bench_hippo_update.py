@@ -50,7 +50,7 @@ import numpy as np
 import torch
 
 from asa_plugin.adapters import hippo as new_hippo
-from asa_plugin.threads import torch_threads
+from asa_plugin.training.threads import torch_threads
 
 REPO = Path(__file__).resolve().parent.parent
 SPEC = REPO / "examples" / "coin_gatherer_hippo.yaml"
@@ -102,7 +102,7 @@ def spec_settings() -> tuple[Any, dict[str, Any], dict[str, Any]]:
     """(suite, adapter params, budget) of :data:`SPEC`."""
     import yaml
 
-    from asa_plugin.plugins import get_registry
+    from asa_plugin.plugins.registry import get_registry
 
     raw = yaml.safe_load(SPEC.read_text())
     suite = get_registry().build("env", dict(raw["env"]))

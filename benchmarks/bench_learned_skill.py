@@ -37,11 +37,11 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from asa_plugin.envs.coin_gatherer import N_COINS, STATE_SIZE, CoinGathererVectorEnv, load_map
 from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
-from asa_plugin.hierarchy import HierarchySampler, SkillRunner
-from asa_plugin.normalization import RunningNormalizer
-from asa_plugin.skill_env import normalized_space, time_feature_space
-from asa_plugin.skill_training import LearnedSkill
-from asa_plugin.stop_functions import EndRegion, FixedDuration
+from asa_plugin.sampling.sampler import HierarchySampler, SkillRunner
+from asa_plugin.training.normalization import RunningNormalizer
+from asa_plugin.training.sb3 import LearnedSkill
+from asa_plugin.training.skill_env import normalized_space, time_feature_space
+from asa_plugin.training.stop_functions import EndRegion, FixedDuration
 
 SKILL_CAP = 150
 TIME_HORIZON = 800

@@ -39,8 +39,8 @@ from pathlib import Path
 
 import yaml
 
-from asa_plugin.experiment import run_experiment
-from asa_plugin.plotting import read_metrics
+from asa_plugin.experiment.grid import run_experiment
+from asa_plugin.run.plotting import read_metrics
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 SLOTS = 2

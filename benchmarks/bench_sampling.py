@@ -44,7 +44,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
-from asa_plugin.hierarchy import HierarchySampler
+from asa_plugin.sampling.sampler import HierarchySampler
 
 NUM_ENVS = 100
 HORIZON = 50

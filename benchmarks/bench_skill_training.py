@@ -27,10 +27,10 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
-from asa_plugin.normalization import RunningNormalizer
-from asa_plugin.rewards import HypercubeReward
-from asa_plugin.skill_env import SkillLearningEnv, SkillLearningVecEnv
-from asa_plugin.skill_training import SB3SkillFactory
+from asa_plugin.training.normalization import RunningNormalizer
+from asa_plugin.training.rewards import HypercubeReward
+from asa_plugin.training.sb3 import SB3SkillFactory
+from asa_plugin.training.skill_env import SkillLearningEnv, SkillLearningVecEnv
 
 PAPER_STEPS = 300 * 20000
 

@@ -1,4 +1,4 @@
-"""One high-level TRPO update at the paper's batch: sb3-contrib's against asa_plugin.trpo's.
+"""One high-level TRPO update at the paper's batch: sb3-contrib's against asa_plugin.training.trpo's.
 
 Set-up: the options adapter on Coin-gatherer as the paper ran it (5,000 high-level steps from 100
 copies, horizon 50, gamma 0.99, GAE lambda 1, Discrete(17) skills, policy and critic MLP 32x32),
@@ -16,7 +16,7 @@ the error before it (below 1: the fit generalised). The ``2 threads`` lines run 
 with two torch threads (the adapter's ``torch_threads``; one thread is its default).
 
 ``--skill-batches`` also times the update at the two shapes the ``sb3`` skill factory trains
-(:mod:`asa_plugin.skill_training`, its bundled examples): Coin-gatherer's 19,968 transitions,
+(:mod:`asa_plugin.training.sb3`, its bundled examples): Coin-gatherer's 19,968 transitions,
 Discrete(4), MLP 64x64, and Maze-bot's 2,496 transitions, Box(2) (a diagonal Gaussian), MLP
 64x64; 8 critic minibatches, 10 epochs; random observations and returns with the policy's own
 actions (the time of an update does not depend on the data).
@@ -45,8 +45,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from asa_plugin.adapters.options import OptionsAdapter
 from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
-from asa_plugin.threads import torch_threads
-from asa_plugin.trpo import TRPO
+from asa_plugin.training.threads import torch_threads
+from asa_plugin.training.trpo import TRPO
 
 PAPER = {"num_envs": 100, "horizon": 50, "gamma": 0.99, "gae_lambda": 1.0, "net_arch": [32, 32]}
 STEPS_PER_ITERATION = 5000
@@ -55,7 +55,7 @@ REFERENCE = "sb3-contrib TRPO.train"
 #: results/trpo_check/)
 SB3_UPDATE = {"fisher": "autograd", "fvp_sub_sampling": 1, "critic_fit": "minibatch"}
 
-# name -> (class, asa_plugin.trpo.TRPO options, torch threads); the options are the adapter
+# name -> (class, asa_plugin.training.trpo.TRPO options, torch threads); the options are the adapter
 # fields of the same names (``--set adapter.fisher=analytic ...``)
 CONFIGS: dict[str, tuple[type, dict[str, Any], int]] = {
     REFERENCE: (ContribTRPO, {}, 1),

@@ -24,8 +24,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from asa_plugin.runner import Run
-from asa_plugin.spec import load_spec
+from asa_plugin.run.loop import Run
+from asa_plugin.spec.models import load_spec
 
 
 def score(run_dir: Path, mode: str, iterations: int) -> tuple[float, float, int]:

@@ -12,7 +12,7 @@ share of start states from which the trained skill, run deterministically under 
 target. The hand-made turn-right (``ideal``) is scored the same way for reference.
 
 With ``--warm-start replay`` the factory first fits its policy to replays of the candidate's
-own skills from its start states (``asa_plugin.demonstrations``). With ``--time-feature off,on`` the factory is run without and with the time feature (the
+own skills from its start states (``asa_plugin.training.demonstrations``). With ``--time-feature off,on`` the factory is run without and with the time feature (the
 policy also sees the share of its horizon taken so far), side by side; ``--sequence`` picks
 another candidate (skill names of the suite, e.g. ``turn_left,backward``).
 
@@ -28,13 +28,13 @@ import time
 import numpy as np
 import torch
 
+from asa_plugin.contracts.protocols import SkillTrainingContext
+from asa_plugin.contracts.records import Candidate
 from asa_plugin.envs.maze_bot_suite import MazeBotSuite
-from asa_plugin.normalization import RunningNormalizer, within_hypercube
-from asa_plugin.protocols import SkillTrainingContext
-from asa_plugin.records import Candidate
-from asa_plugin.rewards import HypercubeReward, ShapedHypercubeReward
-from asa_plugin.skill_training import SB3SkillFactory
-from asa_plugin.stop_functions import EndRegion
+from asa_plugin.training.normalization import RunningNormalizer, within_hypercube
+from asa_plugin.training.rewards import HypercubeReward, ShapedHypercubeReward
+from asa_plugin.training.sb3 import SB3SkillFactory
+from asa_plugin.training.stop_functions import EndRegion
 
 SKILL_INDEX = {"forward": 0, "backward": 1, "turn_left": 2}
 

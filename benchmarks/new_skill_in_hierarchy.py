@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from asa_plugin.plugins import get_registry
-from asa_plugin.spec import load_spec
+from asa_plugin.plugins.registry import get_registry
+from asa_plugin.spec.models import load_spec
 
 
 def added_skill_use(run_dir: Path) -> list[dict]:

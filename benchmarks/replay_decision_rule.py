@@ -23,10 +23,10 @@ from pathlib import Path
 
 import numpy as np
 
-from asa_plugin.aggregate import SuiteSkillNames
-from asa_plugin.decision import FScoreJumpRule
-from asa_plugin.plotting import read_metrics
-from asa_plugin.records import Candidate
+from asa_plugin.contracts.records import Candidate
+from asa_plugin.detection.decision import FScoreJumpRule
+from asa_plugin.experiment.aggregate import SuiteSkillNames
+from asa_plugin.run.plotting import read_metrics
 
 
 def logged_tops(run_dir: Path) -> dict[int, dict | None]:

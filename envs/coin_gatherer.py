@@ -40,7 +40,7 @@ import gymnasium as gym
 import numpy as np
 from numba import njit
 
-from asa_plugin.records import Trajectory
+from asa_plugin.contracts.records import Trajectory
 
 MAP_ROWS = 46
 MAP_COLS = 68
@@ -410,7 +410,7 @@ def _tanh(x):  # pragma: no cover - compiled
 
 @njit(cache=True, error_model="numpy")
 def _mlp_forward(weights, biases, sizes, activations, x, hidden, out):  # pragma: no cover
-    """The outputs of an MLP in the flat layout of :func:`asa_plugin.numpy_policy.pack_layers`
+    """The outputs of an MLP in the flat layout of :func:`asa_plugin.sampling.numpy_policy.pack_layers`
     for the input ``x``, written to ``hidden[:sizes[-1]]``. ``hidden`` and ``out`` are scratch
     rows at least as wide as the widest layer; everything is computed in the dtype of
     ``weights`` (tanh in float64, then rounded).
@@ -493,7 +493,7 @@ def _run_mlp_skill(cell, holding, picked, delivered, slots, weights, biases, siz
     ``max_steps`` steps, after ``t_max`` steps, or when the new observation lies in the end
     region of any row of ``ends``: ``|obs_d - end_d| / end_scale_d < eps`` in every dimension
     (a dimension with ``end_exact`` must match exactly), the test of
-    :func:`asa_plugin.normalization.matches_any`. When ``out_actions`` has columns, row ``j``
+    :func:`asa_plugin.training.normalization.matches_any`. When ``out_actions`` has columns, row ``j``
     receives slot ``j``'s actions.
     """
     n_obs = in_mean.shape[0]
@@ -745,7 +745,7 @@ class CoinGathererVectorEnv:
             slots: the copies to run.
             max_steps: the most primitive steps of one execution (the skill cap).
             layers: ``(weights, biases, sizes, activations)`` of the policy's MLP, the flat
-                layout of :func:`asa_plugin.numpy_policy.pack_layers` (float32 or float64);
+                layout of :func:`asa_plugin.sampling.numpy_policy.pack_layers` (float32 or float64);
                 its input is the observation plus the time feature, its outputs one logit per
                 action; the action is the first largest logit.
             input_mean, input_scale: the policy input is ``(obs - input_mean) / input_scale``
@@ -756,7 +756,7 @@ class CoinGathererVectorEnv:
             end_region: ``(end_observations (m, 9), scale (9,), exact (9,), eps, t_max)``:
                 stop once the observation lies within ``eps`` of any end observation
                 (``|obs_d - end_d| / scale_d < eps`` per dimension, an ``exact`` dimension must
-                match), or after ``t_max`` steps (:class:`asa_plugin.stop_functions.EndRegion`).
+                match), or after ``t_max`` steps (:class:`asa_plugin.training.stop_functions.EndRegion`).
             actions_out: optional int64 ``(len(slots), max_steps)`` array; row ``j`` receives the
                 actions slot ``j`` took (the entries after its last step are left as they were).
 
@@ -905,7 +905,7 @@ def plot_heatmap(
 ) -> Path:
     """Write a PNG visitation heat map over the map; return the path.
 
-    Accepts a list of :class:`~asa_plugin.records.Trajectory` (every step's start and end
+    Accepts a list of :class:`~asa_plugin.contracts.records.Trajectory` (every step's start and end
     observation counts as a visit) or an ``(n, 2)`` array of ``(row, col)`` positions.
     """
     import matplotlib

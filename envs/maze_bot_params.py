@@ -5,7 +5,7 @@ The plugin registry imports this module to validate specs and list strategies; t
 run builds it. ``asa_plugin.envs.maze_bot_suite`` re-exports every name defined here.
 
 The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec` derives from them, so importing this
+validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
 module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 

@@ -1,4 +1,4 @@
-"""Maze-bot's pre-trained behavioural skills and its :class:`~asa_plugin.protocols.EnvSuite`.
+"""Maze-bot's pre-trained behavioural skills and its :class:`~asa_plugin.contracts.protocols.EnvSuite`.
 
 The skills are open-loop wheel-command sequences with fixed durations (the calibration of
 ``maze_bot.py`` makes full power ~0.2 tile per step and ~30 degrees of turn per step):
@@ -35,8 +35,8 @@ from asa_plugin.envs.maze_bot_params import (  # noqa: F401  (re-exported)
     MazeBotSuiteParams,
     SkillName,
 )
-from asa_plugin.plain_state import checkpointable
-from asa_plugin.stop_functions import FixedDuration
+from asa_plugin.storage.plain_state import checkpointable
+from asa_plugin.training.stop_functions import FixedDuration
 
 FORWARD_STEPS = 5
 TURN_STEPS = 3

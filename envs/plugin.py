@@ -12,7 +12,7 @@ from __future__ import annotations
 from asa_plugin.envs import COIN_GATHERER_ID, MAZE_BOT_ID
 from asa_plugin.envs.coin_gatherer_params import CoinGathererSuiteParams
 from asa_plugin.envs.maze_bot_params import MazeBotSuiteParams
-from asa_plugin.hookspecs import hookimpl
+from asa_plugin.plugins.hookspecs import hookimpl
 
 
 @hookimpl

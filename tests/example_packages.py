@@ -9,7 +9,7 @@ import sys
 from collections.abc import Iterator
 from pathlib import Path
 
-from asa_plugin.plugins import reset_registry
+from asa_plugin.plugins.registry import reset_registry
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

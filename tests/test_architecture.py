@@ -71,7 +71,7 @@ print("ok", len({modules!r}))
 def test_bundled_adapters_and_envs_come_through_the_entry_point_group():
     from importlib.metadata import distribution
 
-    from asa_plugin.plugins import get_registry
+    from asa_plugin.plugins.registry import get_registry
 
     points = {ep.name: ep.value for ep in distribution("asa-plugin").entry_points
               if ep.group == "asa_plugin"}
@@ -92,10 +92,10 @@ def test_the_documented_factory_calls_are_the_ones_the_runner_makes(monkeypatch,
     makes exactly those calls (the host-supplied keyword arguments besides the params)."""
     import re
 
-    from asa_plugin import hookspecs
-    from asa_plugin.plugins import Registry
-    from asa_plugin.runner import Run
-    from asa_plugin.spec import load_spec
+    from asa_plugin.plugins import hookspecs
+    from asa_plugin.plugins.registry import Registry
+    from asa_plugin.run.loop import Run
+    from asa_plugin.spec.models import load_spec
 
     table = (Path(__file__).resolve().parents[1] / "docs" / "architecture.md").read_text()
     documented = {}
@@ -122,8 +122,8 @@ def test_the_documented_factory_calls_are_the_ones_the_runner_makes(monkeypatch,
     run = Run(spec, tmp_path / "r", show_progress=False)
     import numpy as np
 
-    from asa_plugin.normalization import RunningNormalizer
-    from asa_plugin.protocols import StopFunctionContext
+    from asa_plugin.contracts.protocols import StopFunctionContext
+    from asa_plugin.training.normalization import RunningNormalizer
 
     run.registry.build("stop_function", spec.stop_function, context=StopFunctionContext(
         np.zeros((1, 9)), RunningNormalizer.fit(np.ones((2, 9))), skill_cap=150))  # as

@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from asa_plugin import cli
-from asa_plugin.detection import (
+from asa_plugin.contracts.records import Batch, Trajectory
+from asa_plugin.detection.trie import (
     MAX_SEQUENCE_LENGTH,
     MAX_SKILLS,
     LoggedTrajectory,
@@ -30,7 +31,6 @@ from asa_plugin.detection import (
     load_trajectories_jsonl,
     sample_trajectories_path,
 )
-from asa_plugin.records import Batch, Trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = Path(__file__).resolve().parent / "bad_inputs" / "detect"

@@ -1,4 +1,4 @@
-"""asa_plugin.checks: the bundled suites and adapters pass; broken ones fail with a message
+"""asa_plugin.checks.adapter: the bundled suites and adapters pass; broken ones fail with a message
 that names the member and what was expected."""
 
 from __future__ import annotations
@@ -9,15 +9,15 @@ from test_options_adapter import ToySuite
 
 from asa_plugin.adapters.option_critic import OptionCriticAdapter
 from asa_plugin.adapters.options import OptionsAdapter
-from asa_plugin.checks import (
+from asa_plugin.checks.adapter import (
     ContractError,
     check_adapter,
     check_batch,
     check_metrics,
     check_suite,
 )
+from asa_plugin.contracts.records import Batch
 from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
-from asa_plugin.records import Batch
 
 
 def options(**kw):
@@ -110,7 +110,7 @@ def test_metric_and_batch_checks():
     with pytest.raises(ContractError, match="must be a number"):
         check_metrics({"avg_discounted_return": "x", "avg_return": 0, "avg_episode_length": 0,
                        "low_level_steps": 0, "n_episodes": 0})
-    with pytest.raises(ContractError, match="must return an asa_plugin.records.Batch"):
+    with pytest.raises(ContractError, match="must return an asa_plugin.contracts.records.Batch"):
         check_batch([], 3)
 
 
@@ -156,9 +156,9 @@ def test_broken_suites_are_named():
 def test_the_runner_names_a_broken_adapter_after_its_first_iteration(tmp_path):
     from pathlib import Path
 
-    from asa_plugin.plugins import get_registry
-    from asa_plugin.runner import Run
-    from asa_plugin.spec import load_spec
+    from asa_plugin.plugins.registry import get_registry
+    from asa_plugin.run.loop import Run
+    from asa_plugin.spec.models import load_spec
 
     examples = Path(__file__).resolve().parent.parent / "examples"
     spec, _ = load_spec(examples / "coin_gatherer_base.yaml",

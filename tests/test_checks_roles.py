@@ -1,4 +1,4 @@
-"""The checkers of every role (asa_plugin.checks_roles, the stricter check_adapter) and
+"""The checkers of every role (asa_plugin.checks.roles, the stricter check_adapter) and
 ``asa check``: each passes the bundled components and catches a broken one, naming the member."""
 
 from __future__ import annotations
@@ -16,7 +16,7 @@ import yaml
 from test_options_adapter import ToySuite
 
 from asa_plugin.adapters.options import OptionsAdapter
-from asa_plugin.checks import (
+from asa_plugin.checks.adapter import (
     FAILED,
     NOT_APPLICABLE,
     NOT_RUN,
@@ -25,7 +25,7 @@ from asa_plugin.checks import (
     ContractError,
     check_adapter,
 )
-from asa_plugin.checks_roles import (
+from asa_plugin.checks.roles import (
     check_decision_rule,
     check_detector,
     check_integrator,
@@ -34,13 +34,13 @@ from asa_plugin.checks_roles import (
     check_stop_function,
     planted_batch,
 )
-from asa_plugin.detection import detect
-from asa_plugin.hookspecs import hookimpl
-from asa_plugin.normalization import RunningNormalizer
-from asa_plugin.plugins import get_registry
-from asa_plugin.protocols import StopFunctionContext, TrainedSkill
-from asa_plugin.records import Batch, Candidate
-from asa_plugin.stop_functions import FixedDuration
+from asa_plugin.contracts.protocols import StopFunctionContext, TrainedSkill
+from asa_plugin.contracts.records import Batch, Candidate
+from asa_plugin.detection.trie import detect
+from asa_plugin.plugins.hookspecs import hookimpl
+from asa_plugin.plugins.registry import get_registry
+from asa_plugin.training.normalization import RunningNormalizer
+from asa_plugin.training.stop_functions import FixedDuration
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 
@@ -104,7 +104,7 @@ class Broken(OptionsAdapter):
             return
         super().save(directory)
         if self.breaks == "save forgets its generators":
-            from asa_plugin.plain_state import read_state, write_state
+            from asa_plugin.storage.plain_state import read_state, write_state
 
             state = read_state(Path(directory) / "state.npz")
             state["rng_states"] = None
@@ -427,7 +427,7 @@ class Forgetful(FixedDuration):
      r"WithLambda.test is the function .*<lambda>")),
     (Forgetful(), r"StopFunction: a copy read back from a checkpoint answered"),
 ])
-@pytest.mark.filterwarnings("ignore::asa_plugin.checks.CheckWarning")  # no t_max: said
+@pytest.mark.filterwarnings("ignore::asa_plugin.checks.adapter.CheckWarning")  # no t_max: said
 def test_a_broken_stop_function_is_caught(stop, message):
     with pytest.raises(ContractError, match=message):
         check_stop_function(stop)
@@ -500,7 +500,7 @@ class Unmarked:
 @pytest.mark.parametrize("factory, message", [
     (lambda candidate, context: ToySuite().skills()[0],
      (r"SkillFactory.__call__\(candidate, context\): returned Move; it must return an "
-     "asa_plugin.protocols.TrainedSkill")),
+     "asa_plugin.contracts.protocols.TrainedSkill")),
     (lambda candidate, context: TrainedSkill(Unmarked(ToySuite().skills()[0]),
                                              info={"rate": float("nan")}),
      r"TrainedSkill.info: does not fit in events.jsonl \(strict JSON"),
@@ -538,7 +538,7 @@ class BrokenPlugin:
 
 def test_asa_check_on_a_broken_plugin_is_red(tmp_path, capsys):
     from asa_plugin.cli import main
-    from asa_plugin.plugins import get_plugin_manager, reset_registry
+    from asa_plugin.plugins.registry import get_plugin_manager, reset_registry
 
     spec = yaml.safe_load((EXAMPLES / "coin_gatherer.yaml").read_text())
     spec["integrator"] = {"kind": "shifts_old_rows"}
@@ -568,8 +568,8 @@ class NoReferences(ToySuite):
 
 
 def test_a_suite_without_reference_skills_passes_with_a_warning_the_table_shows():
-    from asa_plugin.check_command import _Table, format_rows
-    from asa_plugin.checks import check_suite
+    from asa_plugin.checks.adapter import check_suite
+    from asa_plugin.checks.command import _Table, format_rows
 
     with pytest.warns(CheckWarning, match=r"reference_skills\(\) is empty: the skill-quality "
                       "experiment"):

@@ -8,7 +8,7 @@ import textwrap
 import pytest
 
 from asa_plugin import cli
-from asa_plugin.plugins import reset_registry
+from asa_plugin.plugins.registry import reset_registry
 
 SPEC = """\
 name: tiny
@@ -105,7 +105,7 @@ def test_detect_prints_a_table_by_default_one_line_per_candidate(tmp_path, capsy
 
 
 def test_run_prints_a_summary_and_quiet_keeps_the_time_report(tmp_path, monkeypatch, capsys):
-    from asa_plugin import runner
+    from asa_plugin.run import loop as runner
 
     (tmp_path / "spec.yaml").write_text("name: tiny\nseed: 0\nenv: {kind: me/Env-v0}\n"
                                         "budget: {iterations: 1}\ndecision_rule: {kind: never}\n")
@@ -140,7 +140,8 @@ def test_detect_bad_file_gives_file_line(tmp_path, capsys):
 
 
 def test_run_and_experiment_pass_their_arguments(tmp_path, monkeypatch):
-    from asa_plugin import experiment, runner
+    from asa_plugin.experiment import grid as experiment
+    from asa_plugin.run import loop as runner
 
     seen = {}
 

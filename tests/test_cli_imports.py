@@ -20,8 +20,8 @@ import pytest
 import yaml
 from pydantic import BaseModel, ConfigDict
 
-from asa_plugin.hookspecs import hookimpl
-from asa_plugin.plugins import (
+from asa_plugin.plugins.hookspecs import hookimpl
+from asa_plugin.plugins.registry import (
     PluginError,
     RegistryError,
     get_plugin_manager,
@@ -120,7 +120,7 @@ def test_every_builtin_is_registered_by_path_and_its_module_reexports_its_params
 
 def test_integrator_descriptions_are_the_class_docstrings():
     from asa_plugin.builtins import INTEGRATOR_CLASSES
-    from asa_plugin.integrators import INTEGRATOR_PARAMS, INTEGRATORS
+    from asa_plugin.integration.integrators import INTEGRATOR_PARAMS, INTEGRATORS
 
     assert {k: INTEGRATORS[k].__name__ for k in INTEGRATORS} == INTEGRATOR_CLASSES
     registry = get_registry()
@@ -131,7 +131,7 @@ def test_integrator_descriptions_are_the_class_docstrings():
 
 
 def test_stop_function_paths_are_the_factories_of_stop_functions():
-    from asa_plugin.stop_functions import STOP_FUNCTION_FACTORIES
+    from asa_plugin.training.stop_functions import STOP_FUNCTION_FACTORIES
 
     registry = get_registry()
     for kind, (factory, params) in STOP_FUNCTION_FACTORIES.items():

@@ -8,6 +8,8 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import asa_plugin.envs  # noqa: F401  (registers the gymnasium ids)
+from asa_plugin.contracts.protocols import StatefulEnv, VectorEnv
+from asa_plugin.contracts.records import Trajectory
 from asa_plugin.envs.coin_gatherer import (
     N_COINS,
     STATE_SIZE,
@@ -18,8 +20,6 @@ from asa_plugin.envs.coin_gatherer import (
     plot_heatmap,
     visitation_counts,
 )
-from asa_plugin.protocols import StatefulEnv, VectorEnv
-from asa_plugin.records import Trajectory
 
 N, E, S, W = 0, 1, 2, 3
 

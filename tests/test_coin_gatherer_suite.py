@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
+from asa_plugin.contracts.protocols import EnvSuite, Skill
 from asa_plugin.envs.coin_gatherer import N_COINS, CoinGathererEnv, CoinGathererVectorEnv, load_map
 from asa_plugin.envs.coin_gatherer_suite import (
     IDEAL_TARGET,
@@ -18,7 +19,6 @@ from asa_plugin.envs.coin_gatherer_suite import (
     in_dropoff,
     navigation,
 )
-from asa_plugin.protocols import EnvSuite, Skill
 
 SKILL_CAP = 150
 
@@ -261,7 +261,7 @@ def test_scripted_episode_delivers_all_six_coins():
 
 
 def test_skills_work_in_the_hierarchical_vec_env():
-    from asa_plugin.vec_env import HierarchicalVecEnv
+    from asa_plugin.sampling.vec_env import HierarchicalVecEnv
 
     suite = SHORTEST
     venv = HierarchicalVecEnv(suite.make_vector_env(4, seed=0), suite.skills(), horizon=5,
@@ -322,7 +322,7 @@ def test_exact_search_original_skills_need_40_decisions_for_six_coins():
 def test_compiled_runs_give_the_tick_path_transitions_for_every_skill(kind):
     """Every bundled skill (region, step, ideal, bad) executed in one compiled call gives the
     same transitions, records and states as ticking it primitive step by primitive step."""
-    from asa_plugin.vec_env import HierarchicalVecEnv
+    from asa_plugin.sampling.vec_env import HierarchicalVecEnv
 
     suite = CoinGathererSuite(skills=kind)
     results = []

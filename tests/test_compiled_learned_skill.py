@@ -22,19 +22,19 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 from test_skill_env import GridWalkerBatch
 from test_skill_training import TINY, CountingStop
 
+from asa_plugin.contracts.protocols import SkillTrainingContext
+from asa_plugin.contracts.records import Candidate
 from asa_plugin.envs import coin_gatherer as cg
 from asa_plugin.envs.coin_gatherer import OBS_SIZE, CoinGathererVectorEnv, load_map
 from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
-from asa_plugin.hierarchy import SkillRunner
-from asa_plugin.normalization import RunningNormalizer
-from asa_plugin.numpy_policy import numpy_forward, pack_layers
-from asa_plugin.protocols import SkillTrainingContext
-from asa_plugin.records import Candidate
-from asa_plugin.rewards import HypercubeReward
-from asa_plugin.skill_env import normalized_space, policy_observations, time_feature_space
-from asa_plugin.skill_training import LearnedSkill, SB3SkillFactory
-from asa_plugin.stop_functions import EndRegion, FixedDuration
-from asa_plugin.vec_env import HierarchicalVecEnv
+from asa_plugin.sampling.numpy_policy import numpy_forward, pack_layers
+from asa_plugin.sampling.sampler import SkillRunner
+from asa_plugin.sampling.vec_env import HierarchicalVecEnv
+from asa_plugin.training.normalization import RunningNormalizer
+from asa_plugin.training.rewards import HypercubeReward
+from asa_plugin.training.sb3 import LearnedSkill, SB3SkillFactory
+from asa_plugin.training.skill_env import normalized_space, policy_observations, time_feature_space
+from asa_plugin.training.stop_functions import EndRegion, FixedDuration
 
 CAP = 60
 T_MAX = 40

@@ -1,4 +1,4 @@
-"""Tests of asa_plugin.decision: when each rule adds a skill, max_skills, resume state."""
+"""Tests of asa_plugin.detection.decision: when each rule adds a skill, max_skills, resume state."""
 
 from __future__ import annotations
 
@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from asa_plugin.decision import (
+from asa_plugin.contracts.records import Candidate
+from asa_plugin.detection.decision import (
     FScoreJumpParams,
     FScoreJumpRule,
     ManualParams,
@@ -18,7 +19,6 @@ from asa_plugin.decision import (
     ThresholdRule,
     policy_entropy,
 )
-from asa_plugin.records import Candidate
 
 
 def cand(f_score: float, skills=(0, 1)) -> Candidate:
@@ -288,7 +288,7 @@ def test_replaying_a_logged_run_finds_the_rules_first_decision():
 
 
 def test_manual_rule_with_skills_adds_that_sequence_or_nothing():
-    from asa_plugin.decision import ManualRule
+    from asa_plugin.detection.decision import ManualRule
 
     def cand(skills, f):
         return Candidate(skills=skills, count=5, null_count=1.0, f_score=f,

@@ -1,4 +1,4 @@
-"""Tests of the replay warm start (asa_plugin/demonstrations.py) and the time feature.
+"""Tests of the replay warm start (asa_plugin/training/demonstrations.py) and the time feature.
 
 Task: the grid walker of tests/test_skill_env.py. The candidate is [right, left, left] from
 (1, y): the walker visits (1, y) twice, first going right, then going left, so the action in
@@ -14,17 +14,17 @@ import numpy as np
 import pytest
 import torch
 
-from asa_plugin.demonstrations import fit_policy, replay_candidate
-from asa_plugin.protocols import SkillTrainingContext
-from asa_plugin.records import Candidate
-from asa_plugin.rewards import HypercubeReward
-from asa_plugin.skill_env import (
+from asa_plugin.contracts.protocols import SkillTrainingContext
+from asa_plugin.contracts.records import Candidate
+from asa_plugin.training.demonstrations import fit_policy, replay_candidate
+from asa_plugin.training.rewards import HypercubeReward
+from asa_plugin.training.sb3 import LearnedSkill, SB3SkillFactory
+from asa_plugin.training.skill_env import (
     SkillLearningVecEnv,
     append_time_feature,
     normalize_observations,
 )
-from asa_plugin.skill_training import LearnedSkill, SB3SkillFactory
-from asa_plugin.stop_functions import FixedDuration
+from asa_plugin.training.stop_functions import FixedDuration
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_skill_env import LEFT, RIGHT, GridWalkerBatch, grid_normalizer

@@ -1,4 +1,4 @@
-"""Tests of asa_plugin.detection: trie counts, null count, f-score ranking, candidates, files."""
+"""Tests of asa_plugin.detection.trie: trie counts, null count, f-score ranking, candidates, files."""
 
 from __future__ import annotations
 
@@ -15,7 +15,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from pydantic import ValidationError
 
-from asa_plugin.detection import (
+from asa_plugin.contracts.records import Batch, Trajectory
+from asa_plugin.detection.trie import (
     MAX_SEQUENCE_LENGTH,
     MAX_SKILLS,
     SubsequenceTrie,
@@ -30,7 +31,6 @@ from asa_plugin.detection import (
     skill_probabilities,
     window_count,
 )
-from asa_plugin.records import Batch, Trajectory
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLE = ROOT / "asa_plugin" / "data" / "sample_trajectories.jsonl"

@@ -17,7 +17,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from asa_plugin.plugins import RegistryError, get_plugin_manager, get_registry, reset_registry
+from asa_plugin.plugins.registry import (
+    RegistryError,
+    get_plugin_manager,
+    get_registry,
+    reset_registry,
+)
 
 PAGE = Path(__file__).resolve().parents[1] / "docs" / "writing_an_env_suite.md"
 ENV_ID = "grid/GridRoom-v0"
@@ -63,7 +68,7 @@ def grid_room(tmp_path):
 
 
 def test_the_suite_passes_the_checks_and_its_parameters_are_validated(grid_room):
-    from asa_plugin.checks import check_suite
+    from asa_plugin.checks.adapter import check_suite
 
     for params in ({}, {"size": 3, "slip": 1.0, "step_length": 1}, {"size": 12, "skill_cap": 5}):
         check_suite(grid_room.GridRoomSuite(**params), num_envs=3)
@@ -102,7 +107,7 @@ def test_a_seed_fixes_the_transitions_and_a_restored_state_replays_them(grid_roo
 
 
 def _sampler(suite, env):
-    from asa_plugin.hierarchy import HierarchySampler
+    from asa_plugin.sampling.sampler import HierarchySampler
 
     return HierarchySampler(env, suite.skills(), horizon=6, skill_cap=suite.skill_cap, seed=5)
 
@@ -119,7 +124,7 @@ def _collect(sampler, n=12):
 
 def test_a_sampler_checkpoint_keeps_the_generator_named_rng_and_resumes_exactly(grid_room,
                                                                                  tmp_path):
-    from asa_plugin.plain_state import read_state, write_state
+    from asa_plugin.storage.plain_state import read_state, write_state
 
     suite = grid_room.GridRoomSuite(slip=0.5)
 
@@ -143,8 +148,8 @@ def test_a_sampler_checkpoint_keeps_the_generator_named_rng_and_resumes_exactly(
 
 
 def test_the_reference_skills_do_what_they_say_and_are_saved_without_pickle(grid_room, tmp_path):
-    from asa_plugin.hierarchy import HierarchySampler
-    from asa_plugin.plain_state import read_state, write_state
+    from asa_plugin.sampling.sampler import HierarchySampler
+    from asa_plugin.storage.plain_state import read_state, write_state
 
     suite = grid_room.GridRoomSuite(size=9)
     references = suite.reference_skills()
@@ -168,7 +173,7 @@ def test_the_reference_skills_do_what_they_say_and_are_saved_without_pickle(grid
 def test_gymnasium_registration_is_optional_and_make_env_is_a_stateful_env(grid_room):
     import gymnasium as gym
 
-    from asa_plugin.protocols import StatefulEnv
+    from asa_plugin.contracts.protocols import StatefulEnv
 
     env = grid_room.GridRoomSuite(size=5).make_env()
     assert isinstance(env, StatefulEnv) and isinstance(env, gym.Env)
@@ -186,8 +191,8 @@ def test_gymnasium_registration_is_optional_and_make_env_is_a_stateful_env(grid_
 
 
 def test_the_pages_spec_runs_adds_a_skill_and_resumes(grid_room, tmp_path):
-    from asa_plugin.run_summary import summarize_run
-    from asa_plugin.runner import prepare_run
+    from asa_plugin.run.loop import prepare_run
+    from asa_plugin.run.summary import summarize_run
 
     out = tmp_path / "run"
     run = prepare_run(tmp_path / "grid_room_spec.yaml", out=str(out), show_progress=False)

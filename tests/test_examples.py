@@ -7,7 +7,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from asa_plugin.spec import load_spec
+from asa_plugin.spec.models import load_spec
 
 EXAMPLES = Path(__file__).resolve().parent.parent / "examples"
 RUN_SPECS = sorted(p for p in EXAMPLES.glob("*.yaml")

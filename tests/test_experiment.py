@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 import yaml
 
-from asa_plugin.aggregate import aggregate
-from asa_plugin.experiment import ExperimentError, load_experiment, run_experiment
+from asa_plugin.experiment.aggregate import aggregate
+from asa_plugin.experiment.grid import ExperimentError, load_experiment, run_experiment
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -265,7 +265,7 @@ def test_skills_added_table_names_old_events_by_the_runs_suite(tmp_path):
 def test_several_quality_trios_and_a_gap_below_the_seed_spread(tmp_path):
     exp = load_experiment(_experiment(tmp_path))
     exp.seeds, exp.metrics = [0, 1], ["avg_return"]
-    from asa_plugin.experiment import QualityChoice
+    from asa_plugin.experiment.grid import QualityChoice
 
     exp.quality = [QualityChoice(asa="asa", ideal="ideal", bad="bad"),
                    QualityChoice(asa="base", ideal="ideal", bad="bad")]
@@ -334,7 +334,7 @@ def test_a_metric_a_condition_does_not_log_is_left_out_not_written_as_nan(tmp_pa
     """base's runs have an empty termination_rate column (an adapter that does not log it)."""
     exp = load_experiment(_experiment(tmp_path))
     exp.seeds, exp.metrics = [0, 1], ["avg_return", "termination_rate"]
-    from asa_plugin.experiment import GainChoice
+    from asa_plugin.experiment.grid import GainChoice
 
     exp.gains = [GainChoice(condition="asa", over="base")]
     for (condition, seed), (ret, rate) in {("asa", 0): (3.0, "0.5"), ("asa", 1): (4.0, "0.25"),
@@ -364,7 +364,7 @@ def test_a_metric_a_condition_does_not_log_is_left_out_not_written_as_nan(tmp_pa
 
 
 def test_a_run_starts_only_when_a_worker_is_free(tmp_path, monkeypatch):
-    from asa_plugin import experiment
+    from asa_plugin.experiment import grid as experiment
 
     started: list[str] = []
     workers: list[object] = []
@@ -449,7 +449,7 @@ def test_condition_names_in_quality_and_figures_are_checked_with_file_and_line(t
 
 
 def test_figures_plot_only_their_conditions(tmp_path, monkeypatch):
-    from asa_plugin import experiment
+    from asa_plugin.experiment import grid as experiment
 
     exp = load_experiment(_experiment(tmp_path))
     exp.metrics = ["avg_return"]
@@ -460,7 +460,7 @@ def test_figures_plot_only_their_conditions(tmp_path, monkeypatch):
         (run / "metrics.csv").write_text("iteration,avg_return,wall_time\n0,1.0,1.0\n1,2.0,2.0\n")
         (run / "DONE").write_text("finished\n")
     drawn: dict[str, list[str]] = {}
-    from asa_plugin import aggregate as aggregate_module
+    from asa_plugin.experiment import aggregate as aggregate_module
 
     monkeypatch.setattr(aggregate_module, "plot_conditions",
                         lambda curves, out, **kw: drawn.setdefault(Path(out).name, list(curves)))
@@ -470,8 +470,8 @@ def test_figures_plot_only_their_conditions(tmp_path, monkeypatch):
 
 def test_a_common_seeds_figure_draws_only_the_seeds_all_its_conditions_finished(tmp_path,
                                                                                monkeypatch):
-    from asa_plugin import aggregate as aggregate_module
-    from asa_plugin import experiment
+    from asa_plugin.experiment import aggregate as aggregate_module
+    from asa_plugin.experiment import grid as experiment
 
     exp = load_experiment(_experiment(tmp_path))
     exp.metrics, exp.seeds = ["avg_return"], [0, 1, 2]
@@ -505,7 +505,7 @@ def test_a_condition_can_have_its_own_seeds(tmp_path):
 
 
 def test_seed_order_starts_every_condition_of_a_seed_first(tmp_path, monkeypatch):
-    from asa_plugin import experiment
+    from asa_plugin.experiment import grid as experiment
 
     spec = tmp_path / "s.yaml"
     spec.write_text((Path(__file__).parent.parent / "examples" / "coin_gatherer_base.yaml").read_text())
@@ -556,7 +556,7 @@ def test_the_ray_backend_without_ray_says_how_to_install_it_and_writes_nothing(
 
 
 def test_sign_flip_p_is_the_share_of_sign_patterns_at_least_as_extreme():
-    from asa_plugin.aggregate import sign_flip_p
+    from asa_plugin.experiment.aggregate import sign_flip_p
 
     assert sign_flip_p(np.ones(8)) == 2 / 256  # only all-plus and all-minus reach |8|
     assert sign_flip_p([1.0, 0.0]) == 1.0  # a zero difference flips to itself

@@ -16,7 +16,7 @@ import pytest
 import yaml
 from test_experiment import _experiment
 
-from asa_plugin.experiment import run_experiment
+from asa_plugin.experiment.grid import run_experiment
 
 pytestmark = pytest.mark.slow  # starts Ray
 
@@ -141,7 +141,7 @@ def test_a_worker_killed_mid_run_is_retried_from_its_checkpoint_to_the_same_resu
 
 HOLD = """
 import sys, time
-from asa_plugin.files import lock_run_dir
+from asa_plugin.storage.files import lock_run_dir
 lock_run_dir(sys.argv[1])
 print("locked", flush=True)
 time.sleep(float(sys.argv[2]))
@@ -152,8 +152,8 @@ def test_a_task_waits_for_the_lock_a_dead_nodes_process_still_holds(tmp_path, mo
     import subprocess
     import sys
 
-    from asa_plugin import experiment_ray
-    from asa_plugin.experiment import RunPlan, load_experiment
+    from asa_plugin.experiment import ray_backend as experiment_ray
+    from asa_plugin.experiment.grid import RunPlan, load_experiment
 
     exp = load_experiment(_experiment(tmp_path))
     args = next(RunPlan(exp, tmp_path).startable())  # the first run that can start: base

@@ -16,8 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from asa_plugin.files import RunLockedError, lock_run_dir, unlock_run_dir
-from asa_plugin.runner import RunError, prepare_run
+from asa_plugin.run.loop import RunError, prepare_run
+from asa_plugin.storage.files import RunLockedError, lock_run_dir, unlock_run_dir
 
 pytestmark = pytest.mark.slow  # every test damages and resumes a run, several seconds each
 
@@ -143,7 +143,7 @@ def test_resume_with_a_longer_budget_is_kept_and_other_changes_are_refused(tmp_p
 
 HOLD = textwrap.dedent("""
     import sys, time
-    from asa_plugin.files import lock_run_dir
+    from asa_plugin.storage.files import lock_run_dir
     lock_run_dir(sys.argv[1])
     print("locked", flush=True)
     time.sleep(60)

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from test_hierarchical_vec_env import Duration, Move, ToyBatch, make_skills
 
-from asa_plugin.hierarchy import HierarchySampler, SkillRunner
+from asa_plugin.sampling.sampler import HierarchySampler, SkillRunner
 
 
 class PlannedDecisions:
@@ -183,7 +183,7 @@ def test_added_skill_use_rows_count_uses_cap_hits_and_low_level_share():
     import importlib.util
     from pathlib import Path
 
-    from asa_plugin.records import HighLevelStep
+    from asa_plugin.contracts.records import HighLevelStep
 
     root = Path(__file__).resolve().parents[1]
     spec = importlib.util.spec_from_file_location(

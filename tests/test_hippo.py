@@ -24,11 +24,11 @@ from asa_plugin.adapters.hippo import (
     sample_periods,
     time_remaining,
 )
-from asa_plugin.integrators import RandomIntegrator, StartObsAvgIntegrator
-from asa_plugin.plain_state import checkpointable
-from asa_plugin.protocols import HRLAdapter, TrainedSkill
-from asa_plugin.records import Batch
-from asa_plugin.stop_functions import FixedDuration
+from asa_plugin.contracts.protocols import HRLAdapter, TrainedSkill
+from asa_plugin.contracts.records import Batch
+from asa_plugin.integration.integrators import RandomIntegrator, StartObsAvgIntegrator
+from asa_plugin.storage.plain_state import checkpointable
+from asa_plugin.training.stop_functions import FixedDuration
 
 # --------------------------------------------------------------------------------------------
 # A tiny corridor as a VectorEnv: position 0..length, goal at the right end (reward 1, end).
@@ -372,7 +372,7 @@ def test_collect_batch_carries_restorable_states():
 
 
 def test_one_asa_cycle_on_hippo():
-    from asa_plugin.detection import TrieDetector
+    from asa_plugin.detection.trie import TrieDetector
 
     a = make(latent_dim=3, low_level_steps_per_iteration=512)
     a.train_iteration()
@@ -737,7 +737,7 @@ def test_maze_bot_iteration():
 
 
 def test_registry_builds_hippo_from_a_spec_and_restores_torch_threads():
-    from asa_plugin.plugins import get_registry
+    from asa_plugin.plugins.registry import get_registry
 
     threads = torch.get_num_threads()
     a = get_registry().build(

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 import torch
 
-from asa_plugin.integrators import (
+from asa_plugin.contracts.protocols import IntegrationContext, Integrator
+from asa_plugin.contracts.records import Candidate
+from asa_plugin.integration.integrators import (
     INTEGRATOR_PARAMS,
     INTEGRATORS,
     RandomBiasedIntegrator,
@@ -18,8 +20,6 @@ from asa_plugin.integrators import (
     grow_linear_head,
     grow_optimizer_state,
 )
-from asa_plugin.protocols import IntegrationContext, Integrator
-from asa_plugin.records import Candidate
 
 N_SKILLS, HIDDEN = 5, 8
 

@@ -14,6 +14,7 @@ pytest.importorskip("mujoco")
 
 from gymnasium.utils.env_checker import check_env
 
+from asa_plugin.contracts.protocols import EnvSuite, Skill, StatefulEnv, VectorEnv
 from asa_plugin.envs.maze_bot import (
     GOAL_REWARD,
     STEP_PENALTY,
@@ -25,7 +26,6 @@ from asa_plugin.envs.maze_bot import (
     plot_trajectory,
 )
 from asa_plugin.envs.maze_bot_suite import MazeBotSuite, MazeBotSuiteParams
-from asa_plugin.protocols import EnvSuite, Skill, StatefulEnv, VectorEnv
 
 
 def wrap(angle: float) -> float:

@@ -14,11 +14,11 @@ import pytest
 import torch
 from example_packages import installed_example
 
-from asa_plugin.integrators import SubpathAvgIntegrator
-from asa_plugin.plugins import get_registry
-from asa_plugin.protocols import TrainedSkill
-from asa_plugin.records import Candidate
-from asa_plugin.runner import prepare_run
+from asa_plugin.contracts.protocols import TrainedSkill
+from asa_plugin.contracts.records import Candidate
+from asa_plugin.integration.integrators import SubpathAvgIntegrator
+from asa_plugin.plugins.registry import get_registry
+from asa_plugin.run.loop import prepare_run
 
 pytestmark = pytest.mark.slow  # installs the example package with pip
 
@@ -109,7 +109,7 @@ def test_asa_run_loop_adds_a_skill_checkpoints_and_resumes(installed, tmp_path):
 
 def test_an_entropy_guard_on_an_adapter_without_probabilities_is_refused_before_any_work(
         installed, tmp_path):
-    from asa_plugin.spec import SpecError
+    from asa_plugin.spec.models import SpecError
 
     spec = write_spec(tmp_path / "spec.yaml")
     text = spec.read_text().replace("decision_rule: {kind: manual, iterations: [0]}",

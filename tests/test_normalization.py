@@ -8,8 +8,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from asa_plugin import normalization
-from asa_plugin.normalization import (
+from asa_plugin.training import normalization
+from asa_plugin.training.normalization import (
     RunningNormalizer,
     hypercube_distance,
     matches_any,
@@ -207,7 +207,7 @@ def test_ignored_dimensions_leave_phi_and_the_end_region():
 def test_goal_normalizer_ignores_context_the_sequence_never_changed():
     from types import SimpleNamespace
 
-    from asa_plugin.records import Batch, HighLevelStep, Trajectory
+    from asa_plugin.contracts.records import Batch, HighLevelStep, Trajectory
 
     def step(a, b):
         return HighLevelStep(skill=0, start_obs=np.array(a, float), end_obs=np.array(b, float))

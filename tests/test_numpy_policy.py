@@ -8,7 +8,7 @@ import torch
 from gymnasium import spaces
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from asa_plugin.numpy_policy import NumpyCategoricalPolicy, numpy_actor, numpy_forward
+from asa_plugin.sampling.numpy_policy import NumpyCategoricalPolicy, numpy_actor, numpy_forward
 
 
 def make_policy(action_space, net_arch=None, activation=torch.nn.Tanh, seed=0):

@@ -16,12 +16,16 @@ from asa_plugin.adapters.option_critic import (
     lambda_returns,
     option_probabilities,
 )
-from asa_plugin.detection import TrieDetector
-from asa_plugin.integrators import RandomIntegrator, StartObsAvgIntegrator, SubpathAvgIntegrator
-from asa_plugin.normalization import RunningNormalizer
-from asa_plugin.protocols import TrainedSkill
-from asa_plugin.records import Candidate
-from asa_plugin.stop_functions import EndRegion
+from asa_plugin.contracts.protocols import TrainedSkill
+from asa_plugin.contracts.records import Candidate
+from asa_plugin.detection.trie import TrieDetector
+from asa_plugin.integration.integrators import (
+    RandomIntegrator,
+    StartObsAvgIntegrator,
+    SubpathAvgIntegrator,
+)
+from asa_plugin.training.normalization import RunningNormalizer
+from asa_plugin.training.stop_functions import EndRegion
 
 EXPECTED_METRICS = {
     "avg_discounted_return", "avg_return", "avg_episode_length", "low_level_steps",
@@ -350,8 +354,8 @@ def test_params_and_errors():
 def test_the_maze_bot_example_spec_validates_and_builds_this_adapter():
     from pathlib import Path
 
-    from asa_plugin.plugins import get_registry
-    from asa_plugin.spec import load_spec
+    from asa_plugin.plugins.registry import get_registry
+    from asa_plugin.spec.models import load_spec
 
     path = Path(__file__).resolve().parents[1] / "examples" / "maze_bot_option_critic.yaml"
     spec, _ = load_spec(path)

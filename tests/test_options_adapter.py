@@ -9,13 +9,13 @@ from conftest import assert_same_metrics, untimed
 from test_hierarchical_vec_env import Duration, Move, ToyBatch, make_skills
 
 from asa_plugin.adapters.options import OptionsAdapter, OptionsAdapterParams
-from asa_plugin.integrators import (
+from asa_plugin.contracts.protocols import TrainedSkill
+from asa_plugin.contracts.records import Candidate
+from asa_plugin.integration.integrators import (
     RandomIntegrator,
     StartObsAvgIntegrator,
     SubpathAvgIntegrator,
 )
-from asa_plugin.protocols import TrainedSkill
-from asa_plugin.records import Candidate
 
 
 class ToySuite:

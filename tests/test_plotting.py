@@ -5,7 +5,7 @@ from __future__ import annotations
 import matplotlib.figure
 import numpy as np
 
-from asa_plugin.plotting import plot_conditions
+from asa_plugin.run.plotting import plot_conditions
 
 
 def _drawn(monkeypatch, tmp_path, **kwargs):

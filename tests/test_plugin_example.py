@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 from example_packages import installed_example
 
-from asa_plugin.plugins import get_registry
-from asa_plugin.records import Batch, Trajectory
-from asa_plugin.spec import SpecError, load_spec
+from asa_plugin.contracts.records import Batch, Trajectory
+from asa_plugin.plugins.registry import get_registry
+from asa_plugin.spec.models import SpecError, load_spec
 
 pytestmark = pytest.mark.slow  # installs the example package with pip
 

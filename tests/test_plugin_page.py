@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from asa_plugin.plugins import get_registry, reset_registry
+from asa_plugin.plugins.registry import get_registry, reset_registry
 
 pytestmark = pytest.mark.slow  # installs the page's package with pip
 
@@ -66,7 +66,7 @@ def test_every_role_registers_through_the_entry_point(installed):
 
 
 def test_the_pages_spec_runs_with_every_strategy(installed, tmp_path):
-    from asa_plugin.runner import prepare_run
+    from asa_plugin.run.loop import prepare_run
 
     _, files = installed
     spec = tmp_path / "my_spec.yaml"
@@ -99,5 +99,5 @@ def test_asa_check_passes_the_pages_strategies(installed, tmp_path, capsys):
     assert re.search(r"^detector +shortest_first +ranked best first +passed$", out,
                      flags=re.MULTILINE)
     (block,) = [b for b in re.findall(r"```python\n(.*?)```", PAGE.read_text(), flags=re.DOTALL)
-                if "asa_plugin.checks_roles" in b]
+                if "asa_plugin.checks.roles" in b]
     exec(compile(block, "writing_a_plugin.md", "exec"), {})  # noqa: S102 - the page's own block

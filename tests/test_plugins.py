@@ -10,16 +10,16 @@ import pytest
 from pydantic import BaseModel, ConfigDict, Field
 
 import asa_plugin
-from asa_plugin.hookspecs import ROLES, hookimpl
-from asa_plugin.normalization import RunningNormalizer
-from asa_plugin.plugins import (
+from asa_plugin.plugins.hookspecs import ROLES, hookimpl
+from asa_plugin.plugins.registry import (
     PluginError,
     RegistryError,
     get_plugin_manager,
     get_registry,
     reset_registry,
 )
-from asa_plugin.stop_functions import StopFunctionContext
+from asa_plugin.training.normalization import RunningNormalizer
+from asa_plugin.training.stop_functions import StopFunctionContext
 
 
 @pytest.fixture(autouse=True)
@@ -239,7 +239,7 @@ def test_end_region_gets_the_candidate_from_the_context():
 def test_a_validated_spec_section_is_built_without_validating_it_again():
     from pydantic import field_validator
 
-    from asa_plugin.spec import validate_spec
+    from asa_plugin.spec.models import validate_spec
 
     calls = []
 
@@ -271,7 +271,7 @@ def test_a_validated_spec_section_is_built_without_validating_it_again():
 
 
 FAULTY_PLUGIN = """
-from asa_plugin.hookspecs import hookimpl
+from asa_plugin.plugins.hookspecs import hookimpl
 
 
 class RaisingDetector:
@@ -325,8 +325,8 @@ def faulty(tmp_path, monkeypatch):
 def _tiny_run(tmp_path, **sections):
     from pathlib import Path
 
-    from asa_plugin.runner import Run
-    from asa_plugin.spec import load_spec
+    from asa_plugin.run.loop import Run
+    from asa_plugin.spec.models import load_spec
 
     examples = Path(__file__).resolve().parents[1] / "examples"
     overrides = {"budget": {"iterations": 2, "steps_per_iteration": 40},

@@ -9,11 +9,16 @@ from pathlib import Path
 
 import yaml
 
-from asa_plugin import provenance
-from asa_plugin.aggregate import aggregate
-from asa_plugin.experiment import load_experiment
-from asa_plugin.provenance import code_provenance, read_provenance, record_provenance, run_commits
-from asa_plugin.runner import prepare_run
+from asa_plugin.experiment.aggregate import aggregate
+from asa_plugin.experiment.grid import load_experiment
+from asa_plugin.run import provenance
+from asa_plugin.run.loop import prepare_run
+from asa_plugin.run.provenance import (
+    code_provenance,
+    read_provenance,
+    record_provenance,
+    run_commits,
+)
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 ROOT = Path(__file__).resolve().parents[1]

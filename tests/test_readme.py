@@ -49,7 +49,7 @@ def test_quick_look_command_detects_trains_and_integrates(tmp_path, capsys):
 
 
 def test_yaml_snippet_validates(tmp_path):
-    from asa_plugin.spec import load_spec
+    from asa_plugin.spec.models import load_spec
 
     (snippet,) = _blocks("yaml")
     path = tmp_path / "spec.yaml"

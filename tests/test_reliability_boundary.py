@@ -3,7 +3,7 @@ naming its cause (the plugin or env, the file), or in a resume that loses nothin
 
 * An env's NaN observations or NaN/inf rewards, a skill reward's NaN / wrong shape / wrong type,
   an integrator's NaN / wrong shape / wrong type, a detector's NaN f-score: a
-  :class:`~asa_plugin.plugins.PluginError` naming the plugin that returned the value, the
+  :class:`~asa_plugin.plugins.registry.PluginError` naming the plugin that returned the value, the
   value, and no checkpoint of NaN weights; ``events.jsonl`` stays strict JSON.
 * ``metrics.csv`` or ``events.jsonl`` zeroed, deleted, truncated or turned into binary garbage:
   the resume rebuilds it from the checkpoint's copy, or refuses naming the files; a log is
@@ -34,16 +34,16 @@ import torch
 from pydantic import BaseModel, ConfigDict
 
 from asa_plugin import cli
+from asa_plugin.contracts.records import Candidate
 from asa_plugin.envs.coin_gatherer import CoinGathererVectorEnv
 from asa_plugin.envs.coin_gatherer_params import CoinGathererSuiteParams
 from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
-from asa_plugin.files import unlock_run_dir
-from asa_plugin.hookspecs import hookimpl
-from asa_plugin.integrators import StartObsAvgIntegrator
-from asa_plugin.plugins import PluginError, get_plugin_manager, reset_registry
-from asa_plugin.records import Candidate
-from asa_plugin.rewards import HypercubeReward
-from asa_plugin.runner import RunError, prepare_run
+from asa_plugin.integration.integrators import StartObsAvgIntegrator
+from asa_plugin.plugins.hookspecs import hookimpl
+from asa_plugin.plugins.registry import PluginError, get_plugin_manager, reset_registry
+from asa_plugin.run.loop import RunError, prepare_run
+from asa_plugin.storage.files import unlock_run_dir
+from asa_plugin.training.rewards import HypercubeReward
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 SPEC = EXAMPLES / "coin_gatherer.yaml"
@@ -283,7 +283,7 @@ REFERENCE_AT_1 = ["reference_skill.name=ideal", "reference_skill.at_iteration=1"
 
 def finite_checkpoint(out: Path) -> int:
     """The iteration the run's checkpoint resumes at, after checking its weights are finite."""
-    from asa_plugin.boundary import non_finite_parameters
+    from asa_plugin.contracts.boundary import non_finite_parameters
 
     run = prepare_run(None, resume=str(out), show_progress=False)
     try:
@@ -382,7 +382,7 @@ def test_non_finite_weights_are_never_checkpointed_and_the_last_checkpoint_is_ke
 def test_the_weight_check_names_a_dict_key_by_its_type_not_by_printing_it():
     """An optimizer's state is keyed by parameters: the path names such a key by its type (the
     check runs after every update; printing every key's values took 0.25 s on HiPPO)."""
-    from asa_plugin.boundary import non_finite_parameters
+    from asa_plugin.contracts.boundary import non_finite_parameters
 
     class Holder:
         pass
@@ -409,7 +409,7 @@ def test_a_detectors_nan_f_score_is_refused_naming_it_and_events_stay_strict_jso
 
 def test_an_event_with_a_non_finite_number_is_refused_naming_the_entry(tmp_path):
     """JSON has no NaN: an event holding one (e.g. a skill factory's curve) is not written."""
-    from asa_plugin.run_logs import LogError, event_line
+    from asa_plugin.run.logs import LogError, event_line
 
     path = tmp_path / "events.jsonl"
     record = {"event": "skill_added", "iteration": 3,
@@ -527,7 +527,7 @@ def test_a_damaged_log_no_checkpoint_can_restore_is_refused_and_left_as_it_is(st
 def test_binary_garbage_in_metrics_csv_without_a_copy_is_refused_in_one_line(stopped):
     """A checkpoint that keeps no copy of the logs (one converted from the format before
     copies were kept): a metrics.csv of binary garbage is refused naming the file and byte."""
-    from asa_plugin.run_logs import LogError, truncate_logs
+    from asa_plugin.run.logs import LogError, truncate_logs
 
     (stopped / "metrics.csv").write_bytes(GARBAGE)
     with pytest.raises(LogError) as info:
@@ -541,7 +541,7 @@ def test_binary_garbage_in_metrics_csv_without_a_copy_is_refused_in_one_line(sto
 
 
 def test_a_row_cut_short_without_a_copy_is_dropped_not_kept_with_empty_fields(stopped):
-    from asa_plugin.run_logs import truncate_logs
+    from asa_plugin.run.logs import truncate_logs
 
     data = (stopped / "metrics.csv").read_bytes()
     (stopped / "metrics.csv").write_bytes(data[: data.rindex(b",", 0, len(data) - 30)])
@@ -698,13 +698,13 @@ def test_out_of_memory_in_a_run_ends_in_one_line_and_the_run_resumes(
 
 def test_out_of_memory_in_asa_detect_ends_in_one_line_naming_the_file(tmp_path, monkeypatch,
                                                                       capsys):
-    import asa_plugin.detection
+    import asa_plugin.detection.trie
 
     def out_of_memory(*args, **kwargs):
         raise MemoryError()
 
-    monkeypatch.setattr(asa_plugin.detection, "detect", out_of_memory)
-    path = asa_plugin.detection.sample_trajectories_path()
+    monkeypatch.setattr(asa_plugin.detection.trie, "detect", out_of_memory)
+    path = asa_plugin.detection.trie.sample_trajectories_path()
     assert cli.main(["detect", str(path)]) == 1
     message = one_error_line(capsys.readouterr().err, "detect")
     assert message.startswith(f"{path}: out of memory reading the trajectories and detecting in "
@@ -715,7 +715,7 @@ def test_a_failed_write_names_its_file_and_a_failed_cleanup_does_not_hide_it(tmp
                                                                              monkeypatch):
     """Disk full while writing, then the temporary file cannot be removed (read-only now):
     the error is the first one, naming the target; the target keeps its content."""
-    from asa_plugin.files import atomic_path
+    from asa_plugin.storage.files import atomic_path
 
     target = tmp_path / "timings.json"
     target.write_text("before\n")
@@ -746,7 +746,7 @@ VALID_LINES = [
 def parsed_lines(path: Path, long_line: int, monkeypatch) -> list[tuple[list, list]] | str:
     """The file's trajectories read with lines above ``long_line`` characters in pieces, or
     the message that refused it."""
-    from asa_plugin import detection
+    from asa_plugin.detection import trie as detection
 
     monkeypatch.setattr(detection, "LONG_LINE", long_line)
     try:
@@ -781,7 +781,7 @@ def test_mutated_long_lines_are_read_in_pieces_exactly_as_whole(monkeypatch):
     with the same arrays; what it does not read itself it leaves to the whole-line reader."""
     import random
 
-    from asa_plugin import detection
+    from asa_plugin.detection import trie as detection
 
     monkeypatch.setattr(detection, "LONG_LINE", 3)
     rng = random.Random(0)
@@ -813,7 +813,7 @@ def test_a_single_line_trajectory_file_is_read_in_about_the_memory_of_its_text(t
     and the arrays, not a Python float per number (which took 14 times the file)."""
     import tracemalloc
 
-    from asa_plugin.detection import load_trajectories_jsonl
+    from asa_plugin.detection.trie import load_trajectories_jsonl
 
     rng = np.random.default_rng(0)
     n = 100_000

@@ -29,9 +29,9 @@ import pytest
 import yaml
 
 from asa_plugin.errors import AsaError
-from asa_plugin.experiment import run_experiment
-from asa_plugin.files import lock_run_dir, unlock_run_dir
-from asa_plugin.runner import RunError, prepare_run
+from asa_plugin.experiment.grid import run_experiment
+from asa_plugin.run.loop import RunError, prepare_run
+from asa_plugin.storage.files import lock_run_dir, unlock_run_dir
 
 pytestmark = pytest.mark.slow  # every test runs asa in a subprocess (a run killed, Ray, workers)
 
@@ -52,8 +52,8 @@ FAULT_PLUGIN = textwrap.dedent('''
     import signal
     import time
 
-    from asa_plugin import files
-    from asa_plugin.hookspecs import hookimpl
+    from asa_plugin.storage import files
+    from asa_plugin.plugins.hookspecs import hookimpl
 
 
     def _act(hook, iteration):
@@ -179,7 +179,7 @@ def test_a_run_killed_before_its_first_checkpoint_starts_over_on_the_same_comman
               (out / "events.jsonl").read_text().splitlines()]
     assert events.count(0) == events.count(1) == events.count(2) > 0
     assert len(list((out / "tensorboard").iterdir())) == 1  # the first run's log was removed
-    from asa_plugin.run_folder import CHECKPOINTS, LOCK, RUN_FILES, TENSORBOARD
+    from asa_plugin.run.folder import CHECKPOINTS, LOCK, RUN_FILES, TENSORBOARD
 
     known = RUN_FILES | {LOCK, TENSORBOARD, *CHECKPOINTS}  # what a start-over may find
     assert {p.name for p in out.iterdir()} <= known, "a run writes a file run_folder omits"
@@ -310,7 +310,7 @@ def test_an_experiment_with_a_killed_worker_retries_or_fails_the_run_in_bounded_
 DRIVER = textwrap.dedent('''
     import os, sys, time
     import ray
-    from asa_plugin.experiment_ray import _connect
+    from asa_plugin.experiment.ray_backend import _connect
 
     started, *_, reaper = _connect(ray, None)
     assert started

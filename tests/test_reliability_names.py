@@ -18,8 +18,8 @@ from hypothesis import strategies as st
 
 from asa_plugin import cli
 from asa_plugin.errors import AsaError
-from asa_plugin.experiment import ExperimentError, load_experiment, run_dir_of, run_experiment
-from asa_plugin.spec import SpecError, load_spec, resolve_output_dir
+from asa_plugin.experiment.grid import ExperimentError, load_experiment, run_dir_of, run_experiment
+from asa_plugin.spec.models import SpecError, load_spec, resolve_output_dir
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 TINY = {"budget": {"iterations": 2, "steps_per_iteration": 40}, "adapter": {"num_envs": 4},
@@ -152,7 +152,7 @@ def test_names_changed_in_code_cannot_write_outside_the_output_folder(tmp_path, 
         exp.metrics = ["../../escaped"]
     else:
         exp.conditions[0].name = exp.figures[0].conditions[0] = "../../escaped"
-    from asa_plugin.aggregate import aggregate
+    from asa_plugin.experiment.aggregate import aggregate
 
     before = below(tmp_path)
     with pytest.raises(AsaError, match=rf"{what} '\.\./\.\./escaped': .* holds '/'"):
@@ -179,7 +179,7 @@ def test_a_linked_run_or_condition_folder_is_refused_and_left_alone(tmp_path, li
 
 
 def test_a_planted_lock_link_is_refused_and_its_target_kept(tmp_path):
-    from asa_plugin.files import lock_run_dir
+    from asa_plugin.storage.files import lock_run_dir
 
     precious = tmp_path / "thesis.tex"
     precious.write_text("four years\n")
@@ -193,7 +193,7 @@ def test_a_planted_lock_link_is_refused_and_its_target_kept(tmp_path):
 
 @given(st.text(max_size=120))
 def test_the_suggested_name_is_always_a_safe_one(name):
-    from asa_plugin.names import check_name, name_problem, safe_name
+    from asa_plugin.storage.names import check_name, name_problem, safe_name
 
     suggestion = safe_name(name)
     assert name_problem(suggestion) is None

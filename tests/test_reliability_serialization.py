@@ -30,10 +30,10 @@ import yaml
 from conftest import assert_same_metrics, untimed
 
 from asa_plugin import cli
-from asa_plugin.checkpoints import COMPLETE, CheckpointRefused, check_checkpoint, verify_record
-from asa_plugin.files import DamagedFileError, unlock_run_dir
-from asa_plugin.plain_state import NotPlainData
-from asa_plugin.runner import RESUMABLE_CHANGES, RunError, prepare_run
+from asa_plugin.run.checkpoints import COMPLETE, CheckpointRefused, check_checkpoint, verify_record
+from asa_plugin.run.loop import RESUMABLE_CHANGES, RunError, prepare_run
+from asa_plugin.storage.files import DamagedFileError, unlock_run_dir
+from asa_plugin.storage.plain_state import NotPlainData
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 ADAPTERS = {
@@ -247,8 +247,8 @@ def test_a_skill_that_cannot_be_saved_without_pickle_is_named_at_save_time(tmp_p
     from test_hierarchical_vec_env import Duration
     from test_options_adapter import candidate_for, make_adapter
 
-    from asa_plugin.integrators import RandomIntegrator
-    from asa_plugin.protocols import TrainedSkill
+    from asa_plugin.contracts.protocols import TrainedSkill
+    from asa_plugin.integration.integrators import RandomIntegrator
 
     class Unmarked:  # a skill of a class not marked checkpointable
         name = "unmarked"
@@ -271,7 +271,7 @@ def test_a_skill_that_cannot_be_saved_without_pickle_is_named_at_save_time(tmp_p
         adapter.save(tmp_path)
     message = str(info.value)
     assert message.startswith("OptionsAdapter.save: added_skills[0] is a Unmarked ")
-    assert "@asa_plugin.plain_state.checkpointable" in message
+    assert "@asa_plugin.storage.plain_state.checkpointable" in message
     assert not list(tmp_path.iterdir())  # nothing half-written
 
 
@@ -282,8 +282,8 @@ def write_earlier_format(run_dir: Path, name: str) -> None:
     """Rewrite ``run_dir/name`` as the code before this change wrote it: the runner state, the
     options adapter's state and its added skills pickled, its SB3 model as a zip, COMPLETE
     ``iteration N``, the logs' copies beside them."""
-    from asa_plugin.runner import Run
-    from asa_plugin.spec import load_spec
+    from asa_plugin.run.loop import Run
+    from asa_plugin.spec.models import load_spec
 
     checkpoint = run_dir / name
     spec, _ = load_spec(run_dir / "spec.yaml")
@@ -453,8 +453,8 @@ def test_option_critic_and_hippo_read_their_earlier_pickled_checkpoints_when_tru
     from test_hippo import WalkRight, make
     from test_option_critic import candidate, make_adapter
 
-    from asa_plugin.integrators import RandomIntegrator, SubpathAvgIntegrator
-    from asa_plugin.protocols import TrainedSkill
+    from asa_plugin.contracts.protocols import TrainedSkill
+    from asa_plugin.integration.integrators import RandomIntegrator, SubpathAvgIntegrator
 
     oc = make_adapter(seed=5)
     oc.train_iteration()

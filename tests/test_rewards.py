@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from asa_plugin.normalization import RunningNormalizer
-from asa_plugin.rewards import (
+from asa_plugin.training.normalization import RunningNormalizer
+from asa_plugin.training.rewards import (
     REWARDS,
     HypercubeReward,
     L2ThresholdReward,

@@ -1,4 +1,4 @@
-"""asa_plugin.run_summary: what a run did, from its folder (synthetic run folders, no training)."""
+"""asa_plugin.run.summary: what a run did, from its folder (synthetic run folders, no training)."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import json
 
 import yaml
 
-from asa_plugin.run_summary import summarize_run
+from asa_plugin.run.summary import summarize_run
 
 FIELDS = ["iteration", "avg_discounted_return", "avg_return", "policy_entropy", "n_skills"]
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import torch
 
-from asa_plugin.runner import RunError, parse_budget_overrides, prepare_run
+from asa_plugin.run.loop import RunError, parse_budget_overrides, prepare_run
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -127,7 +127,7 @@ def test_refuses_to_overwrite_an_existing_run(tmp_path):
 
 
 def test_bad_spec_writes_nothing(tmp_path):
-    from asa_plugin.spec import SpecError
+    from asa_plugin.spec.models import SpecError
 
     spec = tmp_path / "bad.yaml"
     spec.write_text((EXAMPLES / "coin_gatherer.yaml").read_text().replace("kind: hypercube", "kind: hypercub"))

@@ -69,7 +69,7 @@ def main() -> None:
 
     import torch
 
-    from asa_plugin.files import atomic_write_text
+    from asa_plugin.storage.files import atomic_write_text
 
     torch.set_num_threads(1)
     with tempfile.TemporaryDirectory() as tmp:

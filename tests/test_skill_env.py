@@ -1,4 +1,4 @@
-"""Tests of the skill-learning MDP (asa_plugin/skill_env.py) on a tiny stateful grid walker.
+"""Tests of the skill-learning MDP (asa_plugin/training/skill_env.py) on a tiny stateful grid walker.
 
 The grid walker moves on a ``size x size`` grid with actions right/left/up/down. With
 probability ``slip`` the move is replaced by a pseudo-random one drawn from a counter-based
@@ -18,9 +18,9 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from asa_plugin.normalization import RunningNormalizer
-from asa_plugin.rewards import HypercubeReward
-from asa_plugin.skill_env import (
+from asa_plugin.training.normalization import RunningNormalizer
+from asa_plugin.training.rewards import HypercubeReward
+from asa_plugin.training.skill_env import (
     OBS_CLIP,
     SkillLearningEnv,
     SkillLearningVecEnv,

@@ -1,4 +1,4 @@
-"""Tests of the sb3 skill factory and LearnedSkill (asa_plugin/skill_training.py).
+"""Tests of the sb3 skill factory and LearnedSkill (asa_plugin/training/sb3.py).
 
 The task is the grid walker of tests/test_skill_env.py: from (0, y) walk to (2, y). A random
 policy reaches the target within 10 steps only sometimes; a few TRPO iterations suffice.
@@ -18,17 +18,17 @@ import pytest
 import torch
 from stable_baselines3.common.policies import ActorCriticPolicy
 
-from asa_plugin.normalization import RunningNormalizer
-from asa_plugin.protocols import SkillTrainingContext, TrainedSkill
-from asa_plugin.records import Candidate
-from asa_plugin.rewards import HypercubeReward
-from asa_plugin.skill_env import SkillLearningVecEnv, normalize_observations
-from asa_plugin.skill_training import (
+from asa_plugin.contracts.protocols import SkillTrainingContext, TrainedSkill
+from asa_plugin.contracts.records import Candidate
+from asa_plugin.training.normalization import RunningNormalizer
+from asa_plugin.training.rewards import HypercubeReward
+from asa_plugin.training.sb3 import (
     LearnedSkill,
     SB3SkillFactory,
     SB3SkillFactoryParams,
     minibatch_size,
 )
+from asa_plugin.training.skill_env import SkillLearningVecEnv, normalize_observations
 
 sys.path.insert(0, str(Path(__file__).parent))
 from test_skill_env import GridWalkerBatch, grid_normalizer, right_twice_task
@@ -272,7 +272,7 @@ def test_learned_skill_pickle_and_state_dict_round_trip():
 
 def test_factory_on_coin_gatherer_with_end_region_stop_function_pickles():
     coin = pytest.importorskip("asa_plugin.envs.coin_gatherer")
-    stop_functions = pytest.importorskip("asa_plugin.stop_functions")
+    stop_functions = pytest.importorskip("asa_plugin.training.stop_functions")
     batch = coin.CoinGathererVectorEnv(4, seed=0)
     starts = [batch.get_state(i) for i in range(4)]
     seen = [batch.observations()]

@@ -8,9 +8,9 @@ import textwrap
 import pytest
 from pydantic import BaseModel, ConfigDict, Field
 
-from asa_plugin.hookspecs import hookimpl
-from asa_plugin.plugins import get_plugin_manager, get_registry, reset_registry
-from asa_plugin.spec import (
+from asa_plugin.plugins.hookspecs import hookimpl
+from asa_plugin.plugins.registry import get_plugin_manager, get_registry, reset_registry
+from asa_plugin.spec.models import (
     SpecError,
     dump_resolved,
     get_spec_model,

@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 from pydantic import ValidationError
 
-from asa_plugin.normalization import RunningNormalizer
-from asa_plugin.protocols import StopFunction
-from asa_plugin.rewards import HypercubeReward
-from asa_plugin.stop_functions import (
+from asa_plugin.contracts.protocols import StopFunction
+from asa_plugin.training.normalization import RunningNormalizer
+from asa_plugin.training.rewards import HypercubeReward
+from asa_plugin.training.stop_functions import (
     STOP_FUNCTION_FACTORIES,
     AllOf,
     AnyOf,
@@ -197,7 +197,11 @@ def test_everything_pickles_with_its_memory():
 
 
 def test_end_region_t_max_can_name_the_skill_cap():
-    from asa_plugin.stop_functions import EndRegionParams, StopFunctionContext, make_end_region
+    from asa_plugin.training.stop_functions import (
+        EndRegionParams,
+        StopFunctionContext,
+        make_end_region,
+    )
 
     ends = np.zeros((2, 3))
     normalizer = RunningNormalizer.fit(np.random.default_rng(0).normal(size=(20, 3)))

@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 import torch
 
-from asa_plugin.threads import torch_threads
+from asa_plugin.training.threads import torch_threads
 
 
 @pytest.fixture

@@ -1,4 +1,4 @@
-"""asa_plugin.trpo.TRPO: the analytic Fisher product is the autograd one, the reference settings
+"""asa_plugin.training.trpo.TRPO: the analytic Fisher product is the autograd one, the reference settings
 give sb3-contrib's update bit for bit, the critic fits do what they say, and the options adapter
 runs it reproducibly."""
 
@@ -17,8 +17,8 @@ from stable_baselines3.common.vec_env import DummyVecEnv
 
 from asa_plugin.adapters.options import OptionsAdapter
 from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
-from asa_plugin.threads import torch_threads
-from asa_plugin.trpo import TRPO, conjugate_gradient
+from asa_plugin.training.threads import torch_threads
+from asa_plugin.training.trpo import TRPO, conjugate_gradient
 
 OBS_DIM = 5
 N_ENVS, N_STEPS = 2, 48

@@ -15,11 +15,11 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
-from asa_plugin.hierarchy import HierarchySampler
-from asa_plugin.integrators import grow_linear_head
-from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
-from asa_plugin.protocols import IntegrationContext, decision_reward
-from asa_plugin.records import Batch
+from asa_plugin.contracts.protocols import IntegrationContext, decision_reward
+from asa_plugin.contracts.records import Batch
+from asa_plugin.integration.integrators import grow_linear_head
+from asa_plugin.sampling.sampler import HierarchySampler
+from asa_plugin.storage.plain_state import read_state, read_weights, write_state, write_weights
 
 
 class LinearSoftmaxParams(BaseModel):
@@ -35,7 +35,7 @@ class LinearSoftmaxParams(BaseModel):
 
 
 class LinearSoftmaxAdapter:
-    """An :class:`asa_plugin.protocols.HRLAdapter` built from one ``torch.nn.Linear``."""
+    """An :class:`asa_plugin.contracts.protocols.HRLAdapter` built from one ``torch.nn.Linear``."""
 
     def __init__(self, suite: Any, seed: int = 0, steps_per_iteration: int = 1000, **params: Any):
         self.p = p = LinearSoftmaxParams(**params)

@@ -12,9 +12,9 @@ from typing import Literal
 
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
-from asa_plugin.detection import detect
-from asa_plugin.hookspecs import hookimpl
-from asa_plugin.records import Batch, Candidate
+from asa_plugin.contracts.records import Batch, Candidate
+from asa_plugin.detection.trie import detect
+from asa_plugin.plugins.hookspecs import hookimpl
 
 
 class LongestFrequentParams(BaseModel):

@@ -1,0 +1,63 @@
+"""Parameters of the ``trie`` detector, in a module that imports no numpy.
+
+The plugin registry imports this module to validate specs and list strategies; the detector
+itself (:mod:`asa_plugin.detection.trie`, with numpy) is imported only when a run or ``asa detect``
+uses it. ``asa_plugin.detection.trie`` re-exports :class:`TrieDetectorParams` (importing this
+module on first access, so ``asa detect`` needs no pydantic).
+
+The models defer building their validators to first use (``defer_build``): a spec is
+validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
+module for ``asa validate`` or ``asa plugins`` builds none of their own.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from asa_plugin.detection.param_checks import NullModel, _check_lengths
+
+
+class TrieDetectorParams(BaseModel):
+    """Parameters of the ``trie`` detector."""
+
+    model_config = ConfigDict(extra="forbid", defer_build=True)
+
+    min_length: int = Field(2, description="Shortest skill sequence counted (>= 2).")
+    max_length: int = Field(5, description="Longest skill sequence counted (>= min_length).")
+    min_count: int = Field(
+        10, ge=1, description="A candidate must occur at least this often in the batch."
+    )
+    min_f_score: float = Field(
+        2.0, ge=0.0, description="A candidate's f-score C / C_H must be at least this."
+    )
+    null_model: NullModel = Field(
+        "empirical",
+        description="Skill probabilities of the null policy: 'empirical' (batch frequencies, "
+        "as in the paper) or 'uniform' (1 / n_skills).",
+    )
+    max_duration: int | Literal["t_max"] | None = Field(
+        None,
+        description="Drop candidates whose occurrences took more primitive steps than this "
+        "(median over occurrences); 't_max': the new skill's step limit (the stop function's "
+        "t_max), so every candidate can be done within it. None keeps every candidate.",
+    )
+    drop_last_step: bool = Field(
+        False,
+        description="Count sequences without each trajectory's last high-level step, as the "
+        "original code's trie does (it kept no observation after the last skill); the null "
+        "count still uses the whole lengths. False counts every window.",
+    )
+
+    @field_validator("max_duration")
+    @classmethod
+    def _positive_duration(cls, value: int | str | None) -> int | str | None:
+        if isinstance(value, int) and value < 1:
+            raise ValueError(f"max_duration must be >= 1 primitive steps, 't_max' or null, not {value}")
+        return value
+
+    @model_validator(mode="after")
+    def _lengths(self) -> TrieDetectorParams:
+        _check_lengths(self.min_length, self.max_length)
+        return self

@@ -1,0 +1,57 @@
+"""Parameters of the skill-training rewards, in a module that imports no numpy.
+
+The plugin registry imports this module to validate specs and list strategies; the rewards
+themselves (:mod:`asa_plugin.training.rewards`, with numpy) are imported only when a run builds one.
+``asa_plugin.training.rewards`` re-exports every name defined here.
+
+The models defer building their validators to first use (``defer_build``): a spec is
+validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
+module for ``asa validate`` or ``asa plugins`` builds none of their own.
+"""
+
+from __future__ import annotations
+
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class HypercubeParams(BaseModel):
+    """Parameters of the ``hypercube`` reward."""
+
+    model_config = ConfigDict(extra="forbid", defer_build=True)
+
+    eps: float = Field(
+        0.1, gt=0, description="half side of the end-region hypercube in normalised units"
+    )
+
+
+class L2ThresholdParams(BaseModel):
+    """Parameters of the ``l2_threshold`` reward."""
+
+    model_config = ConfigDict(extra="forbid", defer_build=True)
+
+    eps: float = Field(
+        1.0, gt=0, description="radius of the end-region ball in raw (unnormalised) state units"
+    )
+
+
+class ShapedParams(BaseModel):
+    """Parameters of the ``shaped`` reward."""
+
+    model_config = ConfigDict(extra="forbid", defer_build=True)
+
+    eps: float = Field(0.1, gt=0, description="half side of the success hypercube (normalised)")
+    gamma: float = Field(
+        0.99,
+        gt=0,
+        le=1,
+        description="discount of the shaping term; set it to the skill learner's gamma",
+    )
+    scale: float = Field(
+        1.0, gt=0, description="potential = -clipped hypercube distance / scale"
+    )
+    clip: float = Field(
+        10.0,
+        gt=0,
+        description="per-dimension distance cap (normalised units) so constant dimensions' "
+        "infinite mismatch and outliers keep the potential bounded",
+    )

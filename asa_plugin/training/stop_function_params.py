@@ -1,0 +1,90 @@
+"""Parameters of the built-in stop functions, in a module that imports no numpy.
+
+The plugin registry imports this module to validate specs and list strategies; the stop
+functions themselves (:mod:`asa_plugin.training.stop_functions`, with numpy) are imported only when a
+run builds one. ``asa_plugin.training.stop_functions`` re-exports every name defined here.
+
+The models defer building their validators to first use (``defer_build``): a spec is
+validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
+module for ``asa validate`` or ``asa plugins`` builds none of their own.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+
+class FixedDurationParams(BaseModel):
+    """Parameters of the ``fixed_duration`` stop function."""
+
+    model_config = ConfigDict(extra="forbid", defer_build=True)
+
+    n: int = Field(10, ge=1, description="number of primitive steps per execution")
+
+
+class EndRegionParams(BaseModel):
+    """Parameters of the ``end_region`` stop function."""
+
+    model_config = ConfigDict(extra="forbid", defer_build=True)
+
+    eps: float = Field(0.1, gt=0, description="half side of the end-region hypercube (phi units)")
+    t_max: int | Literal["skill_cap"] = Field(
+        150,
+        description="stop after this many primitive steps at the latest; 'skill_cap': the "
+        "hierarchy's cap of one skill execution (the env suite's skill_cap), so one setting "
+        "serves environments with different caps",
+    )
+
+    @field_validator("t_max")
+    @classmethod
+    def _positive(cls, value: int | str) -> int | str:
+        if isinstance(value, int) and value < 1:
+            raise ValueError(f"t_max must be >= 1 primitive steps or 'skill_cap', not {value}")
+        return value
+
+
+class RandomDurationParams(BaseModel):
+    """Parameters of the ``random_duration`` stop function."""
+
+    model_config = ConfigDict(extra="forbid", defer_build=True)
+
+    min: int = Field(5, ge=1, description="shortest execution, primitive steps (inclusive)")
+    max: int = Field(15, ge=1, description="longest execution, primitive steps (inclusive)")
+
+    @model_validator(mode="after")
+    def _ordered(self) -> RandomDurationParams:
+        if self.max < self.min:
+            raise ValueError(f"random_duration: max ({self.max}) must be >= min ({self.min})")
+        return self
+
+
+class PredicateParams(BaseModel):
+    """Parameters of the ``predicate`` stop function."""
+
+    model_config = ConfigDict(extra="forbid", defer_build=True)
+
+    name: str = Field(description="name of a function in StopFunctionContext.predicates")
+
+
+class CompositeParams(BaseModel):
+    """Parameters of the ``any_of`` / ``all_of`` stop functions."""
+
+    model_config = ConfigDict(extra="forbid", defer_build=True)
+
+    items: list[dict[str, Any]] = Field(
+        min_length=1, description="stop-function specs, each {kind: ..., ...}"
+    )
+
+
+#: kind -> params model of the built-in stop functions (their factories: ``make_<kind>`` in
+#: :mod:`asa_plugin.training.stop_functions`, registered by builtins.py)
+STOP_FUNCTION_PARAMS: dict[str, type[BaseModel]] = {
+    "fixed_duration": FixedDurationParams,
+    "end_region": EndRegionParams,
+    "random_duration": RandomDurationParams,
+    "predicate": PredicateParams,
+    "any_of": CompositeParams,
+    "all_of": CompositeParams,
+}
