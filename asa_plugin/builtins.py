@@ -25,7 +25,7 @@ from asa_plugin.training.stop_function_params import STOP_FUNCTION_PARAMS
 
 @hookimpl
 def asa_register_detectors(register):
-    register("trie", "asa_plugin.detection.trie:TrieDetector", params=TrieDetectorParams,
+    register("trie", "asa_plugin.detection.candidates:TrieDetector", params=TrieDetectorParams,
              description="subsequence trie; best f-score C/C_H over lengths min..max")
 
 

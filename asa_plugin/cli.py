@@ -112,11 +112,9 @@ def cmd_plugins(args: argparse.Namespace) -> int:
 
 
 def cmd_detect(args: argparse.Namespace) -> int:
-    from asa_plugin.detection.trie import (
-        check_detect_options,
-        detect_file,
-        sample_trajectories_path,
-    )
+    from asa_plugin.detection.candidates import detect_file
+    from asa_plugin.detection.trajectory_files import sample_trajectories_path
+    from asa_plugin.detection.trie import check_detect_options
 
     if args.sample and args.trajectories is not None:
         raise CliError(f"give TRAJECTORIES.jsonl or --sample, not both (got {args.trajectories} "

@@ -5,9 +5,9 @@ decimals, as in the bundled sample; about 18 bytes of text per step, 60 MB by de
 written to a temporary file, then read in separate processes, side by side in one run:
 
 * ``old parse``: each line decoded whole and parsed by ``json`` into Python lists of numbers,
-  then turned into arrays (``asa_plugin.detection.trie._parse_line``, how every line was read
+  then turned into arrays (``asa_plugin.detection.trajectory_files._parse_line``, how every line was read
   before long lines were read in pieces);
-* ``new parse``: :func:`asa_plugin.detection.trie.load_trajectories_jsonl` (a line longer than
+* ``new parse``: :func:`asa_plugin.detection.trajectory_files.load_trajectories_jsonl` (a line longer than
   ``LONG_LINE`` characters is parsed a piece of whole rows at a time into arrays allocated
   once);
 * ``asa detect``: the whole command (``--top 3``) on the file, as a user runs it;
@@ -34,7 +34,7 @@ import numpy as np
 
 OLD_PARSE = """
 import sys
-from asa_plugin.detection.trie import _parse_line
+from asa_plugin.detection.trajectory_files import _parse_line
 path, kept, first = sys.argv[1], [], None
 with open(path, "rb") as f:
     for number, raw in enumerate(f, start=1):
@@ -48,7 +48,7 @@ print(sum(len(s) for s, _ in kept))
 """
 NEW_PARSE = """
 import sys
-from asa_plugin.detection.trie import load_trajectories_jsonl
+from asa_plugin.detection.trajectory_files import load_trajectories_jsonl
 print(sum(len(t) for t in load_trajectories_jsonl(sys.argv[1])))
 """
 BASELINE = "import asa_plugin.detection.trie"

@@ -20,7 +20,8 @@ from collections import defaultdict
 import numpy as np
 
 from asa_plugin.contracts.records import Batch, Candidate, Trajectory
-from asa_plugin.detection.trie import detect, null_count, skill_probabilities
+from asa_plugin.detection.candidates import detect
+from asa_plugin.detection.trie import null_count, skill_probabilities
 
 N_SKILLS = 20
 N_TRAJECTORIES = 100

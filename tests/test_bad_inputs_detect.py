@@ -19,18 +19,17 @@ import pytest
 
 from asa_plugin import cli
 from asa_plugin.contracts.records import Batch, Trajectory
-from asa_plugin.detection.trie import (
-    MAX_SEQUENCE_LENGTH,
-    MAX_SKILLS,
+from asa_plugin.detection.candidates import detect, detect_file
+from asa_plugin.detection.param_checks import MAX_SEQUENCE_LENGTH
+from asa_plugin.detection.trajectory_files import (
     LoggedTrajectory,
     TrajectoryFileError,
-    detect,
-    detect_file,
     iter_trajectories_jsonl,
     load_batch_jsonl,
     load_trajectories_jsonl,
     sample_trajectories_path,
 )
+from asa_plugin.detection.trie import MAX_SKILLS
 
 ROOT = Path(__file__).resolve().parents[1]
 CORPUS = Path(__file__).resolve().parent / "bad_inputs" / "detect"

@@ -36,7 +36,7 @@ from asa_plugin.checks.roles import (
 )
 from asa_plugin.contracts.protocols import StopFunctionContext, TrainedSkill
 from asa_plugin.contracts.records import Batch, Candidate
-from asa_plugin.detection.trie import detect
+from asa_plugin.detection.candidates import detect
 from asa_plugin.plugins.hookspecs import hookimpl
 from asa_plugin.plugins.registry import get_registry
 from asa_plugin.training.normalization import RunningNormalizer

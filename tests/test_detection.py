@@ -16,17 +16,17 @@ from hypothesis import strategies as st
 from pydantic import ValidationError
 
 from asa_plugin.contracts.records import Batch, Trajectory
-from asa_plugin.detection.trie import (
-    MAX_SEQUENCE_LENGTH,
-    MAX_SKILLS,
-    SubsequenceTrie,
+from asa_plugin.detection.candidates import TrieDetector, detect, detect_file
+from asa_plugin.detection.param_checks import MAX_SEQUENCE_LENGTH
+from asa_plugin.detection.params import TrieDetectorParams
+from asa_plugin.detection.trajectory_files import (
     TrajectoryFileError,
-    TrieDetector,
-    TrieDetectorParams,
-    detect,
-    detect_file,
     load_batch_jsonl,
     load_trajectories_jsonl,
+)
+from asa_plugin.detection.trie import (
+    MAX_SKILLS,
+    SubsequenceTrie,
     null_count,
     skill_probabilities,
     window_count,

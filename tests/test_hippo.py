@@ -372,7 +372,7 @@ def test_collect_batch_carries_restorable_states():
 
 
 def test_one_asa_cycle_on_hippo():
-    from asa_plugin.detection.trie import TrieDetector
+    from asa_plugin.detection.candidates import TrieDetector
 
     a = make(latent_dim=3, low_level_steps_per_iteration=512)
     a.train_iteration()

@@ -18,7 +18,7 @@ from asa_plugin.adapters.option_critic import (
 )
 from asa_plugin.contracts.protocols import TrainedSkill
 from asa_plugin.contracts.records import Candidate
-from asa_plugin.detection.trie import TrieDetector
+from asa_plugin.detection.candidates import TrieDetector
 from asa_plugin.integration.integrators import (
     RandomIntegrator,
     StartObsAvgIntegrator,

@@ -704,7 +704,7 @@ def test_out_of_memory_in_asa_detect_ends_in_one_line_naming_the_file(tmp_path, 
         raise MemoryError()
 
     monkeypatch.setattr(asa_plugin.detection.trie, "detect", out_of_memory)
-    path = asa_plugin.detection.trie.sample_trajectories_path()
+    path = asa_plugin.detection.trajectory_files.sample_trajectories_path()
     assert cli.main(["detect", str(path)]) == 1
     message = one_error_line(capsys.readouterr().err, "detect")
     assert message.startswith(f"{path}: out of memory reading the trajectories and detecting in "
@@ -813,7 +813,7 @@ def test_a_single_line_trajectory_file_is_read_in_about_the_memory_of_its_text(t
     and the arrays, not a Python float per number (which took 14 times the file)."""
     import tracemalloc
 
-    from asa_plugin.detection.trie import load_trajectories_jsonl
+    from asa_plugin.detection.trajectory_files import load_trajectories_jsonl
 
     rng = np.random.default_rng(0)
     n = 100_000

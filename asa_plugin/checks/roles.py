@@ -612,7 +612,7 @@ def sample_batch(suite: Any, skill_cap: int | None = None, num_envs: int = 4, n_
 def candidate_of(batch: Batch) -> Candidate | None:
     """The most frequent pair of consecutive skills of ``batch`` as a candidate (states and
     observations of every occurrence), or None when the batch has no two consecutive steps."""
-    from asa_plugin.detection.trie import detect
+    from asa_plugin.detection.candidates import detect
 
     found = detect(batch, min_length=2, max_length=2, min_count=1, min_f_score=0.0)
     if not found:

@@ -13,7 +13,7 @@ from typing import Literal
 from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from asa_plugin.contracts.records import Batch, Candidate
-from asa_plugin.detection.trie import detect
+from asa_plugin.detection.candidates import detect
 from asa_plugin.plugins.hookspecs import hookimpl
 
 
