@@ -4,10 +4,10 @@ The spec is loaded with tiny budgets (:data:`TINY`: a few env copies, short epis
 skill-training iteration; only fields the component's parameter model has, and only ever
 lowered), its components are built as ``asa run`` builds them (a section that cannot be built
 is reported as ``asa validate`` reports it), and each role's checker runs on them:
-:func:`~asa_plugin.checks.adapter.check_suite` (env), :func:`~asa_plugin.checks.adapter.check_adapter`
+:func:`~asa_plugin.checks.suite.check_suite` (env), :func:`~asa_plugin.checks.adapter.check_adapter`
 (adapter, with the suite to take the added skill from), and the six of
-:mod:`asa_plugin.checks.roles`. The stop function, the reward and the skill factory get a
-candidate from a small random batch of the suite itself (:func:`~asa_plugin.checks.roles.
+:mod:`asa_plugin.checks.training`. The stop function, the reward and the skill factory get a
+candidate from a small random batch of the suite itself (:func:`~asa_plugin.checks.training.
 sample_batch`), with phi fitted as the runner fits it (``skill_goal``). Each row of the table
 is ``role | component | check | passed / failed / not applicable / not run``; the messages of
 the failed checks and the reasons of the others follow it.
@@ -22,7 +22,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from asa_plugin.checks.adapter import (
+from asa_plugin.contracts.checking import (
     FAILED,
     NOT_APPLICABLE,
     NOT_RUN,
@@ -120,17 +120,16 @@ def check_components(path: str | Path,
                      seed: int | None = None) -> tuple[list[CheckRow], list[str]]:
     """Build the components of the spec at ``path`` with tiny budgets and run every checker
     that applies; the rows of the table, in role order, and the warnings of the checks that
-    could be made only in part (:class:`~asa_plugin.checks.adapter.CheckWarning`)."""
-    from asa_plugin.checks.adapter import check_adapter, check_suite
-    from asa_plugin.checks.roles import (
+    could be made only in part (:class:`~asa_plugin.contracts.checking.CheckWarning`)."""
+    from asa_plugin.checks.adapter import check_adapter
+    from asa_plugin.checks.detection import check_decision_rule, check_detector, planted_batch
+    from asa_plugin.checks.integration import check_integrator
+    from asa_plugin.checks.suite import check_suite
+    from asa_plugin.checks.training import (
         candidate_of,
-        check_decision_rule,
-        check_detector,
-        check_integrator,
         check_reward,
         check_skill_factory,
         check_stop_function,
-        planted_batch,
         sample_batch,
     )
     from asa_plugin.contracts.protocols import StopFunctionContext, optional_member
