@@ -9,13 +9,9 @@ from test_options_adapter import ToySuite
 
 from asa_plugin.adapters.option_critic import OptionCriticAdapter
 from asa_plugin.adapters.options import OptionsAdapter
-from asa_plugin.checks.adapter import (
-    ContractError,
-    check_adapter,
-    check_batch,
-    check_metrics,
-    check_suite,
-)
+from asa_plugin.checks.adapter import check_adapter
+from asa_plugin.checks.suite import check_suite
+from asa_plugin.contracts.checking import ContractError, check_batch, check_metrics
 from asa_plugin.contracts.records import Batch
 from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
 

@@ -1,4 +1,4 @@
-"""The checkers of every role (asa_plugin.checks.roles, the stricter check_adapter) and
+"""The checkers of every role (asa_plugin.checks.training, the stricter check_adapter) and
 ``asa check``: each passes the bundled components and catches a broken one, naming the member."""
 
 from __future__ import annotations
@@ -16,23 +16,17 @@ import yaml
 from test_options_adapter import ToySuite
 
 from asa_plugin.adapters.options import OptionsAdapter
-from asa_plugin.checks.adapter import (
+from asa_plugin.checks.adapter import check_adapter
+from asa_plugin.checks.detection import check_decision_rule, check_detector, planted_batch
+from asa_plugin.checks.integration import check_integrator
+from asa_plugin.checks.training import check_reward, check_skill_factory, check_stop_function
+from asa_plugin.contracts.checking import (
     FAILED,
     NOT_APPLICABLE,
     NOT_RUN,
     PASSED,
     CheckWarning,
     ContractError,
-    check_adapter,
-)
-from asa_plugin.checks.roles import (
-    check_decision_rule,
-    check_detector,
-    check_integrator,
-    check_reward,
-    check_skill_factory,
-    check_stop_function,
-    planted_batch,
 )
 from asa_plugin.contracts.protocols import StopFunctionContext, TrainedSkill
 from asa_plugin.contracts.records import Batch, Candidate
@@ -427,7 +421,7 @@ class Forgetful(FixedDuration):
      r"WithLambda.test is the function .*<lambda>")),
     (Forgetful(), r"StopFunction: a copy read back from a checkpoint answered"),
 ])
-@pytest.mark.filterwarnings("ignore::asa_plugin.checks.adapter.CheckWarning")  # no t_max: said
+@pytest.mark.filterwarnings("ignore::asa_plugin.contracts.checking.CheckWarning")  # no t_max: said
 def test_a_broken_stop_function_is_caught(stop, message):
     with pytest.raises(ContractError, match=message):
         check_stop_function(stop)
@@ -568,8 +562,8 @@ class NoReferences(ToySuite):
 
 
 def test_a_suite_without_reference_skills_passes_with_a_warning_the_table_shows():
-    from asa_plugin.checks.adapter import check_suite
     from asa_plugin.checks.command import _Table, format_rows
+    from asa_plugin.checks.suite import check_suite
 
     with pytest.warns(CheckWarning, match=r"reference_skills\(\) is empty: the skill-quality "
                       "experiment"):

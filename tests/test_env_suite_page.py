@@ -68,7 +68,7 @@ def grid_room(tmp_path):
 
 
 def test_the_suite_passes_the_checks_and_its_parameters_are_validated(grid_room):
-    from asa_plugin.checks.adapter import check_suite
+    from asa_plugin.checks.suite import check_suite
 
     for params in ({}, {"size": 3, "slip": 1.0, "step_length": 1}, {"size": 12, "skill_cap": 5}):
         check_suite(grid_room.GridRoomSuite(**params), num_envs=3)

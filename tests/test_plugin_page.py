@@ -99,5 +99,5 @@ def test_asa_check_passes_the_pages_strategies(installed, tmp_path, capsys):
     assert re.search(r"^detector +shortest_first +ranked best first +passed$", out,
                      flags=re.MULTILINE)
     (block,) = [b for b in re.findall(r"```python\n(.*?)```", PAGE.read_text(), flags=re.DOTALL)
-                if "asa_plugin.checks.roles" in b]
+                if "from asa_plugin.checks import" in b]
     exec(compile(block, "writing_a_plugin.md", "exec"), {})  # noqa: S102 - the page's own block

@@ -32,8 +32,8 @@ from typing import Any
 
 import numpy as np
 
-from asa_plugin.checks.adapter import ContractError, check_iteration, check_members
 from asa_plugin.contracts.boundary import PluginOutputError, networks, non_finite_parameters
+from asa_plugin.contracts.checking import ContractError, check_iteration, check_members
 from asa_plugin.contracts.protocols import TrainedSkill, optional_member, skill_names
 from asa_plugin.contracts.records import Candidate
 from asa_plugin.detection.decision import policy_entropy
