@@ -61,7 +61,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     from asa_plugin.spec.models import load_spec
 
     load_spec(args.spec)  # SpecError: every field problem, nothing heavy imported yet
-    from asa_plugin.run.loop import check_run_spec
+    from asa_plugin.run.prepare import check_run_spec
 
     check_run_spec(args.spec)
     print(f"{args.spec}: ok")
@@ -172,7 +172,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from asa_plugin.experiment.grid import is_experiment_file
-    from asa_plugin.run.loop import prepare_run
+    from asa_plugin.run.prepare import prepare_run
 
     if args.spec is not None and is_experiment_file(Path(args.spec)):
         raise CliError(f"{args.spec} is an experiment file; run it with `asa experiment "
@@ -182,7 +182,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     out_dir = run.run(resume=bool(args.resume))
     timings = Path(out_dir) / "timings.json"
     if args.quiet and timings.exists():  # without --quiet the runner prints it (stderr)
-        from asa_plugin.run.loop import format_timings
+        from asa_plugin.run.summary import format_timings
 
         report = format_timings(json.loads(timings.read_text()))
         print("where the time went:\n" + report, file=sys.stderr, flush=True)
@@ -213,7 +213,7 @@ def cmd_experiment(args: argparse.Namespace) -> int:
 
 
 def cmd_convert_checkpoint(args: argparse.Namespace) -> int:
-    from asa_plugin.run.checkpoints import convert_checkpoints
+    from asa_plugin.run.convert import convert_checkpoints
 
     converted = convert_checkpoints(args.dir, trust=args.trust,
                                     log=lambda line: print(line, file=sys.stderr, flush=True))

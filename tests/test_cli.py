@@ -105,7 +105,8 @@ def test_detect_prints_a_table_by_default_one_line_per_candidate(tmp_path, capsy
 
 
 def test_run_prints_a_summary_and_quiet_keeps_the_time_report(tmp_path, monkeypatch, capsys):
-    from asa_plugin.run import loop as runner
+    from asa_plugin.run import prepare as runner
+    from asa_plugin.run.summary import format_timings
 
     (tmp_path / "spec.yaml").write_text("name: tiny\nseed: 0\nenv: {kind: me/Env-v0}\n"
                                         "budget: {iterations: 1}\ndecision_rule: {kind: never}\n")
@@ -119,7 +120,7 @@ def test_run_prints_a_summary_and_quiet_keeps_the_time_report(tmp_path, monkeypa
     monkeypatch.setattr(runner, "prepare_run", lambda spec, **kwargs: FakeRun())
     assert cli.main(["run", "s.yaml", "--quiet"]) == 0
     out, err = capsys.readouterr()
-    assert err.splitlines()[:4] == ["where the time went:", *runner.format_timings(
+    assert err.splitlines()[:4] == ["where the time went:", *format_timings(
         {"sampling": 3.0, "learner_update": 1.0}).splitlines()[:3]]
     assert out.splitlines()[0] == f"What happened in {tmp_path} (tiny, seed 0, env me/Env-v0): " \
         "1 of 1 iterations."
@@ -141,7 +142,7 @@ def test_detect_bad_file_gives_file_line(tmp_path, capsys):
 
 def test_run_and_experiment_pass_their_arguments(tmp_path, monkeypatch):
     from asa_plugin.experiment import grid as experiment
-    from asa_plugin.run import loop as runner
+    from asa_plugin.run import prepare as runner
 
     seen = {}
 

@@ -191,7 +191,7 @@ def test_gymnasium_registration_is_optional_and_make_env_is_a_stateful_env(grid_
 
 
 def test_the_pages_spec_runs_adds_a_skill_and_resumes(grid_room, tmp_path):
-    from asa_plugin.run.loop import prepare_run
+    from asa_plugin.run.prepare import prepare_run
     from asa_plugin.run.summary import summarize_run
 
     out = tmp_path / "run"

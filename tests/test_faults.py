@@ -16,7 +16,8 @@ from pathlib import Path
 
 import pytest
 
-from asa_plugin.run.loop import RunError, prepare_run
+from asa_plugin.run.failures import RunError
+from asa_plugin.run.prepare import prepare_run
 from asa_plugin.storage.files import RunLockedError, lock_run_dir, unlock_run_dir
 
 pytestmark = pytest.mark.slow  # every test damages and resumes a run, several seconds each

@@ -18,7 +18,7 @@ from asa_plugin.contracts.protocols import TrainedSkill
 from asa_plugin.contracts.records import Candidate
 from asa_plugin.integration.integrators import SubpathAvgIntegrator
 from asa_plugin.plugins.registry import get_registry
-from asa_plugin.run.loop import prepare_run
+from asa_plugin.run.prepare import prepare_run
 
 pytestmark = pytest.mark.slow  # installs the example package with pip
 

@@ -66,7 +66,7 @@ def test_every_role_registers_through_the_entry_point(installed):
 
 
 def test_the_pages_spec_runs_with_every_strategy(installed, tmp_path):
-    from asa_plugin.run.loop import prepare_run
+    from asa_plugin.run.prepare import prepare_run
 
     _, files = installed
     spec = tmp_path / "my_spec.yaml"

@@ -12,7 +12,7 @@ import yaml
 from asa_plugin.experiment.aggregate import aggregate
 from asa_plugin.experiment.grid import load_experiment
 from asa_plugin.run import provenance
-from asa_plugin.run.loop import prepare_run
+from asa_plugin.run.prepare import prepare_run
 from asa_plugin.run.provenance import (
     code_provenance,
     read_provenance,

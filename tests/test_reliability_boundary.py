@@ -41,7 +41,8 @@ from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
 from asa_plugin.integration.integrators import StartObsAvgIntegrator
 from asa_plugin.plugins.hookspecs import hookimpl
 from asa_plugin.plugins.registry import PluginError, get_plugin_manager, reset_registry
-from asa_plugin.run.loop import RunError, prepare_run
+from asa_plugin.run.failures import RunError
+from asa_plugin.run.prepare import prepare_run
 from asa_plugin.storage.files import unlock_run_dir
 from asa_plugin.training.rewards import HypercubeReward
 

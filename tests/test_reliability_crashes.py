@@ -30,7 +30,8 @@ import yaml
 
 from asa_plugin.errors import AsaError
 from asa_plugin.experiment.grid import run_experiment
-from asa_plugin.run.loop import RunError, prepare_run
+from asa_plugin.run.failures import RunError
+from asa_plugin.run.prepare import prepare_run
 from asa_plugin.storage.files import lock_run_dir, unlock_run_dir
 
 pytestmark = pytest.mark.slow  # every test runs asa in a subprocess (a run killed, Ray, workers)

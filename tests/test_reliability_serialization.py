@@ -30,8 +30,15 @@ import yaml
 from conftest import assert_same_metrics, untimed
 
 from asa_plugin import cli
-from asa_plugin.run.checkpoints import COMPLETE, CheckpointRefused, check_checkpoint, verify_record
-from asa_plugin.run.loop import RESUMABLE_CHANGES, RunError, prepare_run
+from asa_plugin.run.checkpoints import (
+    COMPLETE,
+    RESUMABLE_CHANGES,
+    CheckpointRefused,
+    check_checkpoint,
+    verify_record,
+)
+from asa_plugin.run.failures import RunError
+from asa_plugin.run.prepare import prepare_run
 from asa_plugin.storage.files import DamagedFileError, unlock_run_dir
 from asa_plugin.storage.plain_state import NotPlainData
 

@@ -10,7 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from asa_plugin.run.loop import RunError, parse_budget_overrides, prepare_run
+from asa_plugin.run.failures import RunError
+from asa_plugin.run.prepare import parse_budget_overrides, prepare_run
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 

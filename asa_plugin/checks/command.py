@@ -133,7 +133,7 @@ def check_components(path: str | Path,
         sample_batch,
     )
     from asa_plugin.contracts.protocols import StopFunctionContext, optional_member
-    from asa_plugin.run.loop import _build_run
+    from asa_plugin.run.prepare import _build_run
     from asa_plugin.spec.models import load_spec
     from asa_plugin.training.normalization import goal_normalizer
     from asa_plugin.training.stop_functions import resolve_t_max

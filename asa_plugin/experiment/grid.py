@@ -291,7 +291,7 @@ def check_experiment(path: Path) -> ExperimentSpec:
     """Validate an experiment file and every condition's run spec with the condition's
     overrides (each built as a run would be): what ``asa validate`` does for an experiment.
     Problems raise :class:`ExperimentError`, one ``file:LINE field: message`` line each."""
-    from asa_plugin.run.loop import check_run_spec
+    from asa_plugin.run.prepare import check_run_spec
     from asa_plugin.spec.diagnostics import node_at
     from asa_plugin.spec.models import SpecError
 
@@ -403,7 +403,8 @@ def _job(args: tuple) -> tuple[str, int, str]:
     import torch
 
     torch.set_num_threads(1)
-    from asa_plugin.run.loop import checkpoint_candidates, prepare_run
+    from asa_plugin.run.checkpoints import checkpoint_candidates
+    from asa_plugin.run.prepare import prepare_run
     from asa_plugin.storage.files import RunLockedError, lock_run_dir, unlock_run_dir
 
     run_dir = Path(run_dir)

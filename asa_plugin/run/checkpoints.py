@@ -29,15 +29,15 @@ which is why it needs ``--trust``) and writes each again in the format above.
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import zipfile
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from asa_plugin.errors import AsaError
-from asa_plugin.run.logs import LOGS, digest
+from asa_plugin.run.logs import digest
 from asa_plugin.storage.files import DamagedFileError, atomic_path, read_back
 
 COMPLETE = "COMPLETE"  # written last into a new checkpoint: its integrity record
@@ -290,7 +290,7 @@ _STATE_TYPES = {"next_iteration": int, "n_added": int, "decision_rule_state": (d
 
 
 def write_runner_state(path: Path, state: Any) -> None:
-    """The runner's :class:`~asa_plugin.run.loop.RunnerState` as JSON."""
+    """The runner's :class:`~asa_plugin.run.checkpoints.RunnerState` as JSON."""
     from dataclasses import fields
 
     from asa_plugin.storage.plain_state import _Encoder
@@ -304,7 +304,6 @@ def write_runner_state(path: Path, state: Any) -> None:
 
 def read_runner_state(path: Path) -> Any:
     """What :func:`write_runner_state` wrote, its fields' types checked."""
-    from asa_plugin.run.loop import RunnerState
     from asa_plugin.storage.plain_state import _Decoder
 
     data = json.loads(path.read_text())
@@ -325,105 +324,38 @@ def read_runner_state(path: Path) -> Any:
 # ---------------------------------------------------------------------- converting
 
 
-def convert_checkpoints(run_dir: str | Path, *, trust: bool,
-                        log: Callable[[str], None] = print) -> list[Path]:
-    """``asa convert-checkpoint --trust DIR``: rewrite the pickled checkpoints of the run in
-    ``run_dir`` in the format that cannot run code. Each is loaded with the earlier version's
-    code (the adapter's ``load_pickled``), written to a temporary folder, then renamed into
-    place; the pickled originals are kept as ``<name>.pickled`` (never read by a resume).
-    Returns the converted checkpoints."""
-    from asa_plugin.storage.files import RunLockedError, lock_run_dir, unlock_run_dir
-
-    run_dir = Path(run_dir)
-    if not trust:
-        raise CheckpointRefused(
-            f"{run_dir}: converting a pickled checkpoint loads it, which runs any code its "
-            f"files hold; do it only for a folder you trust, with `{CONVERT} {run_dir}`")
-    spec = run_dir / "spec.yaml"
-    if not spec.is_file():
-        raise CheckpointRefused(f"{spec} not found; give the directory of an asa run "
-                                "(the one holding spec.yaml and checkpoint/)")
-    try:
-        took = lock_run_dir(run_dir)
-    except RunLockedError as exc:
-        raise CheckpointRefused(str(exc)) from None
-    try:
-        return _convert(run_dir, spec, log)
-    finally:
-        if took is not False:
-            unlock_run_dir(run_dir)
+CHECKPOINT = "checkpoint"
 
 
-def _legacy_sources(run_dir: Path) -> list[tuple[Path, Path]]:
-    """(source, target) of each checkpoint to convert: a legacy ``checkpoint*`` folder, or its
-    ``.pickled`` original when a conversion stopped between its two renames."""
-    from asa_plugin.run.loop import CHECKPOINT
-
+def checkpoint_candidates(out_dir: Path) -> list[Path]:
+    """The checkpoints of a run directory a resume may load, newest first: ``checkpoint``,
+    ``checkpoint.tmp`` if it was completed (a crash between the two renames of
+    :meth:`Run.save_checkpoint`), ``checkpoint.old`` (the previous one). A checkpoint of an
+    earlier version (its runner state pickled) is listed too: a resume refuses it, naming
+    ``asa convert-checkpoint``, and a new run does not overwrite it."""
+    out_dir = Path(out_dir)
     found = []
-    for name in (CHECKPOINT, CHECKPOINT + ".tmp", CHECKPOINT + ".old"):
-        target, original = run_dir / name, run_dir / f"{name}.pickled"
-        if target.is_dir() and is_legacy(target):
-            if name.endswith(".tmp") and not (target / COMPLETE).exists():
-                continue  # an incomplete checkpoint: never resumed from
-            found.append((target, target))
-        elif not target.exists() and original.is_dir() and is_legacy(original):
-            found.append((original, target))
+    for name, needs_marker in ((CHECKPOINT, False), (CHECKPOINT + ".tmp", True),
+                               (CHECKPOINT + ".old", False)):
+        path = out_dir / name
+        state = (path / RUNNER_STATE).exists() or (path / LEGACY_RUNNER_STATE).exists()
+        if state and (not needs_marker or (path / COMPLETE).exists()):
+            found.append(path)
     return found
 
 
-def _convert(run_dir: Path, spec_path: Path, log: Callable[[str], None]) -> list[Path]:
-    import pickle
+@dataclass
+class RunnerState:
+    """What the loop itself needs to resume (the adapter saves its own state)."""
 
-    from asa_plugin.contracts.protocols import optional_member
-    from asa_plugin.run.logs import LOG_RECORD
-    from asa_plugin.run.loop import RunnerState, _build_run
-    from asa_plugin.spec.models import load_spec
+    next_iteration: int = 0
+    n_added: int = 0
+    decision_rule_state: dict | None = None
+    wall_time: float = 0.0
+    low_level_steps: int = 0
+    added_skills: list | None = None  # [{"iteration", "skills", "f_score", "name"}]
+    timings: dict | None = None  # seconds per phase, see TIMING_PHASES
 
-    sources = _legacy_sources(run_dir)
-    if not sources:
-        log(f"{run_dir}: no pickled checkpoint to convert")
-        return []
-    spec, _ = load_spec(spec_path)
-    run = _build_run(spec, run_dir, spec_path, show_progress=False)
-    log(f"{run_dir}: loading {len(sources)} pickled checkpoint(s); this runs any code they hold")
-    converted = []
-    for index, (source, target) in enumerate(sources):
-        if index:
-            run._rebuild_components()  # a fresh adapter for each checkpoint
-        with open(source / LEGACY_RUNNER_STATE, "rb") as f:
-            state = pickle.load(f)  # the user trusts this folder (--trust)
-        if not isinstance(state, RunnerState):
-            raise CheckpointRefused(f"{source / LEGACY_RUNNER_STATE}: holds a "
-                                    f"{type(state).__name__}, not a RunnerState")
-        adapter_dir = source / "adapter"
-        tmp = run_dir / f".{target.name}.converting"
-        shutil.rmtree(tmp, ignore_errors=True)
-        tmp.mkdir()
-        if pickled_files(adapter_dir):
-            load_pickled = optional_member(run.adapter, "load_pickled", "HRLAdapter")
-            if load_pickled is None:
-                shutil.rmtree(tmp, ignore_errors=True)
-                raise CheckpointRefused(
-                    f"{adapter_dir}: the adapter {spec.adapter.kind!r} wrote pickled files and "
-                    "has no load_pickled(directory) to read them, so this checkpoint cannot be "
-                    "converted; resume it with the version of the adapter that wrote it")
-            load_pickled(adapter_dir)
-            run.adapter.save(tmp / "adapter")
-        else:  # the adapter's own files are safe already: only the runner's state was pickled
-            shutil.copytree(adapter_dir, tmp / "adapter")
-        write_runner_state(tmp / RUNNER_STATE, state)
-        logs = None
-        if (source / LOG_RECORD).exists():
-            for name in (*LOGS, LOG_RECORD):
-                shutil.copyfile(source / name, tmp / name)
-            logs = json.loads((source / LOG_RECORD).read_text())
-        write_record(tmp, run_dir, state.next_iteration, logs)
-        original = run_dir / f"{target.name}.pickled"
-        if source == target:
-            shutil.rmtree(original, ignore_errors=True)
-            os.replace(target, original)
-        os.replace(tmp, target)
-        log(f"{target}: converted (iteration {state.next_iteration}); the pickled original is "
-            f"kept in {original}: delete it once the run resumes as expected")
-        converted.append(target)
-    return converted
+
+#: what ``--resume`` may change: how long the run goes on and how often it checkpoints
+RESUMABLE_CHANGES = ("budget.iterations", "checkpoint_every")

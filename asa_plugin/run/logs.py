@@ -162,8 +162,6 @@ def _damaged_lines(name: str, start: int, tail: bytes) -> list[int]:
         try:
             text = line.decode("utf-8")
             if name == METRICS:
-                from asa_plugin.run.loop import METRIC_FIELDS
-
                 fields = next(csv.reader([text]))
                 float(fields[0])
                 if len(fields) != len(METRIC_FIELDS):
@@ -274,8 +272,6 @@ def truncate_logs(out_dir: Path, next_iteration: int, log: Any = None,
             except (TypeError, ValueError, KeyError):
                 if log is not None:
                     log(f"{metrics}:{number}: damaged line dropped")
-        from asa_plugin.run.loop import METRIC_FIELDS
-
         with atomic_path(metrics) as tmp, open(tmp, "w", newline="") as f:
             writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS, extrasaction="ignore")
             writer.writeheader()
@@ -296,3 +292,17 @@ def truncate_logs(out_dir: Path, next_iteration: int, log: Any = None,
             if iteration < next_iteration:
                 keep_lines.append(line)
         atomic_write_text(events, "".join(ln + "\n" for ln in keep_lines))
+
+
+METRIC_FIELDS = [
+    "iteration",
+    "avg_discounted_return",
+    "avg_return",
+    "avg_episode_length",
+    "termination_rate",
+    "policy_entropy",
+    "n_episodes",
+    "n_skills",
+    "low_level_steps",
+    "wall_time",
+]

@@ -228,3 +228,19 @@ def summarize_run(run_dir: str | Path) -> str:
                  "iteration, the decision, an added skill with its training curve), metrics.csv "
                  "(one row per iteration), curve.png.")
     return "\n".join(lines)
+
+
+#: where a run's wall time goes (``timings.json``, printed at the end of ``asa run``)
+TIMING_PHASES = ("sampling", "learner_update", "adapter_other", "detection", "skill_training",
+                 "checkpointing")
+
+
+def format_timings(timings: dict[str, float]) -> str:
+    """A small table of the phases' seconds and shares of their total."""
+    total = sum(timings.values()) or 1.0
+    lines = [f"{'phase':16s} {'seconds':>9s} {'share':>6s}"]
+    for phase in TIMING_PHASES:
+        if phase in timings:
+            lines.append(f"{phase:16s} {timings[phase]:9.1f} {timings[phase] / total:6.1%}")
+    lines.append(f"{'total':16s} {sum(timings.values()):9.1f}")
+    return "\n".join(lines)

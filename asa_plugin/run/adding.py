@@ -1,0 +1,145 @@
+"""Integrate: adding a skill to the running hierarchy. For the chosen candidate the normaliser phi is fitted, the reward and the new skill's stop function are built, the skill factory trains the skill and the adapter integrates it with the integrator; a reference skill (an experiment's upper bound) is added the same way without training."""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from asa_plugin.contracts.protocols import TrainedSkill, optional_member, skill_names
+from asa_plugin.plugins.registry import PluginError
+from asa_plugin.run.failures import RunError
+from asa_plugin.run.progress import _progress_bar
+
+
+class RunSkillAdding:
+    """The skill-adding part of :class:`~asa_plugin.run.loop.Run` (a mixin: it works on the run's attributes)."""
+
+    # ------------------------------------------------------------------ ASA steps
+    def _add_asa_skill(self, iteration: int, chosen: Any, batch: Any) -> None:
+        """Train a skill for ``chosen`` and integrate it (steps 2 and 3 of ASA)."""
+        from asa_plugin.contracts.protocols import SkillTrainingContext
+        from asa_plugin.training.normalization import goal_normalizer
+        from asa_plugin.training.stop_functions import StopFunctionContext
+
+        goal = self.spec.skill_goal
+        normalizer = goal_normalizer(batch, chosen, goal.dims, goal.max_change_rate)
+        ignored_dims = np.flatnonzero(normalizer.ignored).tolist()
+        reward = self.registry.build("reward", self.spec.reward)
+        stop_context = StopFunctionContext(
+            end_observations=chosen.end_observations,
+            normalizer=normalizer,
+            predicates=optional_member(self.suite, "predicates", "EnvSuite"),
+            skill_cap=self.skill_cap,
+        )
+        stop_function = self.registry.build("stop_function", self.spec.stop_function, context=stop_context)
+        name = f"asa_{self.state.n_added + 1}"
+        curve: list[dict[str, float]] = []
+
+        budget = getattr(getattr(self.skill_factory, "params", None), "iterations", None)
+        bar = _progress_bar(None, total=budget, initial=0, enabled=self.show_progress,
+                            desc=f"  {name} skill training", unit="it", leave=False)
+
+        def progress(i: int, metrics: dict[str, float]) -> None:
+            curve.append({"iteration": i, **metrics})
+            bar.update(1)
+            bar.set_postfix(success=f"{metrics.get('success_rate', float('nan')):.3f}")
+
+        context = SkillTrainingContext(
+            make_vector_env=self.suite.make_vector_env,
+            reward=reward,
+            normalizer=normalizer,
+            stop_function=stop_function,
+            seed=self.spec.seed * 1000 + 17 + self.state.n_added,
+            name=name,
+            progress=progress,
+            skills=_adapter_skills(self.adapter),
+            skill_cap=self.skill_cap,
+        )
+        sequence_names = skill_names(context.skills, chosen.skills)
+        started = time.perf_counter()
+        try:
+            trained = self.skill_factory(chosen, context)
+            self._returned("skill_factory", self.spec.skill_training, trained,
+                           isinstance(trained, TrainedSkill), "a TrainedSkill")
+        finally:
+            bar.close()
+        self._hook("asa_skill_trained", iteration=iteration, trained=trained)
+        self.adapter.add_skill(trained, self.integrator, chosen)
+        skill_index = self.adapter.n_skills - 1
+        self._hook("asa_skill_integrated", iteration=iteration, skill_index=skill_index, candidate=chosen)
+        self.state.n_added += 1
+        self.state.added_skills.append(
+            {"iteration": iteration, "name": name, **chosen.summary()}
+        )
+        info = dict(trained.info or {})
+        final = (trained.curve or curve)[-1] if (trained.curve or curve) else {}
+        self._log(
+            f"iteration {iteration}: added skill {name} (high-level action {skill_index}) for "
+            f"{list(chosen.skills)}; trained {time.perf_counter() - started:.0f} s, "
+            f"{len(trained.curve or curve)} iterations, last success rate "
+            f"{final.get('success_rate', float('nan')):.3f}"
+            + (f"; stopped early: {info['early_stop']}" if "early_stop" in info else "")
+        )
+        self._event(
+            "skill_added",
+            iteration,
+            name=name,
+            skill_index=skill_index,
+            source="asa",
+            training_seconds=time.perf_counter() - started,
+            ignored_dims=ignored_dims,
+            curve=trained.curve or curve,
+            training_info=info,
+            **chosen.summary(),
+            **({"skill_names": sequence_names} if sequence_names else {}),
+        )
+
+    def _add_reference_skill(self, iteration: int, candidates: list) -> None:
+        """Integrate a hand-made reference skill (skill-quality experiment)."""
+        from asa_plugin.contracts.protocols import TrainedSkill
+
+        ref = self.spec.reference_skill
+        skills = self.suite.reference_skills()
+        if ref.name not in skills:
+            raise RunError(
+                f"reference_skill.name: the env suite {self.spec.env.kind!r} has no reference "
+                f"skill {ref.name!r}; choose one of {sorted(skills)}"
+            )
+        candidate = candidates[0] if candidates else None
+        self.adapter.add_skill(TrainedSkill(skill=skills[ref.name]), self.integrator, candidate)
+        self.state.n_added += 1
+        self.state.added_skills.append({"iteration": iteration, "name": ref.name})
+        self._event(
+            "skill_added", iteration, name=ref.name, skill_index=self.adapter.n_skills - 1,
+            source="reference",
+        )
+
+    def _check_candidates(self, candidates: list) -> None:
+        """Each candidate's count an integer >= 0, null count and f-score finite numbers (a
+        NaN f-score would reach the decision rule and ``events.jsonl``)."""
+        real = (int, float, np.integer, np.floating)
+        for i, c in enumerate(candidates):
+            count, null, f = c.count, c.null_count, c.f_score
+            problem = None
+            if not isinstance(count, (int, np.integer)) or isinstance(count, bool) or count < 0:
+                problem = f"count {count!r}"
+            elif not isinstance(null, real) or isinstance(null, bool) or not np.isfinite(null):
+                problem = f"null_count {null!r}"
+            elif not isinstance(f, real) or isinstance(f, bool) or not np.isfinite(f):
+                problem = f"f_score {f!r}"
+            if problem is not None:
+                raise PluginError(
+                    f"{self._strategy('detector')} returned candidate {i} (skills "
+                    f"{list(c.skills)!r:.60}) with {problem}; a candidate's count must be an "
+                    "integer >= 0 and its null_count and f_score finite numbers: fix the "
+                    "detector (an f-score C / C_H is infinite or NaN when the null count C_H "
+                    "is 0)"
+                )
+
+
+def _adapter_skills(adapter: Any) -> list[Any] | None:
+    """The adapter's executable skills in high-level action order (its ``skills``), or None."""
+    skills = optional_member(adapter, "skills", "HRLAdapter")
+    return None if skills is None else list(skills)
