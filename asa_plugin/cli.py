@@ -196,7 +196,8 @@ def cmd_run(args: argparse.Namespace) -> int:
 def cmd_experiment(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from asa_plugin.experiment.grid import is_run_spec_file, run_experiment
+    from asa_plugin.experiment.command import run_experiment
+    from asa_plugin.experiment.grid import is_run_spec_file
 
     path = Path(args.experiment)
     if is_run_spec_file(path):

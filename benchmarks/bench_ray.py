@@ -39,7 +39,7 @@ from pathlib import Path
 
 import yaml
 
-from asa_plugin.experiment.grid import run_experiment
+from asa_plugin.experiment.command import run_experiment
 from asa_plugin.run.plotting import read_metrics
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

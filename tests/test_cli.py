@@ -141,7 +141,7 @@ def test_detect_bad_file_gives_file_line(tmp_path, capsys):
 
 
 def test_run_and_experiment_pass_their_arguments(tmp_path, monkeypatch):
-    from asa_plugin.experiment import grid as experiment
+    from asa_plugin.experiment import command as experiment
     from asa_plugin.run import prepare as runner
 
     seen = {}

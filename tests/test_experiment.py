@@ -13,7 +13,8 @@ import pytest
 import yaml
 
 from asa_plugin.experiment.aggregate import aggregate
-from asa_plugin.experiment.grid import ExperimentError, load_experiment, run_experiment
+from asa_plugin.experiment.command import run_experiment
+from asa_plugin.experiment.grid import ExperimentError, load_experiment
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -364,7 +365,7 @@ def test_a_metric_a_condition_does_not_log_is_left_out_not_written_as_nan(tmp_pa
 
 
 def test_a_run_starts_only_when_a_worker_is_free(tmp_path, monkeypatch):
-    from asa_plugin.experiment import grid as experiment
+    from asa_plugin.experiment import local_backend as experiment
 
     started: list[str] = []
     workers: list[object] = []
@@ -505,7 +506,7 @@ def test_a_condition_can_have_its_own_seeds(tmp_path):
 
 
 def test_seed_order_starts_every_condition_of_a_seed_first(tmp_path, monkeypatch):
-    from asa_plugin.experiment import grid as experiment
+    from asa_plugin.experiment import local_backend as experiment
 
     spec = tmp_path / "s.yaml"
     spec.write_text((Path(__file__).parent.parent / "examples" / "coin_gatherer_base.yaml").read_text())
@@ -513,7 +514,7 @@ def test_seed_order_starts_every_condition_of_a_seed_first(tmp_path, monkeypatch
     path.write_text(f"name: x\noutput_dir: {tmp_path / 'out'}\nseeds: [0, 1]\norder: seed\n"
                     "conditions:\n  - {name: a, spec: s.yaml}\n  - {name: b, spec: s.yaml}\n")
     started = []
-    monkeypatch.setattr(experiment, "_job", lambda args: (started.append((args[3], args[4])),
+    monkeypatch.setattr(experiment, "run_job", lambda args: (started.append((args[3], args[4])),
                                                           (args[3], args[4], "done"))[1])
     experiment._schedule(load_experiment(path), tmp_path, n_workers=1)
     assert started == [("a", 0), ("b", 0), ("a", 1), ("b", 1)]
@@ -556,7 +557,7 @@ def test_the_ray_backend_without_ray_says_how_to_install_it_and_writes_nothing(
 
 
 def test_sign_flip_p_is_the_share_of_sign_patterns_at_least_as_extreme():
-    from asa_plugin.experiment.aggregate import sign_flip_p
+    from asa_plugin.experiment.statistics import sign_flip_p
 
     assert sign_flip_p(np.ones(8)) == 2 / 256  # only all-plus and all-minus reach |8|
     assert sign_flip_p([1.0, 0.0]) == 1.0  # a zero difference flips to itself

@@ -16,7 +16,7 @@ import pytest
 import yaml
 from test_experiment import _experiment
 
-from asa_plugin.experiment.grid import run_experiment
+from asa_plugin.experiment.command import run_experiment
 
 pytestmark = pytest.mark.slow  # starts Ray
 
@@ -153,7 +153,8 @@ def test_a_task_waits_for_the_lock_a_dead_nodes_process_still_holds(tmp_path, mo
     import sys
 
     from asa_plugin.experiment import ray_backend as experiment_ray
-    from asa_plugin.experiment.grid import RunPlan, load_experiment
+    from asa_plugin.experiment.grid import load_experiment
+    from asa_plugin.experiment.plan import RunPlan
 
     exp = load_experiment(_experiment(tmp_path))
     args = next(RunPlan(exp, tmp_path).startable())  # the first run that can start: base

@@ -29,7 +29,7 @@ import pytest
 import yaml
 
 from asa_plugin.errors import AsaError
-from asa_plugin.experiment.grid import run_experiment
+from asa_plugin.experiment.command import run_experiment
 from asa_plugin.run.failures import RunError
 from asa_plugin.run.prepare import prepare_run
 from asa_plugin.storage.files import lock_run_dir, unlock_run_dir
@@ -283,7 +283,9 @@ def test_an_experiment_with_a_killed_worker_retries_or_fails_the_run_in_bounded_
     runs = tmp_path / "out" / "runs"
     env = fault_env(fault_plugin, f"iteration_end,1,kill,{tmp_path / 'killed_a'},/runs/a/",
                     "iteration_end,0,kill-always,-,/runs/b/")
-    code = ("import sys; from asa_plugin import cli, experiment; experiment.WORKER_RETRIES = 1; "
+    code = ("import sys; from asa_plugin import cli; "
+            "from asa_plugin.experiment import local_backend as experiment; "
+            "experiment.WORKER_RETRIES = 1; "
             "sys.exit(cli.main(sys.argv[1:]))")
     started = time.monotonic()
     proc = subprocess.Popen([sys.executable, "-c", code, "experiment", str(path)], env=env,

@@ -18,7 +18,8 @@ from hypothesis import strategies as st
 
 from asa_plugin import cli
 from asa_plugin.errors import AsaError
-from asa_plugin.experiment.grid import ExperimentError, load_experiment, run_dir_of, run_experiment
+from asa_plugin.experiment.command import run_experiment
+from asa_plugin.experiment.grid import ExperimentError, load_experiment, run_dir_of
 from asa_plugin.spec.models import SpecError, load_spec, resolve_output_dir
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

@@ -1,9 +1,9 @@
 """``asa experiment --backend ray``: the runs of a grid as Ray tasks, on a local Ray instance or
 on a cluster (``docs/ray.md``).
 
-The plan is the local backend's (:class:`asa_plugin.experiment.grid.RunPlan`: the same runs
+The plan is the local backend's (:class:`asa_plugin.experiment.plan.RunPlan`: the same runs
 skipped, in the same order, waiting for the same ASA runs) and each run is the same job
-(:func:`asa_plugin.experiment.grid._job`), in a Ray task that reserves ``cpus_per_run`` CPUs. Runs
+(:func:`asa_plugin.experiment.job.run_job`), in a Ray task that reserves ``cpus_per_run`` CPUs. Runs
 are handed to Ray only when the cluster has room for them, so a run whose ASA run just finished
 is not queued behind every independent run.
 
@@ -32,14 +32,9 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
-from asa_plugin.experiment.grid import (
-    ExperimentError,
-    ExperimentSpec,
-    RunPlan,
-    _exit_on_sigterm,
-    _job,
-    run_dir_problem,
-)
+from asa_plugin.experiment.grid import ExperimentError, ExperimentSpec, run_dir_problem
+from asa_plugin.experiment.job import exit_on_sigterm, run_job
+from asa_plugin.experiment.plan import RunPlan
 from asa_plugin.storage.files import RunLockedError, lock_run_dir, unlock_run_dir
 
 #: times Ray starts a run's task again after its worker process or node died
@@ -90,7 +85,7 @@ def schedule_on_ray(exp: ExperimentSpec, base_dir: Path, address: str | None = N
             print(line, flush=True)
             shown = line
 
-    previous = _exit_on_sigterm()
+    previous = exit_on_sigterm()
     try:
         plan.announce(f"on Ray ({_cpus(ray):g} CPUs, {exp.cpus_per_run:g} per run)")
         if dashboard:
@@ -262,6 +257,6 @@ def _run_task(args: tuple) -> tuple[str, int, str]:
                 break  # the job reports who holds it
             time.sleep(LOCK_POLL)
     try:
-        return _job(args)
+        return run_job(args)
     finally:
         unlock_run_dir(run_dir)  # the job has released it already, unless it failed to start
