@@ -83,7 +83,7 @@ from asa_plugin.contracts.protocols import (
 )
 from asa_plugin.contracts.records import Batch, Candidate, Trajectory
 from asa_plugin.integration.integrators import RandomIntegrator, grow_linear_head
-from asa_plugin.sampling.sampler import Rollout
+from asa_plugin.sampling.collect import Rollout
 from asa_plugin.sampling.vec_env import HierarchicalVecEnv
 from asa_plugin.storage.files import read_back
 from asa_plugin.storage.plain_state import read_state, read_weights, write_state, write_weights
@@ -471,7 +471,7 @@ class OptionCriticAdapter:
         """Write the network's and optimizer's state dicts (``weights.pt``) and the added
         skills, normaliser, sampler and generator state (``state.npz``), without pickle, each
         written to a temporary name and renamed into place. An added skill that cannot be
-        saved without pickle raises :class:`~asa_plugin.storage.plain_state.NotPlainData` naming it."""
+        saved without pickle raises :class:`~asa_plugin.storage.plain_data.NotPlainData` naming it."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         state = {

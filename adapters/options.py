@@ -398,7 +398,7 @@ class OptionsAdapter:
         (``skills.npz``) and the sampler, generator and SB3 counter state (``state.npz``): no
         pickle, so loading them cannot run code. Each file is written to a temporary name,
         then renamed into place. An added skill that cannot be saved without pickle raises
-        :class:`~asa_plugin.storage.plain_state.NotPlainData` naming it."""
+        :class:`~asa_plugin.storage.plain_data.NotPlainData` naming it."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         model = self.model

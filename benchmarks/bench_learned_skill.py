@@ -37,7 +37,8 @@ from stable_baselines3.common.policies import ActorCriticPolicy
 
 from asa_plugin.envs.coin_gatherer import N_COINS, STATE_SIZE, CoinGathererVectorEnv, load_map
 from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
-from asa_plugin.sampling.sampler import HierarchySampler, SkillRunner
+from asa_plugin.sampling.sampler import HierarchySampler
+from asa_plugin.sampling.skill_runner import SkillRunner
 from asa_plugin.training.normalization import RunningNormalizer
 from asa_plugin.training.sb3 import LearnedSkill
 from asa_plugin.training.skill_env import normalized_space, time_feature_space

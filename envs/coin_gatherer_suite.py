@@ -45,7 +45,7 @@ from asa_plugin.envs.coin_gatherer import (
     plot_heatmap,
 )
 from asa_plugin.envs.coin_gatherer_params import STEP_LENGTH, CoinGathererSuiteParams
-from asa_plugin.storage.plain_state import checkpointable
+from asa_plugin.storage.plain_data import checkpointable
 from asa_plugin.training.stop_functions import StopFunctionBase
 
 #: Targets of the 13 region skills, in high-level action order.

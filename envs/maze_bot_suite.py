@@ -35,7 +35,7 @@ from asa_plugin.envs.maze_bot_params import (  # noqa: F401  (re-exported)
     MazeBotSuiteParams,
     SkillName,
 )
-from asa_plugin.storage.plain_state import checkpointable
+from asa_plugin.storage.plain_data import checkpointable
 from asa_plugin.training.stop_functions import FixedDuration
 
 FORWARD_STEPS = 5

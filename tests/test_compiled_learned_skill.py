@@ -28,7 +28,7 @@ from asa_plugin.envs import coin_gatherer as cg
 from asa_plugin.envs.coin_gatherer import OBS_SIZE, CoinGathererVectorEnv, load_map
 from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
 from asa_plugin.sampling.numpy_policy import numpy_forward, pack_layers
-from asa_plugin.sampling.sampler import SkillRunner
+from asa_plugin.sampling.skill_runner import SkillRunner
 from asa_plugin.sampling.vec_env import HierarchicalVecEnv
 from asa_plugin.training.normalization import RunningNormalizer
 from asa_plugin.training.rewards import HypercubeReward

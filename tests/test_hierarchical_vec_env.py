@@ -8,7 +8,7 @@ from gymnasium import spaces
 
 from asa_plugin.contracts.records import Trajectory
 from asa_plugin.sampling.vec_env import HierarchicalVecEnv
-from asa_plugin.storage.plain_state import checkpointable
+from asa_plugin.storage.plain_data import checkpointable
 
 MOVES = np.array([[0, -1], [1, 0], [0, 1], [-1, 0]])  # N, E, S, W as (dx, dy)
 

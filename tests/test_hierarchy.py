@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 from test_hierarchical_vec_env import Duration, Move, ToyBatch, make_skills
 
-from asa_plugin.sampling.sampler import HierarchySampler, SkillRunner
+from asa_plugin.sampling.sampler import HierarchySampler
+from asa_plugin.sampling.skill_runner import SkillRunner
 
 
 class PlannedDecisions:

@@ -27,7 +27,7 @@ from asa_plugin.adapters.hippo import (
 from asa_plugin.contracts.protocols import HRLAdapter, TrainedSkill
 from asa_plugin.contracts.records import Batch
 from asa_plugin.integration.integrators import RandomIntegrator, StartObsAvgIntegrator
-from asa_plugin.storage.plain_state import checkpointable
+from asa_plugin.storage.plain_data import checkpointable
 from asa_plugin.training.stop_functions import FixedDuration
 
 # --------------------------------------------------------------------------------------------

@@ -40,7 +40,7 @@ from asa_plugin.run.checkpoints import (
 from asa_plugin.run.failures import RunError
 from asa_plugin.run.prepare import prepare_run
 from asa_plugin.storage.files import DamagedFileError, unlock_run_dir
-from asa_plugin.storage.plain_state import NotPlainData
+from asa_plugin.storage.plain_data import NotPlainData
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 ADAPTERS = {
@@ -278,7 +278,7 @@ def test_a_skill_that_cannot_be_saved_without_pickle_is_named_at_save_time(tmp_p
         adapter.save(tmp_path)
     message = str(info.value)
     assert message.startswith("OptionsAdapter.save: added_skills[0] is a Unmarked ")
-    assert "@asa_plugin.storage.plain_state.checkpointable" in message
+    assert "@asa_plugin.storage.plain_data.checkpointable" in message
     assert not list(tmp_path.iterdir())  # nothing half-written
 
 
@@ -510,3 +510,23 @@ def test_option_critic_and_hippo_read_their_earlier_pickled_checkpoints_when_tru
         loaded.load(new)
         expected = untimed([adapter.train_iteration() for _ in range(2)])
         assert_same_metrics(untimed([loaded.train_iteration() for _ in range(2)]), expected)
+
+
+def test_a_state_naming_a_module_of_the_flat_core_still_loads():
+    """Checkpoints written before the core's subpackages name the old modules
+    (``asa_plugin.stop_functions``, ``asa_plugin.records``, ...); they load as before."""
+    from asa_plugin.contracts.records import Candidate
+    from asa_plugin.storage.plain_state import dumps, loads
+    from asa_plugin.training.stop_functions import FixedDuration
+
+    candidate = Candidate(skills=(1, 2), count=1, null_count=0.5, f_score=2.0,
+                          start_observations=np.zeros((1, 2)), end_observations=np.ones((1, 2)))
+    state = {"stop": FixedDuration(3), "candidate": candidate}
+    text = dumps(state)
+    for new, old in [("asa_plugin.training.stop_functions", "asa_plugin.stop_functions"),
+                     ("asa_plugin.contracts.records", "asa_plugin.records")]:
+        assert new + ":" in text
+        text = text.replace(new + ":", old + ":")
+    back = loads(text)
+    assert type(back["stop"]) is FixedDuration and back["stop"].n == 3
+    assert type(back["candidate"]) is Candidate and back["candidate"].skills == (1, 2)

@@ -36,7 +36,7 @@ from asa_plugin.contracts.checking import (
 )
 from asa_plugin.contracts.protocols import TrainedSkill
 from asa_plugin.contracts.records import Batch, Candidate
-from asa_plugin.storage.plain_state import checkpointable
+from asa_plugin.storage.plain_data import checkpointable
 
 # ---- env suites -------------------------------------------------------------------------
 
@@ -96,7 +96,8 @@ def _fresh_skill(suite: Any, adapter: Any) -> Any:
             return skills[0]
     skills = getattr(adapter, "skills", None)
     if skills:
-        from asa_plugin.storage.plain_state import NotPlainData, dumps, loads
+        from asa_plugin.storage.plain_data import NotPlainData
+        from asa_plugin.storage.plain_state import dumps, loads
 
         first = next(iter(skills))
         try:

@@ -202,7 +202,8 @@ def check_stop_function(stop: Any, observations: np.ndarray | None = None,
                                     f"did not stop slot(s) {np.flatnonzero(~answer).tolist()}; "
                                     "an execution must end after t_max primitive steps")
     with checks.check("checkpoint round trip"):
-        from asa_plugin.storage.plain_state import NotPlainData, StateError, dumps, loads
+        from asa_plugin.storage.plain_data import NotPlainData, StateError
+        from asa_plugin.storage.plain_state import dumps, loads
 
         start(stop, 1)
         ticks(stop, 2, n=2)
@@ -210,7 +211,7 @@ def check_stop_function(stop: Any, observations: np.ndarray | None = None,
             copy = loads(dumps(stop, f"the stop function {_name(stop)}"))
         except (NotPlainData, StateError) as exc:
             raise ContractError(f"StopFunction: cannot be checkpointed without pickle: {exc}; "
-                                "mark its class @asa_plugin.storage.plain_state.checkpointable (the "
+                                "mark its class @asa_plugin.storage.plain_data.checkpointable (the "
                                 "subclasses of StopFunctionBase are) and keep plain data in "
                                 "it") from None
         mine, theirs = ticks(stop, 3), ticks(copy, 3)
@@ -345,7 +346,8 @@ def check_skill_factory(factory: Any, suite: Any, candidate: Candidate | None = 
                                     f"(strict JSON: {exc}); report finite numbers, strings, "
                                     "lists and dicts (null for a missing value)") from None
     with checks.check("checkpointable"):
-        from asa_plugin.storage.plain_state import NotPlainData, StateError, dumps, loads
+        from asa_plugin.storage.plain_data import NotPlainData, StateError
+        from asa_plugin.storage.plain_state import dumps, loads
 
         try:
             copy = loads(dumps(skill, f"the trained skill {_name(skill)}"))

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from asa_plugin.storage.plain_state import checkpointable
+from asa_plugin.storage.plain_data import checkpointable
 
 
 @checkpointable

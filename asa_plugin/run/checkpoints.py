@@ -293,7 +293,7 @@ def write_runner_state(path: Path, state: Any) -> None:
     """The runner's :class:`~asa_plugin.run.checkpoints.RunnerState` as JSON."""
     from dataclasses import fields
 
-    from asa_plugin.storage.plain_state import _Encoder
+    from asa_plugin.storage.plain_data import _Encoder
 
     values = {f.name: getattr(state, f.name) for f in fields(state)}
     encoded = {"format": RECORD_FORMAT,
@@ -304,7 +304,7 @@ def write_runner_state(path: Path, state: Any) -> None:
 
 def read_runner_state(path: Path) -> Any:
     """What :func:`write_runner_state` wrote, its fields' types checked."""
-    from asa_plugin.storage.plain_state import _Decoder
+    from asa_plugin.storage.plain_decode import _Decoder
 
     data = json.loads(path.read_text())
     if not isinstance(data, dict) or data.pop("format", None) != RECORD_FORMAT:

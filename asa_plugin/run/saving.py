@@ -32,7 +32,7 @@ from asa_plugin.run.logs import (
 from asa_plugin.storage.files import (
     read_back,
 )
-from asa_plugin.storage.plain_state import NotPlainData
+from asa_plugin.storage.plain_data import NotPlainData
 
 
 def _first_of(bad: list[str]) -> str:

@@ -22,7 +22,8 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices
 
 from asa_plugin.contracts.protocols import Skill, VectorEnv
 from asa_plugin.contracts.records import Trajectory
-from asa_plugin.sampling.sampler import HierarchySampler, Rollout
+from asa_plugin.sampling.collect import Rollout
+from asa_plugin.sampling.sampler import HierarchySampler
 
 #: batched-env methods that act on one copy and take its index first
 PER_COPY_METHODS = ("get_state", "set_state")

@@ -12,7 +12,7 @@ The module reads in the order the factory uses it:
 
 1. :func:`replay_candidate` executes the candidate's skills one after another in a
    :class:`~asa_plugin.contracts.protocols.VectorEnv`, from every recorded start state, with the core
-   :class:`~asa_plugin.sampling.sampler.SkillRunner` (the same skill execution the hierarchy uses,
+   :class:`~asa_plugin.sampling.skill_runner.SkillRunner` (the same skill execution the hierarchy uses,
    ticked so that every primitive action is seen), and records the policy's observation (the
    same transformation the skill-learning env applies) and the primitive action of every
    tick: a :class:`Demonstrations`;
@@ -31,7 +31,7 @@ import numpy as np
 import torch
 
 from asa_plugin.contracts.records import Candidate
-from asa_plugin.sampling.sampler import SkillRunner
+from asa_plugin.sampling.skill_runner import SkillRunner
 from asa_plugin.training.normalization import within_hypercube
 
 

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from asa_plugin.storage.plain_state import checkpointable
+from asa_plugin.storage.plain_data import checkpointable
 
 #: relative tolerance below which a dimension counts as constant: std <= tol * max(1, |mean|)
 CONSTANT_TOLERANCE = 1e-8

@@ -33,7 +33,7 @@ from asa_plugin.contracts.protocols import (
 )
 from asa_plugin.contracts.records import Candidate
 from asa_plugin.sampling.numpy_policy import PackedLayers, numpy_actor, numpy_forward, pack_layers
-from asa_plugin.storage.plain_state import checkpointable
+from asa_plugin.storage.plain_data import checkpointable
 from asa_plugin.training.algorithms import algorithm_class
 from asa_plugin.training.demonstrations import Demonstrations, fit_policy, replay_candidate
 from asa_plugin.training.normalization import RunningNormalizer

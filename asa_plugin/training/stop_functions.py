@@ -27,7 +27,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from asa_plugin.contracts.protocols import StopFunctionContext
-from asa_plugin.storage.plain_state import checkpointable
+from asa_plugin.storage.plain_data import checkpointable
 from asa_plugin.training.normalization import RunningNormalizer, matches_any
 
 # the params models live in a module without numpy (the registry imports only that one)
