@@ -1,5 +1,10 @@
 """The layout's rules: the core (``asa_plugin/``) imports nothing from the bundled adapters or
-envs, neither statically nor by a string, and the bundled plugins come through entry points."""
+envs, neither statically nor by a string, and the bundled plugins come through entry points;
+the core's subpackages stand on floors (:data:`FLOORS`), a module imports only from its own
+floor or a lower one and no modules import each other in a circle; no core module is longer
+than :data:`MAX_MODULE_LINES` lines, no class than :data:`MAX_CLASS_LINES`.
+
+The checks are functions of a folder, so that each is shown to fail on a small broken tree."""
 
 from __future__ import annotations
 
@@ -15,6 +20,14 @@ import asa_plugin
 CORE = Path(asa_plugin.__file__).resolve().parent
 FORBIDDEN = ("asa_plugin.adapters", "asa_plugin.envs")
 
+#: the core's subpackages and top-level modules, lowest floor first: a module imports only
+#: from its own floor or a lower one (``asa_plugin/__init__.py``, the package's face, is on
+#: none: it exports the records, and every module may read its ``__version__``)
+FLOORS = ["errors", "lazy", "storage", "contracts", "plugins", "spec", "detection", "sampling",
+          "training", "integration", "builtins", "run", "checks", "experiment", "cli"]
+MAX_MODULE_LINES = 500
+MAX_CLASS_LINES = 300
+
 
 def _docstrings(tree: ast.AST) -> set[int]:
     """ids of the docstring nodes (a docstring may *mention* an adapter)."""
@@ -27,9 +40,23 @@ def _docstrings(tree: ast.AST) -> set[int]:
     return out
 
 
-def test_the_core_imports_nothing_from_adapters_or_envs():
+def _modules(root: Path) -> list[Path]:
+    """Every module of the package in ``root``, in every subpackage (``__pycache__`` aside)."""
+    return sorted(p for p in root.rglob("*.py") if "__pycache__" not in p.parts)
+
+
+def _dotted(root: Path, path: Path) -> str:
+    """``asa_plugin.run.loop`` for ``root/run/loop.py`` (``root`` is the package ``asa_plugin``)."""
+    parts = path.relative_to(root).with_suffix("").parts
+    parts = parts[:-1] if parts[-1] == "__init__" else parts
+    return ".".join((root.name, *parts))
+
+
+def forbidden_imports(root: Path) -> list[str]:
+    """``file:line: name`` for each import of the bundled adapters or envs below ``root``, by
+    an import statement or by a string (importlib, entry points, ...)."""
     problems = []
-    for path in sorted(CORE.glob("*.py")):
+    for path in _modules(root):
         tree = ast.parse(path.read_text(), filename=str(path))
         docs = _docstrings(tree)
         for node in ast.walk(tree):
@@ -44,13 +71,178 @@ def test_the_core_imports_nothing_from_adapters_or_envs():
             for name in names:
                 if any(name == f or name.startswith(f + ".") or f"{f}." in name or name.endswith(f)
                        for f in FORBIDDEN):
-                    problems.append(f"{path.name}:{node.lineno}: {name}")
+                    problems.append(f"{path.relative_to(root)}:{node.lineno}: {name}")
+    return problems
+
+
+def import_arrows(root: Path) -> list[tuple[str, int, str, str]]:
+    """``(file, line, importer, imported)`` for every import of one module of the package in
+    ``root`` by another, at the top or inside a function (both tie the two modules);
+    ``from pkg import name`` counts as an import of ``pkg.name`` where that is a module."""
+    package = root.name
+    known = {_dotted(root, p) for p in _modules(root)}
+    arrows = []
+    for path in _modules(root):
+        importer = _dotted(root, path)
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            targets = []
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+                targets = [f"{node.module}.{a.name}" if f"{node.module}.{a.name}" in known
+                           else node.module for a in node.names]
+            for target in targets:
+                while target not in known and "." in target:
+                    target = target.rpartition(".")[0]
+                if target in known and target != importer and target.startswith(package):
+                    arrows.append((str(path.relative_to(root)), node.lineno, importer, target))
+    return arrows
+
+
+def _floor(root: Path, module: str) -> str | None:
+    """The floor of a module: its subpackage, or its own name at the top (None: the package)."""
+    parts = module.split(".")[1:]
+    return parts[0] if parts else None
+
+
+def floor_problems(root: Path, floors: list[str]) -> list[str]:
+    """Every module on no floor, and every import that runs back up (a module importing from a
+    higher floor than its own), as ``file:line: ...``. Imports run only down or within a floor
+    when this is empty, so there is no circle between floors."""
+    problems = []
+    for path in _modules(root):
+        floor = _floor(root, _dotted(root, path))
+        if floor is not None and floor not in floors:
+            problems.append(f"{path.relative_to(root)}: on no floor of {floors}")
+    for file, line, importer, imported in import_arrows(root):
+        low, high = _floor(root, importer), _floor(root, imported)
+        if None in (low, high) or low not in floors or high not in floors:
+            continue
+        if floors.index(high) > floors.index(low):
+            problems.append(f"{file}:{line}: {importer} ({low}) imports {imported} ({high}), "
+                            "a higher floor")
+    return problems
+
+
+def module_circles(root: Path) -> list[list[str]]:
+    """The circles of modules that import each other (directly or through others), each as
+    its sorted list of modules: strongly connected components of the import graph."""
+    graph: dict[str, set[str]] = {}
+    for _, _, importer, imported in import_arrows(root):
+        graph.setdefault(importer, set()).add(imported)
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    circles = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        for nxt in graph.get(node, ()):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            component = []
+            while True:
+                member = stack.pop()
+                component.append(member)
+                if member == node:
+                    break
+            if len(component) > 1:
+                circles.append(sorted(component))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return circles
+
+
+def size_problems(root: Path, max_module: int = MAX_MODULE_LINES,
+                  max_class: int = MAX_CLASS_LINES) -> list[str]:
+    """Every module longer than ``max_module`` lines and every class longer than
+    ``max_class`` lines below ``root``."""
+    problems = []
+    for path in _modules(root):
+        text = path.read_text()
+        lines = len(text.splitlines())
+        if lines > max_module:
+            problems.append(f"{path.relative_to(root)}: {lines} lines (at most {max_module})")
+        for node in ast.walk(ast.parse(text, filename=str(path))):
+            if isinstance(node, ast.ClassDef):
+                length = node.end_lineno - node.lineno + 1
+                if length > max_class:
+                    problems.append(f"{path.relative_to(root)}:{node.lineno}: class "
+                                    f"{node.name} has {length} lines (at most {max_class})")
+    return problems
+
+
+def test_the_core_imports_nothing_from_adapters_or_envs():
+    problems = forbidden_imports(CORE)
     assert not problems, "the core must not import adapters or envs:\n" + "\n".join(problems)
+
+
+def test_the_core_floors_hold_and_no_modules_import_each_other_in_a_circle():
+    problems = floor_problems(CORE, FLOORS)
+    assert not problems, "imports that run back up:\n" + "\n".join(problems)
+    circles = module_circles(CORE)
+    assert not circles, f"modules that import each other in a circle: {circles}"
+
+
+def test_no_core_module_or_class_is_too_long():
+    problems = size_problems(CORE)
+    assert not problems, "split these:\n" + "\n".join(problems)
+
+
+def _fake_core(tmp_path: Path, files: dict[str, str]) -> Path:
+    """A package ``asa_plugin`` of the given modules (relative path -> source) in tmp_path."""
+    root = tmp_path / "asa_plugin"
+    for name, source in {"__init__.py": "", **files}.items():
+        (root / name).parent.mkdir(parents=True, exist_ok=True)
+        (root / name).write_text(source)
+    return root
+
+
+LAYERED = {"low/__init__.py": "", "low/a.py": "X = 1\n",
+           "high/__init__.py": "", "high/b.py": "from asa_plugin.low.a import X\n"}
+
+
+def test_the_checks_pass_a_layered_tree_and_fail_a_broken_one(tmp_path):
+    good = _fake_core(tmp_path / "good", LAYERED)
+    assert floor_problems(good, ["low", "high"]) == [] and module_circles(good) == []
+    assert forbidden_imports(good) == [] and size_problems(good) == []
+
+    up = _fake_core(tmp_path / "up", {**LAYERED, "low/c.py": (
+        "def late():\n    from asa_plugin.high import b\n    return b\n")})
+    assert floor_problems(up, ["low", "high"]) == [
+        "low/c.py:2: asa_plugin.low.c (low) imports asa_plugin.high.b (high), a higher floor"]
+    assert floor_problems(up, ["low"]) == ["high/__init__.py: on no floor of ['low']",
+                                           "high/b.py: on no floor of ['low']"]
+
+    circle = _fake_core(tmp_path / "circle", {**LAYERED, "low/a.py": (
+        "X = 1\n\n\ndef f():\n    from asa_plugin.low.d import Y\n    return Y\n"),
+        "low/d.py": "from asa_plugin.low.a import X\nY = X\n"})
+    assert floor_problems(circle, ["low", "high"]) == []  # within one floor
+    assert module_circles(circle) == [["asa_plugin.low.a", "asa_plugin.low.d"]]
+
+    near = _fake_core(tmp_path / "near", {**LAYERED, "low/e.py": (
+        "import importlib\nM = importlib.import_module('asa_plugin.envs.maze_bot')\n"),
+        "high/f.py": "from asa_plugin.adapters import options\n"})
+    assert forbidden_imports(near) == ["high/f.py:1: asa_plugin.adapters",
+                                       "high/f.py:1: asa_plugin.adapters.options",
+                                       "low/e.py:2: asa_plugin.envs.maze_bot"]
+
+    long = _fake_core(tmp_path / "long", {**LAYERED, "low/g.py": "x = 1\n" * 501,
+                                          "low/h.py": "class C:\n" + "    x = 1\n" * 300})
+    assert size_problems(long) == ["low/g.py: 501 lines (at most 500)",
+                                   "low/h.py:1: class C has 301 lines (at most 300)"]
 
 
 @pytest.mark.slow  # a fresh interpreter
 def test_every_core_module_imports_with_adapters_and_envs_blocked():
-    modules = [f"asa_plugin.{p.stem}" for p in sorted(CORE.glob("*.py")) if p.stem != "__main__"]
+    modules = [_dotted(CORE, p) for p in _modules(CORE) if p.stem != "__main__"]
     code = f"""
 import importlib, sys
 class Block:
@@ -135,7 +327,7 @@ def test_the_documented_factory_calls_are_the_ones_the_runner_makes(monkeypatch,
 def test_the_architecture_page_maps_every_module():
     root = Path(__file__).resolve().parents[1]
     page = (root / "docs" / "architecture.md").read_text()
-    modules = [f"{folder}/{p.name}" for folder in ("asa_plugin", "adapters", "envs")
-               for p in sorted((root / folder).glob("*.py")) if p.name != "__init__.py"]
+    modules = [p.relative_to(root).as_posix() for folder in ("asa_plugin", "adapters", "envs")
+               for p in sorted((root / folder).rglob("*.py")) if p.name != "__init__.py"]
     missing = [m for m in modules if f"`{m}`" not in page]
     assert not missing, f"docs/architecture.md does not place: {missing}"

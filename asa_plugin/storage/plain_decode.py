@@ -19,7 +19,6 @@ from asa_plugin.storage.plain_data import (
     is_checkpointable,
 )
 
-
 #: where the modules of asa-plugin's own checkpointable classes and functions were before the
 #: core was laid out in subpackages, and where they are now: a checkpoint written before names
 #: the old module, and still loads

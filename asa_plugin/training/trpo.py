@@ -49,7 +49,6 @@ the slower of the two at the paper's batch). Speeds of whole updates and the ste
 
 from __future__ import annotations
 
-import copy
 from collections.abc import Callable, Iterator
 from typing import Any, Literal, get_args
 
@@ -58,34 +57,20 @@ import torch
 from gymnasium import spaces
 from sb3_contrib import TRPO as ContribTRPO
 from stable_baselines3.common.distributions import (
-    BernoulliDistribution,
     CategoricalDistribution,
     DiagGaussianDistribution,
     Distribution,
-    MultiCategoricalDistribution,
-    StateDependentNoiseDistribution,
     kl_divergence,
 )
-from stable_baselines3.common.policies import BasePolicy
 from stable_baselines3.common.type_aliases import RolloutBufferSamples
 from stable_baselines3.common.utils import explained_variance
 from torch import nn
 from torch.nn import functional as F
 
+from asa_plugin.training.trpo_fisher import FisherProducts, _flat, _unflat
+
 FisherMode = Literal["autograd", "analytic"]
 CriticFit = Literal["minibatch", "adam", "lbfgs"]
-
-
-def _flat(tensors: list[torch.Tensor]) -> torch.Tensor:
-    return torch.cat([t.reshape(-1) for t in tensors])
-
-
-def _unflat(vector: torch.Tensor, like: list[nn.Parameter]) -> list[torch.Tensor]:
-    parts, start = [], 0
-    for param in like:
-        parts.append(vector[start:start + param.numel()].view_as(param))
-        start += param.numel()
-    return parts
 
 
 def conjugate_gradient(
@@ -121,7 +106,7 @@ def conjugate_gradient(
     return x
 
 
-class TRPO(ContribTRPO):
+class TRPO(FisherProducts, ContribTRPO):
     """sb3-contrib's TRPO with the update of this module's docstring.
 
     Args (besides sb3-contrib's, all keyword-only):
@@ -190,98 +175,6 @@ class TRPO(ContribTRPO):
                 "fisher='autograd'"
             )
 
-    # ------------------------------------------------------------------ the policy's outputs
-    def _actor_parameters(self) -> list[nn.Parameter]:
-        """The policy's parameters the actor depends on: every parameter whose name does not
-        contain ``value`` (sb3-contrib's rule, right for SB3's built-in policies)."""
-        return [p for name, p in self.policy.named_parameters() if "value" not in name]
-
-    def _head(self, observations: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """``(latent_pi, action_net(latent_pi))``: the actor's last hidden layer and the
-        parameters of the action distribution (logits, or the Gaussian mean)."""
-        policy = self.policy
-        features = BasePolicy.extract_features(policy, observations, policy.pi_features_extractor)
-        latent = policy.mlp_extractor.forward_actor(features)
-        return latent, policy.action_net(latent)
-
-    def _distribution(self, latent: torch.Tensor, head: torch.Tensor,
-                      detach: bool = False) -> Distribution:
-        """A fresh SB3 distribution from the head output (what ``get_distribution`` builds,
-        without reusing the policy's one mutable distribution object); ``detach`` cuts it off
-        the graph (the old policy)."""
-        policy = self.policy
-        template = policy.action_dist
-        dist = copy.copy(template)
-        if detach:
-            latent, head = latent.detach(), head.detach()
-        log_std = getattr(policy, "log_std", None)
-        if log_std is not None and detach:
-            log_std = log_std.detach()
-        if isinstance(template, DiagGaussianDistribution):
-            return dist.proba_distribution(head, log_std)
-        if isinstance(template, StateDependentNoiseDistribution):
-            return dist.proba_distribution(head, log_std, latent)
-        if isinstance(template, (CategoricalDistribution, MultiCategoricalDistribution,
-                                 BernoulliDistribution)):
-            return dist.proba_distribution(action_logits=head)
-        raise ValueError(f"TRPO: unsupported action distribution {type(template).__name__}")
-
-    # ------------------------------------------------------------------ Fisher-vector products
-    def _autograd_fvp(
-        self, observations: torch.Tensor, params: list[nn.Parameter],
-        forward: tuple[torch.Tensor, torch.Tensor] | None = None,
-    ) -> Callable[[torch.Tensor], torch.Tensor]:
-        """``v -> F v``: the gradient of ``grad(mean KL) . v`` (sb3-contrib's product);
-        ``forward`` reuses ``_head(observations)`` computed with its graph."""
-        latent, head = forward if forward is not None else self._head(observations)
-        kl = kl_divergence(self._distribution(latent, head),
-                           self._distribution(latent, head, detach=True)).mean()
-        # one parameter at a time, as sb3-contrib builds it: the second backward then sums the
-        # same terms in the same order (bit-identical products)
-        grad_kl = _flat([torch.autograd.grad(kl, param, create_graph=True)[0] for param in params])
-
-        def product(vector: torch.Tensor) -> torch.Tensor:
-            inner = (grad_kl * vector).sum()  # sb3-contrib's summation order, bit for bit
-            return _flat(list(torch.autograd.grad(inner, params, retain_graph=True)))
-
-        return product
-
-    def _analytic_fvp(
-        self, observations: torch.Tensor, params: list[nn.Parameter],
-        forward: tuple[torch.Tensor, torch.Tensor] | None = None,
-    ) -> Callable[[torch.Tensor], torch.Tensor]:
-        """``v -> F v`` from ``J`` (the Jacobian of the head output) and the Fisher of the
-        distribution in the head's coordinates; ``forward`` as for :meth:`_autograd_fvp`."""
-        _, head = forward if forward is not None else self._head(observations)
-        n = head.shape[0]
-        gaussian = isinstance(self.policy.action_dist, DiagGaussianDistribution)
-        log_std = self.policy.log_std if gaussian else None
-        is_log_std = [p is log_std for p in params]
-        net_params = [p for p, skip in zip(params, is_log_std) if not skip]
-        # J^T r as a function of a probe r: linear in r, so d(J^T r . v)/dr = J v
-        probe = torch.zeros_like(head, requires_grad=True)
-        jt_probe = torch.autograd.grad(head, net_params, grad_outputs=probe, create_graph=True)
-        if gaussian:  # the KL is averaged over the action dimensions as well (sb3-contrib's)
-            dims = head.shape[1]
-            inverse_variance = torch.exp(-2.0 * log_std.detach()) / (n * dims)
-        else:
-            probs = torch.softmax(head.detach(), dim=-1)
-
-        def product(vector: torch.Tensor) -> torch.Tensor:
-            parts = _unflat(vector, params)
-            net_parts = [v for v, skip in zip(parts, is_log_std) if not skip]
-            jv, = torch.autograd.grad(jt_probe, probe, grad_outputs=net_parts, retain_graph=True)
-            if gaussian:
-                weighted = jv * inverse_variance
-            else:
-                weighted = (probs * jv - probs * (probs * jv).sum(-1, keepdim=True)) / n
-            jt_weighted = iter(torch.autograd.grad(head, net_params, grad_outputs=weighted,
-                                                   retain_graph=True))
-            # the per-dimension KL's Hessian in log_std is 2, with no cross term to the mean
-            return _flat([(2.0 / dims) * v if skip else next(jt_weighted)
-                          for v, skip in zip(parts, is_log_std)])
-
-        return product
 
     # ------------------------------------------------------------------ the update
     def train(self) -> None:

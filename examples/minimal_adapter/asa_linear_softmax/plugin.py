@@ -1,6 +1,6 @@
 """Registers the ``linear_softmax`` adapter through the ``asa_plugin`` entry point."""
 
-from asa_plugin.plugins.hookspecs import hookimpl
+from asa_plugin.plugins import hookimpl
 
 
 @hookimpl

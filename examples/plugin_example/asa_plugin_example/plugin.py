@@ -14,7 +14,7 @@ from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from asa_plugin.contracts.records import Batch, Candidate
 from asa_plugin.detection.candidates import detect
-from asa_plugin.plugins.hookspecs import hookimpl
+from asa_plugin.plugins import hookimpl
 
 
 class LongestFrequentParams(BaseModel):
