@@ -412,7 +412,13 @@ class SB3SkillFactory:
             "device": "cpu",
             "verbose": 0,
         }
-        return algorithm_class(p.algorithm)("MlpPolicy", venv, **common)
+        fast = {}
+        if p.algorithm == "trpo" and (p.fisher, p.fvp_sub_sampling, p.critic_fit) != (
+                "autograd", 1, "minibatch"):
+            fast = {"fisher": p.fisher, "fvp_sub_sampling": p.fvp_sub_sampling,
+                    "critic_fit": p.critic_fit, "critic_steps": p.critic_steps}
+        return algorithm_class(p.algorithm, own_trpo=bool(fast))("MlpPolicy", venv, **common,
+                                                                  **fast)
 
     def warm_start(self, model: Any, venv: SkillLearningVecEnv, candidate: Candidate,
                    context: SkillTrainingContext) -> Demonstrations:

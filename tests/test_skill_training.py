@@ -143,6 +143,32 @@ def test_training_raises_success_rate_above_the_untrained_policy():
     assert result.candidate.skills == (0, 0)
 
 
+def test_the_fast_trpo_update_is_offered_and_off_by_default():
+    import sb3_contrib
+
+    from asa_plugin.trpo import TRPO as FastTRPO
+
+    venv = SB3SkillFactory(**TINY).build_env(make_candidate(), make_context())
+    default = SB3SkillFactory(**TINY).build_model(venv, 0)
+    assert type(default) is sb3_contrib.TRPO  # sb3-contrib's own class, as every run before
+    fast = SB3SkillFactory(fisher="analytic", fvp_sub_sampling=5, critic_fit="lbfgs",
+                           critic_steps=7, **TINY).build_model(venv, 0)
+    assert type(fast) is FastTRPO
+    assert (fast.fisher, fast.fvp_sub_sampling, fast.critic_fit, fast.critic_steps) == (
+        "analytic", 5, "lbfgs", 7)
+    with pytest.raises(pydantic.ValidationError, match="critic_fit"):
+        SB3SkillFactory(critic_fit="newton")
+
+
+@pytest.mark.slow  # trains a skill, several seconds
+def test_the_fast_trpo_update_trains_the_skill_as_well():
+    factory = SB3SkillFactory(iterations=12, fisher="analytic", fvp_sub_sampling=5,
+                              critic_fit="lbfgs", **TINY)
+    result = factory(make_candidate(), make_context())
+    assert success_rate(result.skill) >= 0.9
+    assert success_rate(result.skill) > success_rate(untrained_skill()) + 0.3
+
+
 def test_curve_and_progress_report_every_iteration():
     reported = []
     factory = SB3SkillFactory(algorithm="ppo", iterations=2, **TINY)
