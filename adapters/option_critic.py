@@ -63,7 +63,6 @@ copied exactly, so the old options keep their Q values and their softmax probabi
 
 from __future__ import annotations
 
-import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -72,20 +71,22 @@ import numpy as np
 import torch
 from torch import nn
 
+from asa_plugin.adapter_kit import (
+    episode_metrics,
+    grow_head,
+    integrator_for,
+    low_level_steps_of,
+    make_sampler,
+    mean_of,
+    skill_cap_of,
+    start_features_of,
+)
 from asa_plugin.adapters.option_critic_params import OptionCriticParams
 from asa_plugin.files import read_back
 from asa_plugin.hierarchy import Rollout
-from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.normalization import RunningNormalizer
 from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
-from asa_plugin.protocols import (
-    EnvSuite,
-    IntegrationContext,
-    Integrator,
-    Skill,
-    TrainedSkill,
-    decision_reward,
-)
+from asa_plugin.protocols import EnvSuite, Integrator, Skill, TrainedSkill
 from asa_plugin.records import Batch, Candidate, Trajectory
 from asa_plugin.stop_functions import FixedDuration
 from asa_plugin.vec_env import HierarchicalVecEnv
@@ -233,15 +234,9 @@ class OptionCriticAdapter:
                 f"({p.num_envs}): every env copy takes steps_per_iteration // num_envs "
                 "high-level steps per iteration"
             )
-        skill_cap = p.skill_cap if p.skill_cap is not None else getattr(suite, "skill_cap", None)
-        if skill_cap is None:
-            raise ValueError(
-                "skill_cap: the suite has no skill_cap attribute; set skill_cap in the adapter "
-                "parameters (max primitive steps per skill execution)"
-            )
         self.suite = suite
         self.seed = int(seed)
-        self.skill_cap = int(skill_cap)
+        self.skill_cap = skill_cap_of(p.skill_cap, suite)
         self.steps_per_env = steps_per_iteration // p.num_envs
         self.steps_per_iteration = self.steps_per_env * p.num_envs
         self.iteration = 0
@@ -260,17 +255,9 @@ class OptionCriticAdapter:
 
     def _make_vec_env(self, skills: list[Skill]) -> HierarchicalVecEnv:
         p = self.params
-        env = HierarchicalVecEnv(
-            self.suite.make_vector_env(p.num_envs, self.seed),
-            skills,
-            horizon=p.horizon,
-            skill_cap=self.skill_cap,
-            seed=self.seed,
-            record_states=p.record_states,
-            gamma=p.gamma,
-            decision_reward=decision_reward(self.suite),
-        )
-        return env
+        return HierarchicalVecEnv(sampler=make_sampler(
+            self.suite, skills, num_envs=p.num_envs, seed=self.seed, horizon=p.horizon,
+            skill_cap=self.skill_cap, gamma=p.gamma, record_states=p.record_states))
 
     # ------------------------------------------------------------------ policy
     @property
@@ -408,22 +395,10 @@ class OptionCriticAdapter:
         self._trajectories = self.vec_env.pop_trajectories()
         stats = self.vec_env.pop_episode_stats()
         self.iteration += 1
-
-        def mean(rows: list[dict], key: str) -> float:
-            return float(np.mean([r[key] for r in rows])) if rows else float("nan")
-
-        low_level = sum(s.low_level_steps for t in self._trajectories for s in t.steps)
-        metrics = {
-            "avg_discounted_return": mean(stats, "discounted_return"),
-            "avg_return": mean(stats, "return"),
-            "avg_episode_length": mean(stats, "length"),
-            "termination_rate": mean(stats, "terminated"),
-            "low_level_steps": float(low_level),
-            "n_skills": float(self._batch_n_skills),
-            "n_episodes": float(len(stats)),
-        }
+        metrics = episode_metrics(stats, low_level_steps=low_level_steps_of(self._trajectories),
+                                  n_skills=self._batch_n_skills)
         for key in ("critic_loss", "policy_loss", "entropy"):
-            metrics[key] = mean(losses, key)
+            metrics[key] = mean_of(losses, key)
         if self.params.option_policy == "epsilon_greedy":
             metrics["epsilon"] = epsilon
         return metrics
@@ -444,24 +419,12 @@ class OptionCriticAdapter:
         has nothing to imitate; unless it is a random one, the ``random`` integrator is used.
         """
         n = self.n_skills
-        if candidate is None and not isinstance(integrator, RandomIntegrator):
-            warnings.warn(
-                f"add_skill without a candidate: {type(integrator).__name__} needs one, so the "
-                "new rows are initialised by the random integrator",
-                stacklevel=2,
-            )
-            integrator = RandomIntegrator()
-        features = None
-        if candidate is not None and len(candidate.start_observations):
-            features = self.start_features(candidate.start_observations)
+        integrator = integrator_for(integrator, candidate)
+        features = start_features_of(candidate, self.start_features)
         for offset, head in enumerate(("pi_head", "q_head")):
-            context = IntegrationContext(
-                candidate=candidate,
-                start_features=features,
-                generator=torch.Generator().manual_seed(self.seed * 1_000_003 + 2 * n + offset),
-            )
-            grown = grow_linear_head(getattr(self.net, head), integrator, context,
-                                     optimizer=self.optimizer)
+            grown = grow_head(getattr(self.net, head), integrator, candidate, features,
+                              seed=self.seed * 1_000_003 + 2 * n + offset,
+                              optimizer=self.optimizer)
             setattr(self.net, head, grown)
         self.vec_env.add_skill(trained.skill)
         self.added_skills.append(trained.skill)

@@ -26,7 +26,6 @@ from __future__ import annotations
 import os
 import random
 import time
-import warnings
 from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -40,19 +39,21 @@ from stable_baselines3.common.distributions import CategoricalDistribution
 from stable_baselines3.common.logger import Logger, make_output_format
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
+from asa_plugin.adapter_kit import (
+    episode_metrics,
+    grow_head,
+    integrator_for,
+    low_level_steps_of,
+    make_sampler,
+    skill_cap_of,
+    start_features_of,
+)
 from asa_plugin.adapters.options_params import OptionsAdapterParams
 from asa_plugin.algorithms import algorithm_class
 from asa_plugin.files import read_back
-from asa_plugin.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.numpy_policy import NumpyCategoricalPolicy
 from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
-from asa_plugin.protocols import (
-    EnvSuite,
-    IntegrationContext,
-    Integrator,
-    TrainedSkill,
-    decision_reward,
-)
+from asa_plugin.protocols import EnvSuite, Integrator, TrainedSkill
 from asa_plugin.records import Batch, Candidate, Trajectory
 from asa_plugin.threads import torch_threads
 from asa_plugin.vec_env import HierarchicalVecEnv
@@ -104,13 +105,7 @@ class OptionsAdapter:
         self.seed = int(seed)
         self.n_steps = steps_per_iteration // p.num_envs
         self.steps_per_iteration = self.n_steps * p.num_envs
-        skill_cap = p.skill_cap if p.skill_cap is not None else getattr(suite, "skill_cap", None)
-        if skill_cap is None:
-            raise ValueError(
-                "skill_cap: the suite has no skill_cap attribute; set skill_cap in the adapter "
-                "parameters (max primitive steps per skill execution)"
-            )
-        self.skill_cap = int(skill_cap)
+        self.skill_cap = skill_cap_of(p.skill_cap, suite)
         self.iteration = 0
         self.added_skills: list[Any] = []
         self._trajectories: list[Trajectory] = []
@@ -129,18 +124,10 @@ class OptionsAdapter:
     # ------------------------------------------------------------------ construction
     def _make_vec_env(self, skills: list[Any]) -> HierarchicalVecEnv:
         p = self.params
-        env = HierarchicalVecEnv(
-            self.suite.make_vector_env(p.num_envs, self.seed),
-            skills,
-            horizon=p.horizon,
-            skill_cap=self.skill_cap,
-            seed=self.seed,
-            record_states=p.record_states,
-            gamma=p.gamma,
-            decision_reward=decision_reward(self.suite),
-            compiled=p.compiled_skills,
-        )
-        return env
+        return HierarchicalVecEnv(sampler=make_sampler(
+            self.suite, skills, num_envs=p.num_envs, seed=self.seed, horizon=p.horizon,
+            skill_cap=self.skill_cap, gamma=p.gamma, record_states=p.record_states,
+            compiled=p.compiled_skills))
 
     def _make_model(self) -> OnPolicyAlgorithm:
         p = self.params
@@ -260,22 +247,10 @@ class OptionsAdapter:
         self._trajectories = self.vec_env.pop_trajectories()
         stats = self.vec_env.pop_episode_stats()
         self.iteration += 1
-
-        def mean(key: str) -> float:
-            return float(np.mean([s[key] for s in stats])) if stats else float("nan")
-
-        low_level = sum(step.low_level_steps for t in self._trajectories for step in t.steps)
-        metrics = {
-            "avg_discounted_return": mean("discounted_return"),
-            "avg_return": mean("return"),
-            "avg_episode_length": mean("length"),
-            "termination_rate": mean("terminated"),
-            "low_level_steps": float(low_level),
-            "n_skills": float(self._batch_n_skills),
-            "n_episodes": float(len(stats)),
-            "time_sampling": sampling,
-            "time_update": float("nan") if np.isnan(sampling) else seconds - sampling,
-        }
+        metrics = episode_metrics(stats, low_level_steps=low_level_steps_of(self._trajectories),
+                                  n_skills=self._batch_n_skills)
+        metrics["time_sampling"] = sampling
+        metrics["time_update"] = float("nan") if np.isnan(sampling) else seconds - sampling
         logger = self.model.logger
         for key, value in metrics.items():
             logger.record(f"asa/{key}", value)
@@ -366,23 +341,10 @@ class OptionsAdapter:
         """
         policy = self.policy
         n = self.n_skills
-        generator = torch.Generator().manual_seed(self.seed * 1_000_003 + n)
-        if candidate is not None and len(candidate.start_observations):
-            features = self.start_features(candidate.start_observations)
-        else:
-            features = None
-        if candidate is None and not isinstance(integrator, RandomIntegrator):
-            warnings.warn(
-                f"add_skill without a candidate: {type(integrator).__name__} needs one, so the "
-                "new unit is initialised by the random integrator",
-                stacklevel=2,
-            )
-            integrator = RandomIntegrator()
-        context = IntegrationContext(
-            candidate=candidate, start_features=features, generator=generator
-        )
-        policy.action_net = grow_linear_head(
-            policy.action_net, integrator, context, optimizer=policy.optimizer
+        policy.action_net = grow_head(
+            policy.action_net, integrator_for(integrator, candidate), candidate,
+            start_features_of(candidate, self.start_features), seed=self.seed * 1_000_003 + n,
+            optimizer=policy.optimizer,
         )
         grown = spaces.Discrete(n + 1)
         policy.action_space = grown

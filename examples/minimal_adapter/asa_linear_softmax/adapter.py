@@ -4,6 +4,7 @@
 asa-plugin's core ``HierarchySampler`` (``collect`` runs the skills and asks ``_decide`` for the
 next skill of every copy whose skill has just stopped) and takes one Adam step on
 ``-mean(A log pi(w | s))``, ``A`` the standardised discounted return-to-go (cut at episode ends).
+The sampler, the metrics and the head's growth come from ``asa_plugin.adapter_kit``.
 """
 
 from __future__ import annotations
@@ -15,10 +16,17 @@ import numpy as np
 import torch
 from pydantic import BaseModel, ConfigDict, Field
 
+from asa_plugin.adapter_kit import (
+    episode_metrics,
+    grow_head,
+    integrator_for,
+    low_level_steps_of,
+    make_sampler,
+    skill_cap_of,
+    start_features_of,
+)
 from asa_plugin.hierarchy import HierarchySampler
-from asa_plugin.integrators import grow_linear_head
 from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
-from asa_plugin.protocols import IntegrationContext, decision_reward
 from asa_plugin.records import Batch
 
 
@@ -41,7 +49,7 @@ class LinearSoftmaxAdapter:
         self.p = p = LinearSoftmaxParams(**params)
         self.suite, self.seed = suite, int(seed)
         self.steps_per_env = max(1, steps_per_iteration // p.num_envs)
-        self.skill_cap = p.skill_cap or suite.skill_cap
+        self.skill_cap = skill_cap_of(p.skill_cap, suite)
         self.sampler = self._make_sampler(list(suite.skills()))
         space = self.sampler.env.observation_space
         finite = np.isfinite(space.low) & np.isfinite(space.high) & (space.high > space.low)
@@ -55,10 +63,8 @@ class LinearSoftmaxAdapter:
         self.iteration, self.added_skills, self._batch = 0, [], Batch([], self.n_skills)
 
     def _make_sampler(self, skills: list) -> HierarchySampler:  # gamma: for episode stats
-        return HierarchySampler(self.suite.make_vector_env(self.p.num_envs, self.seed), skills,
-                                horizon=self.p.horizon, skill_cap=self.skill_cap,
-                                seed=self.seed, gamma=self.p.gamma,
-                                decision_reward=decision_reward(self.suite))
+        return make_sampler(self.suite, skills, num_envs=self.p.num_envs, seed=self.seed,
+                            horizon=self.p.horizon, skill_cap=self.skill_cap, gamma=self.p.gamma)
 
     @property
     def n_skills(self) -> int:
@@ -97,26 +103,20 @@ class LinearSoftmaxAdapter:
         trajectories = self.sampler.pop_trajectories()  # with env states, for the detector
         self._batch = Batch(trajectories, n_skills=n_skills, iteration=self.iteration)
         self.iteration += 1
-        stats = self.sampler.pop_episode_stats()
-        mean = lambda key: float(np.mean([s[key] for s in stats])) if stats else float("nan")
-        low_level_steps = sum(s.low_level_steps for t in trajectories for s in t.steps)
-        return {"avg_discounted_return": mean("discounted_return"), "avg_return": mean("return"),
-                "avg_episode_length": mean("length"), "n_episodes": float(len(stats)),
-                "termination_rate": mean("terminated"),
-                "low_level_steps": float(low_level_steps),
-                "n_skills": float(n_skills), "loss": float(loss.detach())}
+        stats = self.sampler.pop_episode_stats()  # the episodes that ended in this iteration
+        metrics = episode_metrics(stats, low_level_steps=low_level_steps_of(trajectories),
+                                  n_skills=n_skills)
+        return {**metrics, "loss": float(loss.detach())}
 
     def collect_batch(self) -> Batch:
         return self._batch
 
     def add_skill(self, trained: Any, integrator: Any, candidate: Any) -> None:
-        """One more output unit (warm-started by ``integrator``, Adam state kept)."""
-        features = None
-        if candidate is not None and len(candidate.start_observations):
-            features = self.features(candidate.start_observations)
-        context = IntegrationContext(candidate=candidate, start_features=features,
-                                     generator=torch.Generator().manual_seed(self.seed))
-        self.head = grow_linear_head(self.head, integrator, context, optimizer=self.optimizer)
+        """One more output unit (warm-started by ``integrator``, Adam state kept; the random
+        integrator when there is no candidate)."""
+        self.head = grow_head(self.head, integrator_for(integrator, candidate), candidate,
+                              start_features_of(candidate, self.features), seed=self.seed,
+                              optimizer=self.optimizer)
         self.sampler.add_skill(trained.skill)
         self.added_skills.append(trained.skill)
 

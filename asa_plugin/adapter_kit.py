@@ -1,0 +1,180 @@
+"""What every HRL adapter needs from the host, written once: the adapter kit.
+
+An adapter (``docs/writing_an_adapter.md``) samples high-level steps, reports the same episode
+metrics as every other adapter, grows its policy head when ASA adds a skill and records
+restorable env states. The bundled adapters and the minimal example all use these pieces:
+
+* :func:`skill_cap_of` and :func:`make_sampler`: the core sampler
+  (:class:`~asa_plugin.hierarchy.HierarchySampler`) built from the suite, with the suite's
+  per-decision reward and primitive-step cap, so that every adapter sees the same task;
+* :func:`episode_metrics` (with :func:`mean_of` and :func:`low_level_steps_of`): the metrics
+  ``asa run`` requires, averaged over the episodes that ended in an iteration (NaN when none
+  did);
+* :func:`integrator_for`, :func:`start_features_of` and :func:`grow_head`: one more row in a
+  ``torch.nn.Linear`` head over skills, warm-started by the spec's integrator, the optimizer's
+  state kept, and the ``random`` integrator (with a warning) when there is no candidate to
+  imitate;
+* :func:`get_states`: restorable states of several env copies, in one call where the env
+  offers ``get_states``.
+
+Importing this module imports neither torch nor an RL library (the head functions import
+torch when called).
+"""
+
+from __future__ import annotations
+
+import warnings
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from asa_plugin.hierarchy import HierarchySampler, get_states
+from asa_plugin.protocols import (
+    EnvSuite,
+    IntegrationContext,
+    Integrator,
+    Skill,
+    decision_reward,
+    optional_member,
+)
+from asa_plugin.records import Candidate, Trajectory
+
+__all__ = [
+    "episode_metrics",
+    "get_states",
+    "grow_head",
+    "integrator_for",
+    "low_level_steps_of",
+    "make_sampler",
+    "mean_of",
+    "skill_cap_of",
+    "start_features_of",
+]
+
+
+# ---- the core sampler --------------------------------------------------------------------
+
+
+def skill_cap_of(own: int | None, suite: EnvSuite, default: int | None = None) -> int:
+    """The primitive-step cap of one skill execution: the adapter's own parameter ``own``,
+    else the suite's ``skill_cap``, else ``default``; with none of them a ``ValueError``."""
+    for value in (own, optional_member(suite, "skill_cap", "EnvSuite"), default):
+        if value is not None:
+            return int(value)
+    raise ValueError(
+        "skill_cap: the suite has no skill_cap attribute; set skill_cap in the adapter "
+        "parameters (max primitive steps per skill execution)"
+    )
+
+
+def make_sampler(
+    suite: EnvSuite,
+    skills: Sequence[Skill],
+    *,
+    num_envs: int,
+    seed: int,
+    horizon: int,
+    skill_cap: int,
+    gamma: float,
+    record_states: bool = True,
+    compiled: bool = True,
+) -> HierarchySampler:
+    """The core sampler over ``num_envs`` copies of the suite's task (seeded with ``seed``),
+    executing ``skills``, with the suite's per-decision reward (``gamma``: the discount per
+    high-level step of the episodes' ``discounted_return``)."""
+    return HierarchySampler(
+        suite.make_vector_env(num_envs, seed), skills, horizon=horizon, skill_cap=skill_cap,
+        seed=seed, record_states=record_states, gamma=gamma,
+        decision_reward=decision_reward(suite), compiled=compiled,
+    )
+
+
+# ---- the metrics of an iteration -----------------------------------------------------------
+
+
+def mean_of(rows: Sequence[Mapping[str, Any]], key: str) -> float:
+    """The mean of ``row[key]`` over ``rows``; NaN when there are none."""
+    return float(np.mean([row[key] for row in rows])) if rows else float("nan")
+
+
+def low_level_steps_of(trajectories: Iterable[Trajectory]) -> int:
+    """The primitive steps of all the high-level steps in ``trajectories``."""
+    return sum(step.low_level_steps for t in trajectories for step in t.steps)
+
+
+def episode_metrics(
+    stats: Sequence[Mapping[str, Any]], *, low_level_steps: float, n_skills: int
+) -> dict[str, float]:
+    """The metrics every adapter reports for one iteration.
+
+    ``stats`` are the episodes that ended in it, as the sampler's ``pop_episode_stats()`` gives
+    them (``return``, ``discounted_return``, ``length`` in high-level steps, ``terminated``);
+    ``low_level_steps`` the primitive steps sampled in it; ``n_skills`` the skills the high
+    level chose from. Averages are NaN when no episode ended. ``termination_rate`` is the share
+    of episodes the task ended (e.g. a goal reached) rather than the horizon.
+    """
+    return {
+        "avg_discounted_return": mean_of(stats, "discounted_return"),
+        "avg_return": mean_of(stats, "return"),
+        "avg_episode_length": mean_of(stats, "length"),
+        "termination_rate": mean_of(stats, "terminated"),
+        "n_episodes": float(len(stats)),
+        "low_level_steps": float(low_level_steps),
+        "n_skills": float(n_skills),
+    }
+
+
+# ---- growing a head over skills ------------------------------------------------------------
+
+
+def integrator_for(integrator: Integrator, candidate: Candidate | None) -> Integrator:
+    """``integrator``, or the ``random`` integrator when there is no candidate to imitate.
+
+    A skill added without a detection (a hand-made reference skill) has no candidate; every
+    integrator but a random one needs it, so it is replaced, with a warning saying so.
+    """
+    from asa_plugin.integrators import RandomIntegrator
+
+    if candidate is None and not isinstance(integrator, RandomIntegrator):
+        warnings.warn(
+            f"add_skill without a candidate: {type(integrator).__name__} needs one, so the "
+            "new unit is initialised by the random integrator",
+            stacklevel=3,
+        )
+        return RandomIntegrator()
+    return integrator
+
+
+def start_features_of(candidate: Candidate | None, features: Callable[[np.ndarray], Any]) -> Any:
+    """``features(candidate.start_observations)``: the head's inputs where the candidate's
+    occurrences started (what integrators see as ``start_features``); None without a
+    candidate or start observations."""
+    if candidate is None or not len(candidate.start_observations):
+        return None
+    return features(np.asarray(candidate.start_observations))
+
+
+def grow_head(
+    head: Any,
+    integrator: Integrator,
+    candidate: Candidate | None,
+    start_features: Any,
+    seed: int,
+    optimizer: Any = None,
+) -> Any:
+    """``head`` (a ``torch.nn.Linear`` over skills) with one more output row for a new skill.
+
+    The row is ``integrator``'s warm start from the candidate and ``start_features``; a random
+    warm start draws from a torch generator seeded with ``seed``. The old rows are kept exactly;
+    with ``optimizer`` the new parameters replace the old ones in it, their Adam moments kept
+    for the old rows (:func:`asa_plugin.integrators.grow_linear_head`). Pass the integrator
+    through :func:`integrator_for` first.
+    """
+    import torch
+
+    from asa_plugin.integrators import grow_linear_head
+
+    context = IntegrationContext(candidate=candidate, start_features=start_features,
+                                 generator=torch.Generator().manual_seed(int(seed)))
+    return grow_linear_head(head, integrator, context, optimizer=optimizer)
