@@ -1,7 +1,8 @@
 """Environments of the paper's experiments (installed as ``asa_plugin.envs``).
 
-Importing this package registers the gymnasium ids ``asa/CoinGatherer-v0`` and
-``asa/MazeBot-v0`` without importing gymnasium itself (which would bring numpy into
+Importing this package registers the gymnasium ids ``asa/CoinGatherer-v0``,
+``asa/MazeBot-v0`` and ``asa/MiniGridDoorKey-v0`` (MiniGrid's DoorKey, ``asa-plugin[minigrid]``)
+without importing gymnasium itself (which would bring numpy into
 ``asa plugins`` and ``asa validate``): when gymnasium is already imported they are registered
 at once, otherwise the moment gymnasium finishes importing. ``register_gymnasium_envs`` (also
 the ``gymnasium.envs`` entry point) registers them directly.
@@ -16,6 +17,7 @@ from typing import Any
 
 COIN_GATHERER_ID = "asa/CoinGatherer-v0"
 MAZE_BOT_ID = "asa/MazeBot-v0"
+MINIGRID_DOORKEY_ID = "asa/MiniGridDoorKey-v0"
 
 
 def register_gymnasium_envs() -> None:
@@ -32,6 +34,12 @@ def register_gymnasium_envs() -> None:
         gym.register(
             id=MAZE_BOT_ID,
             entry_point="asa_plugin.envs.maze_bot:MazeBotEnv",
+            max_episode_steps=None,
+        )
+    if MINIGRID_DOORKEY_ID not in gym.registry:  # minigrid is imported only when it is made
+        gym.register(
+            id=MINIGRID_DOORKEY_ID,
+            entry_point="asa_plugin.envs.minigrid_suite:MiniGridDoorKeyEnv",
             max_episode_steps=None,
         )
 

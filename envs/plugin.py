@@ -1,17 +1,19 @@
 """The bundled environment suites, registered through the ``asa_plugin`` entry-point group
 exactly as a third-party suite would be (``[project.entry-points.asa_plugin] envs = ...``).
 
-Both suites are registered by import path with their parameter models from pydantic-only
-modules (``*_params.py``): listing the plugins or validating a spec imports neither numba nor
-MuJoCo; a run imports the suite it builds. Maze-bot's suite imports without MuJoCo (the env is
-built only when a run asks for it, with a clear error if ``asa-plugin[mujoco]`` is not
-installed), so both suites are always listed."""
+The suites are registered by import path with their parameter models from pydantic-only
+modules (``*_params.py``): listing the plugins or validating a spec imports neither numba,
+MuJoCo nor minigrid; a run imports the suite it builds. Maze-bot's and MiniGrid DoorKey's
+suites import without their env's package (building one fails with a clear error naming the
+extra, ``asa-plugin[mujoco]`` or ``asa-plugin[minigrid]``, when it is not installed), so every
+suite is always listed."""
 
 from __future__ import annotations
 
-from asa_plugin.envs import COIN_GATHERER_ID, MAZE_BOT_ID
+from asa_plugin.envs import COIN_GATHERER_ID, MAZE_BOT_ID, MINIGRID_DOORKEY_ID
 from asa_plugin.envs.coin_gatherer_params import CoinGathererSuiteParams
 from asa_plugin.envs.maze_bot_params import MazeBotSuiteParams
+from asa_plugin.envs.minigrid_params import MiniGridDoorKeySuiteParams
 from asa_plugin.hookspecs import hookimpl
 
 
@@ -22,3 +24,6 @@ def asa_register_envs(register):
              description="68x46 coin gridworld, 17 skills (#14, #15 left out)")
     register(MAZE_BOT_ID, "asa_plugin.envs.maze_bot_suite:MazeBotSuite", params=MazeBotSuiteParams,
              description="MuJoCo maze robot with LIDAR, no turn-right skill")
+    register(MINIGRID_DOORKEY_ID, "asa_plugin.envs.minigrid_suite:MiniGridDoorKeySuite",
+             params=MiniGridDoorKeySuiteParams,
+             description="MiniGrid's DoorKey (minigrid package), no walk-to-goal option")

@@ -2,9 +2,9 @@
 
 ``asa validate`` of a spec with a wrong field, ``asa plugins``, ``asa schema`` and
 ``asa detect --sample`` run in a fresh interpreter each (the way the console script starts)
-and must leave torch, stable-baselines3, sb3-contrib and MuJoCo out of ``sys.modules``; the
-first three need no numpy or gymnasium either (they read only parameter models), and
-``asa detect`` no pydantic. Their times are measured side by side in ``benchmarks/bench_cli.py``,
+and must leave torch, stable-baselines3, sb3-contrib, MuJoCo and minigrid (with pygame) out
+of ``sys.modules``; the first three need no numpy or gymnasium either (they read only
+parameter models), and ``asa detect`` no pydantic. Their times are measured side by side in ``benchmarks/bench_cli.py``,
 not here.
 """
 
@@ -32,7 +32,7 @@ from asa_plugin.plugins import (
 pytestmark = pytest.mark.slow  # each test starts a fresh interpreter
 
 ROOT = Path(__file__).resolve().parents[1]
-HEAVY = ("torch", "stable_baselines3", "sb3_contrib", "mujoco")
+HEAVY = ("torch", "stable_baselines3", "sb3_contrib", "mujoco", "minigrid", "pygame")
 NUMERIC = ("numpy", "gymnasium", "numba")
 MODELS = ("pydantic",)
 
@@ -100,7 +100,8 @@ def test_importing_the_envs_registers_the_gymnasium_ids_when_gymnasium_loads():
     """)
     done = subprocess.run([sys.executable, "-c", probe], cwd=ROOT, capture_output=True,
                           text=True, check=True, timeout=120)
-    assert done.stdout.split("\n")[0] == "['asa/CoinGatherer-v0', 'asa/MazeBot-v0']"
+    assert done.stdout.split("\n")[0] == \
+        "['asa/CoinGatherer-v0', 'asa/MazeBot-v0', 'asa/MiniGridDoorKey-v0']"
 
 
 # ---- the built-ins' lazy registrations ------------------------------------------------------
