@@ -8,7 +8,7 @@ imports the adapter it builds.
 
 from __future__ import annotations
 
-from asa_plugin.adapters.hippo_params import HippoParams
+from asa_plugin.adapters.hippo.params import HippoParams
 from asa_plugin.adapters.option_critic_params import OptionCriticParams
 from asa_plugin.adapters.options_params import OptionsAdapterParams
 from asa_plugin.hookspecs import hookimpl
@@ -21,5 +21,5 @@ def asa_register_adapters(register):
              description="state-terminated options agent, SB3 TRPO/PPO high level")
     register("option_critic", "asa_plugin.adapters.option_critic:OptionCriticAdapter",
              params=OptionCriticParams, description="fixed-duration option-critic (torch)")
-    register("hippo", "asa_plugin.adapters.hippo:HippoAdapter", params=HippoParams,
+    register("hippo", "asa_plugin.adapters.hippo.adapter:HippoAdapter", params=HippoParams,
              description="HiPPO-like baseline with jointly trained latent skills")

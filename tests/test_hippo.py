@@ -24,7 +24,7 @@ from asa_plugin.adapters.hippo import (
     sample_periods,
     time_remaining,
 )
-from asa_plugin.integrators import RandomIntegrator, StartObsAvgIntegrator
+from asa_plugin.integrators import RandomIntegrator, StartObsAvgIntegrator, SubpathAvgIntegrator
 from asa_plugin.plain_state import checkpointable
 from asa_plugin.protocols import HRLAdapter, TrainedSkill
 from asa_plugin.records import Batch
@@ -396,6 +396,21 @@ def test_one_asa_cycle_on_hippo():
     assert all(s.low_level_steps <= 3 for s in new_steps)
 
 
+def test_a_skill_added_without_a_candidate_gets_the_random_integrator():
+    # subpath_avg needs a candidate's sequence: without one the adapter warns and the new
+    # manager row is the random integrator's (as the options and option-critic adapters do)
+    a = make(seed=3, latent_dim=3)
+    a.train_iteration()
+    probs = a.action_probabilities(np.zeros((4, 2)))
+    with pytest.warns(UserWarning, match="random integrator"):
+        a.add_skill(TrainedSkill(WalkRight()), SubpathAvgIntegrator(), None)
+    assert a.n_skills == 4 and a.manager.head.out_features == 4
+    grown = a.action_probabilities(np.zeros((4, 2)))
+    np.testing.assert_allclose(grown[:, :3] / grown[:, :3].sum(1, keepdims=True), probs,
+                               rtol=1e-5)  # the old latents keep their ratios
+    assert math.isfinite(a.train_iteration()["loss"])
+
+
 def test_save_load_round_trip_continues_identically(tmp_path):
     a = make(seed=2)
     a.train_iteration()
@@ -629,7 +644,7 @@ def test_update_forward_is_the_modules_arithmetic_bit_for_bit(baseline):
 def test_default_update_equals_the_plain_forward_update_bit_for_bit(monkeypatch, added_skill):
     runs = []
     for forward in (hippo.mlp_forward, _plain_forward):
-        monkeypatch.setattr(hippo, "mlp_forward", forward)
+        monkeypatch.setattr(hippo.update, "mlp_forward", forward)  # where the update looks it up
         a = make(seed=2, latent_dim=3)
         metrics = learning([a.train_iteration()])
         if added_skill:  # rows executed by an added skill leave the skill term
@@ -666,7 +681,8 @@ def test_distinct_rows_rebuild_the_input_and_fall_back_on_a_key_collision(monkey
     again = hippo.distinct_rows(x)
     assert torch.equal(again[0], rows) and torch.equal(again[1], index)
     # every key the same: the check finds different rows under one key -> exact np.unique
-    monkeypatch.setattr(hippo, "_row_keys", lambda words: np.zeros(len(words), dtype=np.uint64))
+    monkeypatch.setattr(hippo.update, "_row_keys",
+                        lambda words: np.zeros(len(words), dtype=np.uint64))
     rows, index = hippo.distinct_rows(x)
     assert torch.equal(rows[index], x) and len(rows) == 3**4
     with pytest.raises(ValueError, match="2-D"):

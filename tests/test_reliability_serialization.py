@@ -470,10 +470,6 @@ def test_option_critic_and_hippo_read_their_earlier_pickled_checkpoints_when_tru
     hi.add_skill(TrainedSkill(WalkRight()), RandomIntegrator(), None)
     named = hi._named_parameters()
     names = {id(v): k for k, v in named.items()}
-    carry = {k: getattr(hi, k) for k in (
-        "obs", "z", "period", "count", "need_decision", "decisions", "episode_return",
-        "episode_discounted", "episode_low_steps", "decision_reward", "decision_start_obs",
-        "decision_start_state")}
     hippo_earlier = {
         "params": hi.params.model_dump(), "seed": hi.seed,
         "steps_per_iteration": hi.steps_per_iteration, "n_skills": hi.n_skills,
@@ -483,7 +479,7 @@ def test_option_critic_and_hippo_read_their_earlier_pickled_checkpoints_when_tru
         "optimizer_order": [names[id(q)] for g in hi.optimizer.param_groups for q in g["params"]],
         "added_skills": hi.added_skills, "rng": hi.rng.bit_generator.state,
         "sample_rng": hi.sample_rng.bit_generator.state,
-        "carry": {**carry, "env_states": hi._get_states(np.arange(hi.num_envs))},
+        "carry": hi.sampling.carry(),  # the sampler's carried state, env states included
         "last_batch": hi._last_batch}
     for adapter, fresh, payload, name in ((oc, lambda: make_adapter(seed=5), earlier,
                                            "option_critic.pt"),

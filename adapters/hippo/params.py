@@ -1,8 +1,9 @@
 """Parameters of the ``hippo`` adapter, in a module that imports only pydantic.
 
 The plugin registry imports this module to validate specs and list strategies; the adapter
-itself (:mod:`asa_plugin.adapters.hippo`, with torch) is imported only when a run builds it.
-``asa_plugin.adapters.hippo`` re-exports :class:`HippoParams`.
+itself (:mod:`asa_plugin.adapters.hippo.adapter`, with torch) is imported only when a run
+builds it. ``asa_plugin.adapters.hippo`` and its ``adapter`` module re-export
+:class:`HippoParams`.
 
 The models defer building their validators to first use (``defer_build``): a spec is
 validated by the spec models :mod:`asa_plugin.spec` derives from them, so importing this
