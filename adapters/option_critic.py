@@ -78,14 +78,14 @@ from asa_plugin.adapter_kit import (
     low_level_steps_of,
     make_sampler,
     mean_of,
+    read_checkpoint,
     skill_cap_of,
     start_features_of,
 )
 from asa_plugin.adapters.option_critic_params import OptionCriticParams
-from asa_plugin.files import read_back
 from asa_plugin.hierarchy import Rollout
 from asa_plugin.normalization import RunningNormalizer
-from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
+from asa_plugin.plain_state import write_state, write_weights
 from asa_plugin.protocols import EnvSuite, Integrator, Skill, TrainedSkill
 from asa_plugin.records import Batch, Candidate, Trajectory
 from asa_plugin.stop_functions import FixedDuration
@@ -454,22 +454,9 @@ class OptionCriticAdapter:
     def load(self, directory: Path) -> None:
         """Restore what :meth:`save` wrote; sampling and training then continue identically."""
         directory = Path(directory)
-        if not (directory / STATE_FILE).exists() and (directory / PICKLED_FILE).exists():
-            raise FileNotFoundError(
-                f"{directory / STATE_FILE} is missing, and {directory / PICKLED_FILE} is the "
-                "pickled checkpoint of an earlier version, which is not loaded (it can run "
-                "code): convert the run with `asa convert-checkpoint --trust RUN_DIR`")
-        for name in CHECKPOINT_FILES:
-            if not (directory / name).exists():
-                raise FileNotFoundError(
-                    f"{directory / name} is missing; load() needs a directory written by "
-                    "OptionCriticAdapter.save()"
-                )
-        state = read_back(directory / STATE_FILE, read_state)
-        weights = read_back(directory / WEIGHTS_FILE, read_weights)
-        if not (isinstance(state, dict) and state.get("format") == 2
-                and isinstance(weights, dict) and {"net", "optimizer"} <= set(weights)):
-            raise ValueError(f"{directory}: not a checkpoint written by OptionCriticAdapter.save()")
+        (state,), weights = read_checkpoint(
+            directory, "OptionCriticAdapter", (STATE_FILE,), WEIGHTS_FILE, ("net", "optimizer"),
+            pickled=(PICKLED_FILE,), label="option_critic")
         self._restore(directory / STATE_FILE, {**state, **weights})
 
     def load_pickled(self, directory: Path) -> None:

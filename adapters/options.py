@@ -45,14 +45,14 @@ from asa_plugin.adapter_kit import (
     integrator_for,
     low_level_steps_of,
     make_sampler,
+    read_checkpoint,
     skill_cap_of,
     start_features_of,
 )
 from asa_plugin.adapters.options_params import OptionsAdapterParams
 from asa_plugin.algorithms import algorithm_class
-from asa_plugin.files import read_back
 from asa_plugin.numpy_policy import NumpyCategoricalPolicy
-from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
+from asa_plugin.plain_state import write_state, write_weights
 from asa_plugin.protocols import EnvSuite, Integrator, TrainedSkill
 from asa_plugin.records import Batch, Candidate, Trajectory
 from asa_plugin.threads import torch_threads
@@ -391,24 +391,12 @@ class OptionsAdapter:
         The SB3 algorithm is built anew from the adapter's params (for the saved number of
         skills), then given the saved weights, optimizer state and counters."""
         directory = Path(directory)
-        if not (directory / STATE_FILE).exists() and any(
-                (directory / name).exists() for name in PICKLED_FILES):
-            raise FileNotFoundError(
-                f"{directory / STATE_FILE} is missing, and {directory} holds the pickled files "
-                "of an earlier version, which are not loaded (they can run code): convert the "
-                "run with `asa convert-checkpoint --trust RUN_DIR`")
-        for name in (POLICY_FILE, SKILLS_FILE, STATE_FILE):
-            if not (directory / name).exists():
-                raise FileNotFoundError(
-                    f"{directory / name} is missing; load() needs a directory written by "
-                    "OptionsAdapter.save()"
-                )
-        state = read_back(directory / STATE_FILE, read_state)
-        added = read_back(directory / SKILLS_FILE, read_state)
-        weights = read_back(directory / POLICY_FILE, read_weights)
-        if not (isinstance(state, dict) and state.get("format") == 2 and isinstance(added, list)
-                and isinstance(weights, dict) and {"policy", "optimizer"} <= set(weights)):
-            raise ValueError(f"{directory}: not a checkpoint written by OptionsAdapter.save()")
+        (state, added), weights = read_checkpoint(
+            directory, "OptionsAdapter", (STATE_FILE, SKILLS_FILE), POLICY_FILE,
+            ("policy", "optimizer"), pickled=PICKLED_FILES, label="options")
+        if not isinstance(added, list):
+            raise ValueError(  # noqa: TRY004 (a damaged file, not an argument of a wrong type)
+                f"{directory / SKILLS_FILE}: not the added skills written by OptionsAdapter.save()")
         base = self._check_base_skills(directory, state)
         if state["n_skills"] != len(base) + len(added):
             raise ValueError(f"{directory / SKILLS_FILE}: {len(added)} added skills, but "

@@ -15,7 +15,10 @@ restorable env states. The bundled adapters and the minimal example all use thes
   state kept, and the ``random`` integrator (with a warning) when there is no candidate to
   imitate;
 * :func:`get_states`: restorable states of several env copies, in one call where the env
-  offers ``get_states``.
+  offers ``get_states``;
+* :func:`read_checkpoint`: the files a ``save`` wrote without pickle, read back and checked,
+  with the one-line errors a resume shows (a file missing, an earlier pickled format, another
+  writer).
 
 Importing this module imports neither torch nor an RL library (the head functions import
 torch when called).
@@ -25,11 +28,14 @@ from __future__ import annotations
 
 import warnings
 from collections.abc import Callable, Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from asa_plugin.files import read_back
 from asa_plugin.hierarchy import HierarchySampler, get_states
+from asa_plugin.plain_state import read_state, read_weights
 from asa_plugin.protocols import (
     EnvSuite,
     IntegrationContext,
@@ -48,6 +54,7 @@ __all__ = [
     "low_level_steps_of",
     "make_sampler",
     "mean_of",
+    "read_checkpoint",
     "skill_cap_of",
     "start_features_of",
 ]
@@ -178,3 +185,45 @@ def grow_head(
     context = IntegrationContext(candidate=candidate, start_features=start_features,
                                  generator=torch.Generator().manual_seed(int(seed)))
     return grow_linear_head(head, integrator, context, optimizer=optimizer)
+
+
+# ---- checkpoints ---------------------------------------------------------------------------
+
+
+def read_checkpoint(
+    directory: str | Path,
+    owner: str,
+    state_files: Sequence[str],
+    weights_file: str,
+    weight_keys: Iterable[str],
+    pickled: Sequence[str] = (),
+    label: str | None = None,
+) -> tuple[list[Any], dict[str, Any]]:
+    """The plain-data files ``state_files`` and the weights ``weights_file`` that ``owner``'s
+    ``save`` wrote in ``directory``: ``([state, ...], weights)``.
+
+    The first state file must hold a dict with ``"format": 2`` and the weights dict the
+    ``weight_keys``; otherwise, or when a file is missing, one error line names the file and
+    what to do. A folder that holds only ``pickled`` files (an earlier version's checkpoint,
+    which can run code when read) is refused with the command that converts it. ``label``
+    names the checkpoint in the message (default: ``owner``).
+    """
+    directory = Path(directory)
+    first = directory / state_files[0]
+    earlier = [name for name in pickled if (directory / name).exists()]
+    if earlier and not first.exists():
+        raise FileNotFoundError(
+            f"{first} is missing, and {directory} holds {', '.join(earlier)}, the pickled "
+            "checkpoint of an earlier version, which is not loaded (it can run code): convert "
+            "the run with `asa convert-checkpoint --trust RUN_DIR`")
+    for name in (*state_files, weights_file):
+        if not (directory / name).exists():
+            raise FileNotFoundError(
+                f"{directory / name} is missing: no {label or owner} checkpoint in {directory}; "
+                f"pass a directory written by {owner}.save()")
+    states = [read_back(directory / name, read_state) for name in state_files]
+    weights = read_back(directory / weights_file, read_weights)
+    if not (isinstance(states[0], dict) and states[0].get("format") == 2
+            and isinstance(weights, dict) and set(weight_keys) <= set(weights)):
+        raise ValueError(f"{directory}: not a checkpoint written by {owner}.save()")
+    return states, weights

@@ -21,6 +21,7 @@ from asa_plugin.adapter_kit import (
     grow_head,
     integrator_for,
     mean_of,
+    read_checkpoint,
     skill_cap_of,
     start_features_of,
 )
@@ -35,8 +36,7 @@ from asa_plugin.adapters.hippo.networks import (
 from asa_plugin.adapters.hippo.params import HippoParams
 from asa_plugin.adapters.hippo.sampling import LatentRollout, _NumpySampler, _TorchSampler
 from asa_plugin.adapters.hippo.update import fill_values, ppo_update
-from asa_plugin.files import read_back
-from asa_plugin.plain_state import read_state, read_weights, write_state, write_weights
+from asa_plugin.plain_state import write_state, write_weights
 from asa_plugin.protocols import Integrator, TrainedSkill, decision_reward
 from asa_plugin.records import Batch, Candidate
 from asa_plugin.threads import torch_threads
@@ -303,22 +303,10 @@ class HippoAdapter:
 
     def load(self, directory: Path) -> None:
         """Restore what :meth:`save` wrote (the adapter must be built with the same params)."""
-        directory = Path(directory)
-        if not (directory / STATE_FILE).exists() and (directory / PICKLED_FILE).exists():
-            raise FileNotFoundError(
-                f"{directory / STATE_FILE} is missing, and {directory / PICKLED_FILE} is the "
-                "pickled checkpoint of an earlier version, which is not loaded (it can run "
-                "code): convert the run with `asa convert-checkpoint --trust RUN_DIR`")
-        if not all((directory / name).exists() for name in CHECKPOINT_FILES):
-            raise FileNotFoundError(
-                f"{directory}: no hippo checkpoint; pass the directory given to HippoAdapter.save"
-            )
-        state = read_back(directory / STATE_FILE, read_state)
-        weights = read_back(directory / WEIGHTS_FILE, read_weights)
-        if not (isinstance(state, dict) and state.get("format") == 2
-                and isinstance(weights, dict) and {"parameters", "optimizer"} <= set(weights)):
-            raise ValueError(f"{directory}: not a checkpoint written by HippoAdapter.save()")
-        self._restore(directory / STATE_FILE, {**state, **weights})
+        (state,), weights = read_checkpoint(
+            directory, "HippoAdapter", (STATE_FILE,), WEIGHTS_FILE, ("parameters", "optimizer"),
+            pickled=(PICKLED_FILE,), label="hippo")
+        self._restore(Path(directory) / STATE_FILE, {**state, **weights})
 
     def load_pickled(self, directory: Path) -> None:
         """Restore a checkpoint of an earlier version (``hippo_adapter.pt``, loaded with
