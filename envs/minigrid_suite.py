@@ -50,9 +50,10 @@ depends on it). ``set_state`` rebuilds the grid with ``Grid.decode``. DoorKey dr
 numbers only when it generates a layout (in ``reset``), from a seed the batch's generator
 ``rng`` draws, so the copies' own generators need no saving.
 
-Speed (one core, the machine busy with other work): a vector env of 64 copies steps about
-60,000 primitive steps per second; see ``tests/test_minigrid.py`` and the module's
-``benchmark`` function.
+Speed, measured with :func:`benchmark` (random actions, resets included): a vector env of 64
+copies stepped 53,000 primitive steps per second on one core of a machine at load 4 (17,000 at
+load 6). In ``asa run examples/minigrid.yaml`` the hierarchy sampler, options included, took
+329,120 primitive steps in 36.6 s of sampling (9,000 per second, load 4).
 """
 
 from __future__ import annotations
@@ -66,7 +67,7 @@ import gymnasium as gym
 import numpy as np
 
 from asa_plugin.envs import MINIGRID_DOORKEY_ID
-from asa_plugin.envs.minigrid_params import MiniGridDoorKeySuiteParams  # noqa: F401 (re-exported)
+from asa_plugin.envs.minigrid_params import MiniGridDoorKeySuiteParams
 from asa_plugin.plain_state import checkpointable
 from asa_plugin.stop_functions import FixedDuration, Predicate, StopFunctionBase
 
@@ -98,7 +99,7 @@ def _require_minigrid() -> None:
 
 def _no_image() -> None:
     """Stands in for a copy's ``gen_obs``: the suite computes its own observation."""
-    return None
+    return
 
 
 # --------------------------------------------------------------------------------------------

@@ -47,6 +47,16 @@ def test_one_asa_method_serves_both_environments():
             {k: v for k, v in coin.items() if k != "decision_rule"}
 
 
+def test_the_minigrid_specs_use_the_same_method():
+    """The third-party environment's example carries the shared block too, and its base spec
+    differs from it only in the decision rule."""
+    coin = method(EXAMPLES / "coin_gatherer.yaml")
+    assert method(EXAMPLES / "minigrid.yaml") == coin
+    base = method(EXAMPLES / "minigrid_base.yaml")
+    assert base.pop("decision_rule") == {"kind": "never"}
+    assert base == {k: v for k, v in coin.items() if k != "decision_rule"}
+
+
 def test_the_other_asa_specs_use_the_same_method():
     """The option-critic and HiPPO ASA specs carry maze_bot.yaml's method block (HiPPO with
     the warm start off: its latents cannot be replayed)."""
