@@ -26,7 +26,6 @@ from __future__ import annotations
 import os
 import random
 import time
-import warnings
 from collections import deque
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -40,20 +39,22 @@ from stable_baselines3.common.distributions import CategoricalDistribution
 from stable_baselines3.common.logger import Logger, make_output_format
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
-from asa_plugin.adapters.options_params import OptionsAdapterParams
-from asa_plugin.contracts.protocols import (
-    EnvSuite,
-    IntegrationContext,
-    Integrator,
-    TrainedSkill,
-    decision_reward,
+from asa_plugin.adapter_kit import (
+    episode_metrics,
+    grow_head,
+    integrator_for,
+    low_level_steps_of,
+    make_sampler,
+    read_checkpoint,
+    skill_cap_of,
+    start_features_of,
 )
+from asa_plugin.adapters.options_params import OptionsAdapterParams
+from asa_plugin.contracts.protocols import EnvSuite, Integrator, TrainedSkill
 from asa_plugin.contracts.records import Batch, Candidate, Trajectory
-from asa_plugin.integration.integrators import RandomIntegrator, grow_linear_head
 from asa_plugin.sampling.numpy_policy import NumpyCategoricalPolicy
 from asa_plugin.sampling.vec_env import HierarchicalVecEnv
-from asa_plugin.storage.files import read_back
-from asa_plugin.storage.plain_state import read_state, read_weights, write_state, write_weights
+from asa_plugin.storage.plain_state import write_state, write_weights
 from asa_plugin.training.algorithms import algorithm_class
 from asa_plugin.training.threads import torch_threads
 
@@ -104,13 +105,7 @@ class OptionsAdapter:
         self.seed = int(seed)
         self.n_steps = steps_per_iteration // p.num_envs
         self.steps_per_iteration = self.n_steps * p.num_envs
-        skill_cap = p.skill_cap if p.skill_cap is not None else getattr(suite, "skill_cap", None)
-        if skill_cap is None:
-            raise ValueError(
-                "skill_cap: the suite has no skill_cap attribute; set skill_cap in the adapter "
-                "parameters (max primitive steps per skill execution)"
-            )
-        self.skill_cap = int(skill_cap)
+        self.skill_cap = skill_cap_of(p.skill_cap, suite)
         self.iteration = 0
         self.added_skills: list[Any] = []
         self._trajectories: list[Trajectory] = []
@@ -129,18 +124,10 @@ class OptionsAdapter:
     # ------------------------------------------------------------------ construction
     def _make_vec_env(self, skills: list[Any]) -> HierarchicalVecEnv:
         p = self.params
-        env = HierarchicalVecEnv(
-            self.suite.make_vector_env(p.num_envs, self.seed),
-            skills,
-            horizon=p.horizon,
-            skill_cap=self.skill_cap,
-            seed=self.seed,
-            record_states=p.record_states,
-            gamma=p.gamma,
-            decision_reward=decision_reward(self.suite),
-            compiled=p.compiled_skills,
-        )
-        return env
+        return HierarchicalVecEnv(sampler=make_sampler(
+            self.suite, skills, num_envs=p.num_envs, seed=self.seed, horizon=p.horizon,
+            skill_cap=self.skill_cap, gamma=p.gamma, record_states=p.record_states,
+            compiled=p.compiled_skills))
 
     def _make_model(self) -> OnPolicyAlgorithm:
         p = self.params
@@ -260,22 +247,10 @@ class OptionsAdapter:
         self._trajectories = self.vec_env.pop_trajectories()
         stats = self.vec_env.pop_episode_stats()
         self.iteration += 1
-
-        def mean(key: str) -> float:
-            return float(np.mean([s[key] for s in stats])) if stats else float("nan")
-
-        low_level = sum(step.low_level_steps for t in self._trajectories for step in t.steps)
-        metrics = {
-            "avg_discounted_return": mean("discounted_return"),
-            "avg_return": mean("return"),
-            "avg_episode_length": mean("length"),
-            "termination_rate": mean("terminated"),
-            "low_level_steps": float(low_level),
-            "n_skills": float(self._batch_n_skills),
-            "n_episodes": float(len(stats)),
-            "time_sampling": sampling,
-            "time_update": float("nan") if np.isnan(sampling) else seconds - sampling,
-        }
+        metrics = episode_metrics(stats, low_level_steps=low_level_steps_of(self._trajectories),
+                                  n_skills=self._batch_n_skills)
+        metrics["time_sampling"] = sampling
+        metrics["time_update"] = float("nan") if np.isnan(sampling) else seconds - sampling
         logger = self.model.logger
         for key, value in metrics.items():
             logger.record(f"asa/{key}", value)
@@ -366,23 +341,10 @@ class OptionsAdapter:
         """
         policy = self.policy
         n = self.n_skills
-        generator = torch.Generator().manual_seed(self.seed * 1_000_003 + n)
-        if candidate is not None and len(candidate.start_observations):
-            features = self.start_features(candidate.start_observations)
-        else:
-            features = None
-        if candidate is None and not isinstance(integrator, RandomIntegrator):
-            warnings.warn(
-                f"add_skill without a candidate: {type(integrator).__name__} needs one, so the "
-                "new unit is initialised by the random integrator",
-                stacklevel=2,
-            )
-            integrator = RandomIntegrator()
-        context = IntegrationContext(
-            candidate=candidate, start_features=features, generator=generator
-        )
-        policy.action_net = grow_linear_head(
-            policy.action_net, integrator, context, optimizer=policy.optimizer
+        policy.action_net = grow_head(
+            policy.action_net, integrator_for(integrator, candidate), candidate,
+            start_features_of(candidate, self.start_features), seed=self.seed * 1_000_003 + n,
+            optimizer=policy.optimizer,
         )
         grown = spaces.Discrete(n + 1)
         policy.action_space = grown
@@ -429,24 +391,12 @@ class OptionsAdapter:
         The SB3 algorithm is built anew from the adapter's params (for the saved number of
         skills), then given the saved weights, optimizer state and counters."""
         directory = Path(directory)
-        if not (directory / STATE_FILE).exists() and any(
-                (directory / name).exists() for name in PICKLED_FILES):
-            raise FileNotFoundError(
-                f"{directory / STATE_FILE} is missing, and {directory} holds the pickled files "
-                "of an earlier version, which are not loaded (they can run code): convert the "
-                "run with `asa convert-checkpoint --trust RUN_DIR`")
-        for name in (POLICY_FILE, SKILLS_FILE, STATE_FILE):
-            if not (directory / name).exists():
-                raise FileNotFoundError(
-                    f"{directory / name} is missing; load() needs a directory written by "
-                    "OptionsAdapter.save()"
-                )
-        state = read_back(directory / STATE_FILE, read_state)
-        added = read_back(directory / SKILLS_FILE, read_state)
-        weights = read_back(directory / POLICY_FILE, read_weights)
-        if not (isinstance(state, dict) and state.get("format") == 2 and isinstance(added, list)
-                and isinstance(weights, dict) and {"policy", "optimizer"} <= set(weights)):
-            raise ValueError(f"{directory}: not a checkpoint written by OptionsAdapter.save()")
+        (state, added), weights = read_checkpoint(
+            directory, "OptionsAdapter", (STATE_FILE, SKILLS_FILE), POLICY_FILE,
+            ("policy", "optimizer"), pickled=PICKLED_FILES, label="options")
+        if not isinstance(added, list):
+            raise ValueError(  # noqa: TRY004 (a damaged file, not an argument of a wrong type)
+                f"{directory / SKILLS_FILE}: not the added skills written by OptionsAdapter.save()")
         base = self._check_base_skills(directory, state)
         if state["n_skills"] != len(base) + len(added):
             raise ValueError(f"{directory / SKILLS_FILE}: {len(added)} added skills, but "

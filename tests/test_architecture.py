@@ -24,7 +24,8 @@ FORBIDDEN = ("asa_plugin.adapters", "asa_plugin.envs")
 #: from its own floor or a lower one (``asa_plugin/__init__.py``, the package's face, is on
 #: none: it exports the records, and every module may read its ``__version__``)
 FLOORS = ["errors", "lazy", "storage", "contracts", "plugins", "spec", "detection", "sampling",
-          "training", "integration", "builtins", "run", "checks", "experiment", "cli"]
+          "training", "integration", "adapter_kit", "builtins", "run", "checks", "experiment",
+          "cli"]
 MAX_MODULE_LINES = 500
 MAX_CLASS_LINES = 300
 

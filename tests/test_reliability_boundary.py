@@ -699,12 +699,12 @@ def test_out_of_memory_in_a_run_ends_in_one_line_and_the_run_resumes(
 
 def test_out_of_memory_in_asa_detect_ends_in_one_line_naming_the_file(tmp_path, monkeypatch,
                                                                       capsys):
-    import asa_plugin.detection.trie
+    import asa_plugin.detection.candidates
 
     def out_of_memory(*args, **kwargs):
         raise MemoryError()
 
-    monkeypatch.setattr(asa_plugin.detection.trie, "detect", out_of_memory)
+    monkeypatch.setattr(asa_plugin.detection.candidates, "detect", out_of_memory)
     path = asa_plugin.detection.trajectory_files.sample_trajectories_path()
     assert cli.main(["detect", str(path)]) == 1
     message = one_error_line(capsys.readouterr().err, "detect")
@@ -747,7 +747,7 @@ VALID_LINES = [
 def parsed_lines(path: Path, long_line: int, monkeypatch) -> list[tuple[list, list]] | str:
     """The file's trajectories read with lines above ``long_line`` characters in pieces, or
     the message that refused it."""
-    from asa_plugin.detection import trie as detection
+    from asa_plugin.detection import trajectory_files as detection
 
     monkeypatch.setattr(detection, "LONG_LINE", long_line)
     try:
@@ -782,7 +782,7 @@ def test_mutated_long_lines_are_read_in_pieces_exactly_as_whole(monkeypatch):
     with the same arrays; what it does not read itself it leaves to the whole-line reader."""
     import random
 
-    from asa_plugin.detection import trie as detection
+    from asa_plugin.detection import trajectory_files as detection
 
     monkeypatch.setattr(detection, "LONG_LINE", 3)
     rng = random.Random(0)

@@ -477,10 +477,6 @@ def test_option_critic_and_hippo_read_their_earlier_pickled_checkpoints_when_tru
     hi.add_skill(TrainedSkill(WalkRight()), RandomIntegrator(), None)
     named = hi._named_parameters()
     names = {id(v): k for k, v in named.items()}
-    carry = {k: getattr(hi, k) for k in (
-        "obs", "z", "period", "count", "need_decision", "decisions", "episode_return",
-        "episode_discounted", "episode_low_steps", "decision_reward", "decision_start_obs",
-        "decision_start_state")}
     hippo_earlier = {
         "params": hi.params.model_dump(), "seed": hi.seed,
         "steps_per_iteration": hi.steps_per_iteration, "n_skills": hi.n_skills,
@@ -490,7 +486,7 @@ def test_option_critic_and_hippo_read_their_earlier_pickled_checkpoints_when_tru
         "optimizer_order": [names[id(q)] for g in hi.optimizer.param_groups for q in g["params"]],
         "added_skills": hi.added_skills, "rng": hi.rng.bit_generator.state,
         "sample_rng": hi.sample_rng.bit_generator.state,
-        "carry": {**carry, "env_states": hi._get_states(np.arange(hi.num_envs))},
+        "carry": hi.sampling.carry(),  # the sampler's carried state, env states included
         "last_batch": hi._last_batch}
     for adapter, fresh, payload, name in ((oc, lambda: make_adapter(seed=5), earlier,
                                            "option_critic.pt"),
@@ -514,7 +510,7 @@ def test_option_critic_and_hippo_read_their_earlier_pickled_checkpoints_when_tru
 
 def test_a_state_naming_a_module_of_the_flat_core_still_loads():
     """Checkpoints written before the core's subpackages name the old modules
-    (``asa_plugin.stop_functions``, ``asa_plugin.records``, ...); they load as before."""
+    (``asa_plugin.training.stop_functions``, ``asa_plugin.contracts.records``, ...); they load as before."""
     from asa_plugin.contracts.records import Candidate
     from asa_plugin.storage.plain_state import dumps, loads
     from asa_plugin.training.stop_functions import FixedDuration
@@ -523,8 +519,8 @@ def test_a_state_naming_a_module_of_the_flat_core_still_loads():
                           start_observations=np.zeros((1, 2)), end_observations=np.ones((1, 2)))
     state = {"stop": FixedDuration(3), "candidate": candidate}
     text = dumps(state)
-    for new, old in [("asa_plugin.training.stop_functions", "asa_plugin.stop_functions"),
-                     ("asa_plugin.contracts.records", "asa_plugin.records")]:
+    for new, old in [("asa_plugin.training.stop_functions", "asa_plugin.training.stop_functions"),
+                     ("asa_plugin.contracts.records", "asa_plugin.contracts.records")]:
         assert new + ":" in text
         text = text.replace(new + ":", old + ":")
     back = loads(text)

@@ -219,3 +219,13 @@ def detect_file(path: str | Path, n_skills: int | None = None, **detect_kwargs: 
     check_detect_options(**detect_kwargs, n_skills=n_skills)
     batch = load_batch_jsonl(path, n_skills=n_skills)
     return [c.summary() for c in detect(batch, **detect_kwargs)]
+
+
+def __getattr__(name: str) -> Any:
+    """``TrieDetectorParams`` beside its detector, on first access (pydantic, which
+    ``asa detect`` does not need)."""
+    if name == "TrieDetectorParams":
+        from asa_plugin.detection.params import TrieDetectorParams
+
+        return TrieDetectorParams
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
