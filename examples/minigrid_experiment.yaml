@@ -8,9 +8,11 @@
 # padding) and whose training reached that end in at least 90% of its episodes (the summary's
 # success rate, events.jsonl's skill_added). The gain is avg_discounted_return over the last
 # 10 iterations, ASA minus base, seed by seed. A tie or a loss is a result too.
+# Seeds 10-14: the example's settings (decision cost, skill cap, option set) were chosen by
+# looking at runs of seeds 0 and 1, so those seeds do not evaluate it.
 #   asa experiment examples/minigrid_experiment.yaml --out results/minigrid
 name: minigrid
-seeds: [0, 1, 2, 3, 4]
+seeds: [10, 11, 12, 13, 14]
 workers: 2
 order: seed                   # every condition of seed 0, then of seed 1, ...: whole seeds land
 metrics: [avg_discounted_return, avg_return, avg_episode_length]
