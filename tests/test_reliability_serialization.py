@@ -526,3 +526,22 @@ def test_a_state_naming_a_module_of_the_flat_core_still_loads():
     back = loads(text)
     assert type(back["stop"]) is FixedDuration and back["stop"].n == 3
     assert type(back["candidate"]) is Candidate and back["candidate"].skills == (1, 2)
+
+
+def test_small_arrays_go_into_the_json_and_large_ones_into_the_npz(tmp_path):
+    from asa_plugin.storage.plain_data import INLINE_BYTES
+    from asa_plugin.storage.plain_state import read_state, write_state
+
+    small = [np.arange(9, dtype=np.float64) + i for i in range(500)]  # 72 bytes each
+    large = np.random.default_rng(0).normal(size=INLINE_BYTES)  # 8 x INLINE_BYTES bytes
+    state = {"steps": small, "weights": large, "flags": np.array([True, False])}
+    path = tmp_path / "state.npz"
+    write_state(path, state)
+    with zipfile.ZipFile(path) as archive:
+        assert sorted(archive.namelist()) == ["a0.npy", "state.json.npy"]  # one zip member
+    back = read_state(path)
+    assert all(a.dtype == b.dtype and np.array_equal(a, b) for a, b in zip(back["steps"], small))
+    assert len(back["steps"]) == 500 and np.array_equal(back["weights"], large)
+    assert back["flags"].dtype == bool and back["flags"].tolist() == [True, False]
+    back["steps"][0][0] = -1.0  # a copy the caller may write to
+    assert small[0][0] == 0.0

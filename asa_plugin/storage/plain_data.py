@@ -19,6 +19,12 @@ MARK = "__asa_checkpointable__"
 JSON_ENTRY = "state.json"  # the structure inside a state .npz
 
 
+#: arrays up to this size go into the JSON structure (base64) even when a state has a .npz:
+#: an .npz entry costs a zip member and a header each, which made a batch of ~20,000 small
+#: per-step arrays (HiPPO's last batch) take ~2 s to write instead of ~0.3 s
+INLINE_BYTES = 1024
+
+
 #: modules whose classes a state may name as values (never instantiated by the reader)
 LIBRARY_CLASS_MODULES = ("torch.", "stable_baselines3.", "sb3_contrib.", "gymnasium.spaces.")
 
@@ -83,7 +89,7 @@ class _Encoder:
         if value.dtype.hasobject:
             raise NotPlainData(f"{where} is a numpy array of Python objects (dtype object), "
                                "which cannot be saved without pickle; store numbers, or a list")
-        if self.arrays is not None:
+        if self.arrays is not None and (value.nbytes > INLINE_BYTES or value.dtype.kind == "V"):
             key = f"a{len(self.arrays)}"
             self.arrays[key] = value
             return {TAG: "array", "key": key}

@@ -9,7 +9,9 @@ state (an adapter's sampler state, its generators, its added skills) as
   (``{"__t": ...}``) for tuples, non-finite floats, numpy scalars and dtypes, generators, and
   objects of the classes marked :func:`checkpointable`;
 * numpy arrays in a ``.npz`` read with ``allow_pickle=False`` (:func:`write_state` /
-  :func:`read_state`), or inline as base64 bytes in a JSON text (:func:`dumps` / :func:`loads`).
+  :func:`read_state`; arrays of at most ``INLINE_BYTES`` bytes inline in its JSON, one zip
+  member each would cost more than the data), or inline as base64 bytes in a JSON text
+  (:func:`dumps` / :func:`loads`).
 
 Reading only builds what the format names: arrays, numbers, numpy and torch generators, torch
 tensors, gymnasium spaces, and instances of classes marked checkpointable, restored like a
