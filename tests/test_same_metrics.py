@@ -26,7 +26,11 @@ FIXTURE = Path(__file__).resolve().parent / "same_metrics.json"
 TINY = ["iterations=3", "budget.steps_per_iteration=300", "adapter.num_envs=6",
         "adapter.horizon=25", "decision_rule.kind=manual", "decision_rule.iterations=[1]",
         "detector.min_count=3", "detector.min_f_score=1.0", "skill_training.iterations=1",
-        "skill_training.steps_per_iteration=200", "skill_training.num_envs=4"]
+        "skill_training.steps_per_iteration=200", "skill_training.num_envs=4",
+        # the skill factory's update before results/learned_skill_check/ made the fast one its
+        # default: the fixture was written with it
+        "skill_training.fisher=autograd", "skill_training.fvp_sub_sampling=1",
+        "skill_training.critic_fit=minibatch"]
 
 
 def tiny_run(example: str, out: Path) -> dict:

@@ -143,27 +143,29 @@ def test_training_raises_success_rate_above_the_untrained_policy():
     assert result.candidate.skills == (0, 0)
 
 
-def test_the_fast_trpo_update_is_offered_and_off_by_default():
+def test_the_fast_trpo_update_is_the_default_and_sb3_contribs_stays_selectable():
     import sb3_contrib
 
     from asa_plugin.training.trpo import TRPO as FastTRPO
 
     venv = SB3SkillFactory(**TINY).build_env(make_candidate(), make_context())
-    default = SB3SkillFactory(**TINY).build_model(venv, 0)
-    assert type(default) is sb3_contrib.TRPO  # sb3-contrib's own class, as every run before
-    fast = SB3SkillFactory(fisher="analytic", fvp_sub_sampling=5, critic_fit="lbfgs",
-                           critic_steps=7, **TINY).build_model(venv, 0)
-    assert type(fast) is FastTRPO
+    fast = SB3SkillFactory(**TINY).build_model(venv, 0)
+    assert type(fast) is FastTRPO  # adopted by results/learned_skill_check/
     assert (fast.fisher, fast.fvp_sub_sampling, fast.critic_fit, fast.critic_steps) == (
-        "analytic", 5, "lbfgs", 7)
+        "analytic", 5, "lbfgs", 10)
+    before = SB3SkillFactory(fisher="autograd", fvp_sub_sampling=1, critic_fit="minibatch",
+                             **TINY).build_model(venv, 0)
+    assert type(before) is sb3_contrib.TRPO  # sb3-contrib's own class, as every run before
+    steps = SB3SkillFactory(critic_steps=7, **TINY).build_model(venv, 0)
+    assert steps.critic_steps == 7
     with pytest.raises(pydantic.ValidationError, match="critic_fit"):
         SB3SkillFactory(critic_fit="newton")
 
 
 @pytest.mark.slow  # trains a skill, several seconds
-def test_the_fast_trpo_update_trains_the_skill_as_well():
-    factory = SB3SkillFactory(iterations=12, fisher="analytic", fvp_sub_sampling=5,
-                              critic_fit="lbfgs", **TINY)
+def test_sb3_contribs_update_still_trains_the_skill():
+    factory = SB3SkillFactory(iterations=12, fisher="autograd", fvp_sub_sampling=1,
+                              critic_fit="minibatch", **TINY)
     result = factory(make_candidate(), make_context())
     assert success_rate(result.skill) >= 0.9
     assert success_rate(result.skill) > success_rate(untrained_skill()) + 0.3

@@ -88,8 +88,9 @@ def batch_and_params(model, n=300, seed=1):
 
 
 @pytest.mark.parametrize("action_space", [gym.spaces.Discrete(5),
+                                          gym.spaces.MultiDiscrete([3, 2, 4]),
                                           gym.spaces.Box(-1.0, 1.0, (3,), np.float32)],
-                         ids=["categorical", "diag_gaussian"])
+                         ids=["categorical", "multi_categorical", "diag_gaussian"])
 def test_analytic_fisher_product_is_the_autograd_one(action_space):
     model = make_model(TRPO, action_space=action_space)
     with torch.no_grad():  # move off the initialisation (a tiny action_net, log_std 0)
@@ -211,7 +212,7 @@ def test_bad_settings_name_the_field(kwargs, field):
 
 def test_analytic_fisher_refuses_other_distributions():
     with pytest.raises(ValueError, match="fisher='autograd'"):
-        make_model(TRPO, action_space=gym.spaces.MultiDiscrete([2, 3]), fisher="analytic")
+        make_model(TRPO, action_space=gym.spaces.MultiBinary(3), fisher="analytic")
 
 
 FAST = {"fisher": "analytic", "fvp_sub_sampling": 3, "critic_fit": "lbfgs", "critic_steps": 4}

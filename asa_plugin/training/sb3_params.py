@@ -41,23 +41,27 @@ class SB3SkillFactoryParams(BaseModel):
         3e-4, gt=0, description="Adam step size (TRPO: value function only; PPO: both)"
     )
     fisher: Literal["autograd", "analytic"] = Field(
-        "autograd",
-        description="TRPO: Fisher-vector products of the conjugate gradient. autograd: "
-        "sb3-contrib's double backward through the KL; analytic: the exact product of "
-        "asa_plugin.training.trpo (one Jacobian-vector and one vector-Jacobian product; categorical and "
-        "diagonal-Gaussian policies). With autograd, fvp_sub_sampling 1 and critic_fit "
-        "minibatch, sb3-contrib's own class runs, bit for bit as every run before these fields",
+        "analytic",
+        description="TRPO: Fisher-vector products of the conjugate gradient. analytic: the "
+        "exact product of asa_plugin.training.trpo (one Jacobian-vector and one "
+        "vector-Jacobian product; categorical and diagonal-Gaussian policies); autograd: "
+        "sb3-contrib's double backward through the KL (the default before "
+        "results/learned_skill_check/). With autograd, fvp_sub_sampling 1 and critic_fit "
+        "minibatch, sb3-contrib's own class runs, bit for bit as before",
     )
     fvp_sub_sampling: int = Field(
-        1, ge=1, description="TRPO: the Fisher-vector products use every k-th sample of the "
+        5, ge=1, description="TRPO: the Fisher-vector products use every k-th sample of the "
         "batch (the gradient and the line search keep all of it); 1: every sample"
     )
     critic_fit: Literal["minibatch", "adam", "lbfgs"] = Field(
-        "minibatch",
-        description="TRPO: how the value function is fitted per update. minibatch: "
-        "sb3-contrib's 10 epochs of n_minibatches Adam steps; lbfgs: one L-BFGS fit of at most "
-        "critic_steps iterations on the whole batch; adam: critic_steps Adam steps on the whole "
-        "batch",
+        "lbfgs",
+        description="TRPO: how the value function is fitted per update. lbfgs: one L-BFGS fit "
+        "of at most critic_steps iterations on the whole batch; minibatch: sb3-contrib's 10 "
+        "epochs of n_minibatches Adam steps (the default before results/learned_skill_check/); "
+        "adam: critic_steps Adam steps on the whole batch. The defaults (analytic, 5, lbfgs, "
+        "10) passed the rule of benchmarks/learned_skill_check_experiment.yaml on Coin-gatherer "
+        "(warm-started skills, 2 informative seeds; training 1.8x faster on the same "
+        "iterations)",
     )
     critic_steps: int = Field(
         10, ge=1, description="TRPO, critic_fit adam / lbfgs: Adam steps or L-BFGS iterations"

@@ -14,7 +14,9 @@ own :meth:`TRPO.train`. One update at the batch ``(s_n, a_n, A_n)``, ``n = 1..N`
      sb3-contrib's product), or
    * ``fisher="analytic"``: ``F`` written out, exact at ``theta_0``. For a categorical policy
      with logits ``z_n(theta)`` and probabilities ``p_n``, ``F = mean_n J_n^T (diag(p_n) - p_n
-     p_n^T) J_n`` with ``J_n = dz_n / dtheta``; for a diagonal Gaussian with mean ``mu_n(theta)``
+     p_n^T) J_n`` with ``J_n = dz_n / dtheta`` (several categoricals side by side, a
+     MultiDiscrete action: the same block by block, their KL being the sum of theirs); for a
+     diagonal Gaussian with mean ``mu_n(theta)``
      and a state-independent ``log_std`` over ``D`` action dimensions, ``F = mean_n J_n^T
      diag(sigma^-2) J_n / D`` on the network and ``2 I / D`` on ``log_std`` (no cross term;
      the ``1 / D`` because sb3-contrib's KL of a Gaussian policy is the mean of the
@@ -60,6 +62,7 @@ from stable_baselines3.common.distributions import (
     CategoricalDistribution,
     DiagGaussianDistribution,
     Distribution,
+    MultiCategoricalDistribution,
     kl_divergence,
 )
 from stable_baselines3.common.type_aliases import RolloutBufferSamples
@@ -168,10 +171,12 @@ class TRPO(FisherProducts, ContribTRPO):
 
     def _check_analytic_distribution(self) -> None:
         dist = self.policy.action_dist
-        if not isinstance(dist, (CategoricalDistribution, DiagGaussianDistribution)):
+        if not isinstance(dist, (CategoricalDistribution, MultiCategoricalDistribution,
+                                 DiagGaussianDistribution)):
             raise ValueError(  # noqa: TRY004 - a setting that does not fit this policy
-                f"fisher='analytic' covers categorical (Discrete) and diagonal-Gaussian (Box) "
-                f"policies; this policy's distribution is {type(dist).__name__}: use "
+                f"fisher='analytic' covers categorical (Discrete, MultiDiscrete) and "
+                f"diagonal-Gaussian (Box) policies; this policy's distribution is "
+                f"{type(dist).__name__}: use "
                 "fisher='autograd'"
             )
 

@@ -108,8 +108,12 @@ class FisherProducts:
         if gaussian:  # the KL is averaged over the action dimensions as well (sb3-contrib's)
             dims = head.shape[1]
             inverse_variance = torch.exp(-2.0 * log_std.detach()) / (n * dims)
-        else:
-            probs = torch.softmax(head.detach(), dim=-1)
+        else:  # one categorical, or several side by side (MultiDiscrete: the KL is their sum)
+            dist = self.policy.action_dist
+            sizes = (list(dist.action_dims) if isinstance(dist, MultiCategoricalDistribution)
+                     else [head.shape[1]])
+            probs = torch.cat([torch.softmax(block, dim=-1)
+                               for block in torch.split(head.detach(), sizes, dim=1)], dim=1)
 
         def product(vector: torch.Tensor) -> torch.Tensor:
             parts = _unflat(vector, params)
@@ -118,7 +122,11 @@ class FisherProducts:
             if gaussian:
                 weighted = jv * inverse_variance
             else:
-                weighted = (probs * jv - probs * (probs * jv).sum(-1, keepdim=True)) / n
+                # (diag p - p p^T) per categorical block
+                pjv = probs * jv
+                block_sums = torch.cat([b.sum(-1, keepdim=True).expand_as(b)
+                                        for b in torch.split(pjv, sizes, dim=1)], dim=1)
+                weighted = (pjv - probs * block_sums) / n
             jt_weighted = iter(torch.autograd.grad(head, net_params, grad_outputs=weighted,
                                                    retain_graph=True))
             # the per-dimension KL's Hessian in log_std is 2, with no cross term to the mean
