@@ -212,7 +212,7 @@ def test_the_pages_spec_runs_adds_a_skill_and_resumes(grid_room, tmp_path):
 
 
 @pytest.mark.slow
-def test_the_package_installs_and_registers_through_the_entry_point(tmp_path):
+def test_the_package_installs_and_registers_through_the_entry_point(tmp_path, capsys):
     from asa_plugin.cli import plugins_table
 
     source = write_package(tmp_path)
@@ -229,6 +229,14 @@ def test_the_package_installs_and_registers_through_the_entry_point(tmp_path):
         assert sys.modules["grid_room"].__file__.startswith(str(target))
         [line] = [x for x in plugins_table().splitlines() if ENV_ID in x]
         assert line.split()[:4] == ["env", ENV_ID, "asa-grid-room", "(0.1.0)"]
+        # the plugin author's round trip ends green: `asa check` on the page's spec, with the
+        # suite and the adapter it builds checked against their contracts
+        from asa_plugin.cli import main
+
+        assert main(["check", str(tmp_path / "grid_room_spec.yaml")]) == 0
+        table = capsys.readouterr().out
+        assert re.search(r"^env +grid/GridRoom-v0 .*passed$", table, flags=re.MULTILINE), table
+        assert re.search(r"\b0 failed\b", table) and not re.search(r" failed$", table, re.M), table
     finally:
         sys.path.remove(str(target))
         sys.modules.pop("grid_room", None)
