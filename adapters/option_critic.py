@@ -271,6 +271,10 @@ class OptionCriticAdapter:
         runs them; ASA's ``replay`` warm start replays candidates with them."""
         return list(self.vec_env.skills)
 
+    def close(self) -> None:
+        """Close the env copies the sampler steps."""
+        self.vec_env.close()
+
     @property
     def epsilon(self) -> float:
         """Current epsilon of the epsilon-greedy policy (linear schedule over iterations)."""

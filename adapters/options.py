@@ -209,6 +209,10 @@ class OptionsAdapter:
         runs them; ASA's ``replay`` warm start replays candidates with them."""
         return list(self.vec_env.skills)
 
+    def close(self) -> None:
+        """Close the env copies the sampler steps."""
+        self.vec_env.close()
+
     @property
     def policy(self):
         return self.model.policy

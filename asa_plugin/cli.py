@@ -373,7 +373,7 @@ def _silence_stdout() -> None:
 
 
 def _print_error(command: str, exc: Any) -> None:
-    problems = getattr(exc, "problems", None)
+    problems = exc.problems if isinstance(exc, AsaError) else []
     if problems:
         for line in problems:
             print(line, file=sys.stderr)

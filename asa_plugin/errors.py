@@ -9,4 +9,10 @@ from __future__ import annotations
 
 
 class AsaError(Exception):
-    """A user-facing error; the message names the file/field/member and suggests the fix."""
+    """A user-facing error; the message names the file/field/member and suggests the fix.
+
+    ``problems``: one line per problem, printed as they are (``file:LINE path: message``); empty
+    when the message is one problem, printed after ``asa COMMAND: error:``.
+    """
+
+    problems: list[str] | tuple[str, ...] = ()

@@ -2,7 +2,10 @@
 envs, neither statically nor by a string, and the bundled plugins come through entry points;
 the core's subpackages stand on floors (:data:`FLOORS`), a module imports only from its own
 floor or a lower one and no modules import each other in a circle; no core module is longer
-than :data:`MAX_MODULE_LINES` lines, no class than :data:`MAX_CLASS_LINES`.
+than :data:`MAX_MODULE_LINES` lines, no class than :data:`MAX_CLASS_LINES`; the core probes
+no member that no contract declares (:func:`undeclared_probes`: ``getattr``/``hasattr``/
+``optional_member`` of a name outside ``asa_plugin/contracts/``'s protocols), but for the
+third-party objects of :data:`THIRD_PARTY_PROBES`.
 
 The checks are functions of a folder, so that each is shown to fail on a small broken tree."""
 
@@ -28,6 +31,38 @@ FLOORS = ["errors", "lazy", "storage", "contracts", "plugins", "spec", "detectio
           "cli"]
 MAX_MODULE_LINES = 500
 MAX_CLASS_LINES = 300
+
+#: the contracts' modules: every member of a class there (protocols, optional protocols, the
+#: contexts the host passes) is declared
+CONTRACTS = ("contracts/protocols.py", "contracts/optional.py")
+
+#: (core module, probed name) -> why the core may probe it: members of objects that are not
+#: the contracts' (Python's, the standard library's, torch's, SB3's, Ray's, PyYAML's)
+THIRD_PARTY_PROBES: dict[tuple[str, str], str] = {
+    ("storage/files.py", "O_NOFOLLOW"): "os: the flag exists on POSIX systems only",
+    ("storage/plain_decode.py", "__setstate__"): "Python's object protocol",
+    ("contracts/boundary.py", "__dict__"): "Python objects of any class (slots have none)",
+    ("checks/adapter.py", "__dict__"): "Python objects of any class (slots have none)",
+    ("plugins/registry.py", "__module__"): "a registered factory: any Python callable",
+    ("plugins/registry.py", "__doc__"): "a registered factory: any Python callable",
+    ("plugins/registry.py", "dist"): "importlib.metadata.EntryPoint (no dist before 3.10)",
+    ("run/failures.py", "__name__"): "a pluggy plugin: a module or any object",
+    ("run/prepare.py", "problem"): "yaml.YAMLError: only its marked subclasses have one",
+    ("training/stop_functions.py", "__name__"): "a suite's predicate: any Python callable",
+    ("sampling/skill_runner.py", "shape"): "a gymnasium space (Discrete's shape is ())",
+    ("sampling/numpy_policy.py", "pi_features_extractor"): "SB3 policy, share_features_extractor",
+    ("sampling/numpy_policy.py", "vf_features_extractor"): "SB3 policy, share_features_extractor",
+    ("sampling/numpy_policy.py", "policy_net"): "SB3 MlpExtractor (older versions: none)",
+    ("sampling/numpy_policy.py", "value_net"): "SB3 MlpExtractor (older versions: none)",
+    ("training/demonstrations.py", "value_net"): "SB3 MlpExtractor (older versions: none)",
+    ("training/trpo.py", "log_std"): "SB3 policy: Gaussian actions only",
+    ("training/trpo_fisher.py", "log_std"): "SB3 policy: Gaussian actions only",
+    ("experiment/ray_backend.py", "dashboard_url"): "Ray's context (versions differ)",
+    ("experiment/ray_backend.py", "address_info"): "Ray's context (versions differ)",
+    ("experiment/ray_backend.py", "_private"): "Ray's internals (versions differ)",
+    ("experiment/ray_backend.py", "ray_constants"): "Ray's internals (versions differ)",
+    ("experiment/ray_backend.py", "ENABLE_RAY_CLUSTER"): "Ray's internals (versions differ)",
+}
 
 
 def _docstrings(tree: ast.AST) -> set[int]:
@@ -178,6 +213,84 @@ def size_problems(root: Path, max_module: int = MAX_MODULE_LINES,
                     problems.append(f"{path.relative_to(root)}:{node.lineno}: class "
                                     f"{node.name} has {length} lines (at most {max_class})")
     return problems
+
+
+def declared_members(root: Path, contracts: tuple[str, ...] = CONTRACTS) -> set[str]:
+    """Every member of every class in the contracts' modules: methods, properties, annotated
+    attributes (protocols' members, optional protocols', the contexts' fields)."""
+    names: set[str] = set()
+    for file in contracts:
+        for node in ast.walk(ast.parse((root / file).read_text())):
+            if isinstance(node, ast.ClassDef):
+                for item in node.body:
+                    if isinstance(item, (ast.FunctionDef, ast.AsyncFunctionDef)):
+                        names.add(item.name)
+                    elif isinstance(item, ast.AnnAssign) and isinstance(item.target, ast.Name):
+                        names.add(item.target.id)
+    return names
+
+
+def undeclared_probes(root: Path, declared: set[str], optional: set[str],
+                      allowed: dict[tuple[str, str], str]) -> list[str]:
+    """``file:line: probe`` for each ``getattr(x, "name", ...)`` or ``hasattr(x, "name")`` of
+    a name not in ``declared`` and each ``optional_member(x, "name", ...)`` of one not in
+    ``optional``, below ``root``, but for the ``(file, name)`` pairs of ``allowed``."""
+    problems = []
+    for path in _modules(root):
+        file = path.relative_to(root).as_posix()
+        for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
+            if not (isinstance(node, ast.Call) and len(node.args) >= 2
+                    and isinstance(node.args[1], ast.Constant)
+                    and isinstance(node.args[1].value, str)):
+                continue
+            func = node.func
+            called = func.id if isinstance(func, ast.Name) else (
+                func.attr if isinstance(func, ast.Attribute) else "")
+            name = node.args[1].value
+            if called in ("getattr", "hasattr"):
+                known = name in declared
+            elif called == "optional_member":
+                known = name in optional
+            else:
+                continue
+            if not known and (file, name) not in allowed:
+                problems.append((file, node.lineno, f"{called}(..., {name!r})"))
+    return [f"{file}:{line}: {probe}" for file, line, probe in sorted(problems)]
+
+
+def test_the_core_probes_only_declared_members():
+    from asa_plugin.contracts.optional import OPTIONAL_MEMBERS
+
+    optional = {name for members in OPTIONAL_MEMBERS.values() for name in members}
+    problems = undeclared_probes(CORE, declared_members(CORE), optional, THIRD_PARTY_PROBES)
+    assert not problems, ("probes of members no contract declares (declare them in "
+                          "asa_plugin/contracts/optional.py):\n" + "\n".join(problems))
+    unused = [key for key in THIRD_PARTY_PROBES
+              if undeclared_probes(CORE, declared_members(CORE), optional, {
+                  k: v for k, v in THIRD_PARTY_PROBES.items() if k != key}) == []]
+    assert not unused, f"allowed probes the core no longer makes: {unused}"
+
+
+def test_the_probe_count_fails_on_an_undeclared_probe(tmp_path):
+    root = _fake_core(tmp_path, {
+        "contracts/__init__.py": "",
+        "contracts/protocols.py": ("class Skill:\n    name: str\n\n"
+                                   "    def act(self): ...\n"),
+        "contracts/optional.py": "class RunsToEnd:\n    def run(self): ...\n",
+        "run/__init__.py": "",
+        "run/loop.py": ("def f(skill, torch_policy):\n"
+                        "    a = getattr(skill, 'name', None), hasattr(skill, 'act')\n"
+                        "    b = getattr(skill, 'secret', None)\n"
+                        "    c = hasattr(skill, 'other') or optional_member(skill, 'run')\n"
+                        "    d = optional_member(skill, 'act', 'Skill')\n"
+                        "    return getattr(torch_policy, 'log_std', None)\n"),
+    })
+    declared = declared_members(root)
+    assert declared == {"name", "act", "run"}
+    assert undeclared_probes(root, declared, {"run"}, {("run/loop.py", "log_std"): "torch"}) == [
+        "run/loop.py:3: getattr(..., 'secret')", "run/loop.py:4: hasattr(..., 'other')",
+        "run/loop.py:5: optional_member(..., 'act')"]
+    assert len(undeclared_probes(root, declared, {"run"}, {})) == 4
 
 
 def test_the_core_imports_nothing_from_adapters_or_envs():

@@ -12,6 +12,7 @@ import torch
 
 from asa_plugin.run.failures import RunError
 from asa_plugin.run.prepare import parse_budget_overrides, prepare_run
+from asa_plugin.spec.models import SpecError
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -223,6 +224,6 @@ def test_symbolic_t_max_and_max_duration_resolve_from_the_skill_cap(tmp_path):
     assert run.skill_cap == 12 and run.detector.params.max_duration == 12
     budget[-1] = "stop_function.kind=fixed_duration"
     budget[3] = "stop_function.n=5"
-    with pytest.raises(RunError, match="has no t_max"):
+    with pytest.raises(SpecError, match="has no t_max"):  # found when the spec validates
         prepare_run(EXAMPLES / "coin_gatherer.yaml", out=str(tmp_path / "s"), budget=budget,
                     show_progress=False)

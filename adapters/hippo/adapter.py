@@ -36,6 +36,7 @@ from asa_plugin.adapters.hippo.networks import (
 from asa_plugin.adapters.hippo.params import HippoParams
 from asa_plugin.adapters.hippo.sampling import LatentRollout, _NumpySampler, _TorchSampler
 from asa_plugin.adapters.hippo.update import fill_values, ppo_update
+from asa_plugin.contracts.optional import Closable
 from asa_plugin.contracts.protocols import Integrator, TrainedSkill, decision_reward
 from asa_plugin.contracts.records import Batch, Candidate
 from asa_plugin.storage.plain_state import write_state, write_weights
@@ -270,6 +271,11 @@ class HippoAdapter:
         self.n_skills += 1
 
     # -- checkpoints ----------------------------------------------------------------------
+
+    def close(self) -> None:
+        """Close the env copies (when the vector env holds any resource)."""
+        if isinstance(self.env, Closable):
+            self.env.close()
 
     def save(self, directory: Path) -> None:
         """Write the whole hierarchy and sampler state to ``directory`` without pickle: the

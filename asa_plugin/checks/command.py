@@ -30,6 +30,7 @@ from asa_plugin.contracts.checking import (
     CheckWarning,
     ContractError,
 )
+from asa_plugin.contracts.optional import Closable
 
 #: spec section -> field -> the value ``asa check`` lowers it to (when the section's parameter
 #: model has the field and its value is a larger integer)
@@ -64,18 +65,19 @@ class CheckRow:
 def tiny_overrides(spec: Any) -> dict[str, Any]:
     """The overrides that give ``spec`` the tiny budgets of :data:`TINY`."""
     overrides: dict[str, Any] = {}
+    sections = spec.model_dump()  # each section's validated parameters, as data
     for section, fields in TINY.items():
-        config = getattr(spec, section)
+        config = sections[section]
         lowered = {}
         for field, value in fields.items():
-            current = getattr(config, field, None)
+            current = config.get(field)
             if isinstance(current, int) and not isinstance(current, bool) and current > value:
                 lowered[field] = value
-        if section == "adapter" and isinstance(getattr(config, "batch_size", None), int):
+        if section == "adapter" and isinstance(config.get("batch_size"), int):
             lowered["batch_size"] = None  # the default: a divisor of the tiny rollout
         if lowered:
             overrides[section] = lowered
-    copies = overrides.get("adapter", {}).get("num_envs", getattr(spec.adapter, "num_envs", 1))
+    copies = overrides.get("adapter", {}).get("num_envs", sections["adapter"].get("num_envs", 1))
     steps = max(1, int(copies or 1)) * TINY_STEPS_PER_COPY
     if spec.budget.steps_per_iteration > steps:
         overrides["budget"] = {"steps_per_iteration": steps}
@@ -135,8 +137,8 @@ def check_components(path: str | Path,
     from asa_plugin.contracts.protocols import StopFunctionContext, optional_member
     from asa_plugin.run.prepare import _build_run
     from asa_plugin.spec.models import load_spec
+    from asa_plugin.spec.types import STEP_LIMIT, fill_skill_cap, marked_fields
     from asa_plugin.training.normalization import goal_normalizer
-    from asa_plugin.training.stop_functions import resolve_t_max
 
     layers = [{"seed": seed}] if seed is not None else []
     spec, _ = load_spec(path, overrides=layers or None)
@@ -184,10 +186,10 @@ def check_components(path: str | Path,
                      normalizer, record=record)
 
     def stop_checks(record: Any) -> None:
-        t_max = getattr(spec.stop_function, "t_max", None)
+        stop_spec = fill_skill_cap(spec.stop_function, skill_cap, "stop_function")
+        limits = [getattr(stop_spec, name) for name in marked_fields(stop_spec, STEP_LIMIT)]
         check_stop_function(stop_function(), inputs()[0].all_observations(),
-                            None if t_max is None else resolve_t_max(t_max, skill_cap),
-                            record=record)
+                            limits[0] if limits else None, record=record)
 
     def skill_factory_checks(record: Any) -> None:
         _, candidate, normalizer = inputs()
@@ -204,9 +206,8 @@ def check_components(path: str | Path,
                                steps_per_iteration=spec.budget.steps_per_iteration),
         suite=suite, record=record))
     table.run("skill_factory", kind["skill_training"], skill_factory_checks)
-    close = getattr(getattr(run.adapter, "vec_env", None), "close", None)
-    if callable(close):
-        close()
+    if isinstance(run.adapter, Closable):
+        run.adapter.close()
     return table.rows, table.notes
 
 

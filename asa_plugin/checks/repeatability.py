@@ -16,6 +16,7 @@ from asa_plugin.contracts.checking import (
     check_metrics,
     same_value,
 )
+from asa_plugin.contracts.optional import Closable
 from asa_plugin.contracts.protocols import REQUIRED_METRICS
 from asa_plugin.contracts.records import Batch
 
@@ -140,14 +141,11 @@ def _iterate(adapter: Any, n_skills: int) -> tuple[dict, Batch]:
 
 
 def _close(adapter: Any) -> None:
-    for holder in (adapter, getattr(adapter, "vec_env", None)):
-        close = getattr(holder, "close", None)
-        if callable(close):
-            try:
-                close()
-            except Exception:  # noqa: BLE001, S110 - closing a checked adapter: best effort
-                pass
-            return
+    if isinstance(adapter, Closable):
+        try:
+            adapter.close()
+        except Exception:  # noqa: BLE001, S110 - closing a checked adapter: best effort
+            pass
 
 
 def _run_fresh(make_adapter: Callable[[], Any], run: int, iterations: int, n_skills: int,

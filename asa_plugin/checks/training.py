@@ -28,7 +28,7 @@ from asa_plugin.contracts.checking import (
     calling,
     same_value,
 )
-from asa_plugin.contracts.protocols import StopFunctionContext
+from asa_plugin.contracts.protocols import StopFunctionContext, optional_member
 from asa_plugin.contracts.records import Batch, Candidate
 
 # ---- detector ----------------------------------------------------------------------------
@@ -188,7 +188,7 @@ def check_stop_function(stop: Any, observations: np.ndarray | None = None,
         subset = np.array([1, 3])
         calling("StopFunction.begin", stop.begin, subset, obs[k:k + 2].copy())
         _stop_answer(stop, obs[k:k + 2].copy(), np.ones(2, dtype=np.int64), subset)
-    limit = t_max if t_max is not None else getattr(stop, "t_max", None)
+    limit = t_max if t_max is not None else optional_member(stop, "t_max", "StopFunction")
     if limit is None:
         checks.skip("t_max respected", "the stop function has no t_max (the sampler's skill_cap "
                     "still ends every execution)")
@@ -238,7 +238,7 @@ def sample_batch(suite: Any, skill_cap: int | None = None, num_envs: int = 4, n_
     from asa_plugin.sampling.sampler import HierarchySampler
 
     skills = list(calling("EnvSuite.skills", suite.skills))
-    cap = skill_cap or getattr(suite, "skill_cap", None) or 100
+    cap = skill_cap or optional_member(suite, "skill_cap", "EnvSuite") or 100
     env = calling("EnvSuite.make_vector_env", suite.make_vector_env, num_envs, seed)
     sampler = HierarchySampler(env, skills, horizon=max(2, n_steps), skill_cap=int(cap),
                                seed=seed)
@@ -285,7 +285,7 @@ def check_skill_factory(factory: Any, suite: Any, candidate: Candidate | None = 
     from asa_plugin.contracts.protocols import SkillTrainingContext, TrainedSkill
     from asa_plugin.sampling.sampler import HierarchySampler
 
-    cap = skill_cap or getattr(suite, "skill_cap", None) or 100
+    cap = skill_cap or optional_member(suite, "skill_cap", "EnvSuite") or 100
     checks = Checks(record, SKILL_FACTORY_CHECKS, f"SkillFactory ({_name(factory)})")
     with checks.check("trains a skill"):
         batch = None

@@ -11,9 +11,11 @@ The strategies ASA itself is made of have contracts here too: a :class:`Detector
 candidates in a batch, a :class:`DecisionRule` says when to add one, a :class:`SkillReward`
 scores the new skill's training transitions (with :class:`StopFunctionContext`,
 :class:`SkillTrainingContext` and :class:`IntegrationContext`, the contexts the host hands to
-stop-function factories, skill factories and integrators). Optional members (what a suite or
-an adapter *may* offer) are listed with their defaults in :data:`OPTIONAL_MEMBERS`; the host
-reads them with :func:`optional_member`. :mod:`asa_plugin.checks.adapter` tests an implementation
+stop-function factories, skill factories and integrators). Optional members (what a suite,
+an adapter or a strategy *may* offer) are declared in :mod:`asa_plugin.contracts.optional`, one
+small protocol each, with their defaults in :data:`OPTIONAL_MEMBERS`; the host reads them with
+``isinstance`` against those protocols or :func:`optional_member`, nothing else.
+:mod:`asa_plugin.checks.adapter` tests an implementation
 against these contracts.
 
 Environments that ASA trains new skills in must be a :class:`StatefulEnv` (the start states of
@@ -34,6 +36,7 @@ from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
+from asa_plugin.contracts.optional import OPTIONAL_MEMBERS, optional_member  # noqa: F401
 from asa_plugin.contracts.records import Batch, Candidate
 
 
@@ -64,8 +67,9 @@ class VectorEnv(Protocol):
     decided), and episodes do not auto-reset: the caller resets finished copies with
     :meth:`reset_at`. Copies are independent.
 
-    Optional: ``get_states(indices) -> list`` (snapshots of several copies in one call; the
-    samplers use it when present, else ``get_state`` per copy).
+    Optional members (:data:`OPTIONAL_MEMBERS`): ``get_states(indices) -> list`` (snapshots of
+    several copies in one call; the samplers use it when present, else ``get_state`` per copy),
+    ``run_mlp_skill`` (a compiled run of a learned MLP skill) and ``close()``.
     """
 
     num_envs: int
@@ -111,6 +115,9 @@ class StopFunction(Protocol):
     The batched form is what samplers call on every low-level tick. A stop function may keep
     per-slot memory (for example a randomly drawn duration); :meth:`reset` sizes it and
     :meth:`begin` is called when executions start in some slots.
+
+    Optional member: ``t_max``, the most primitive steps it lets an execution take (the checks
+    test that it stops by then).
     """
 
     def reset(self, num_slots: int, rng: np.random.Generator) -> None:
@@ -136,7 +143,11 @@ class StopFunction(Protocol):
 
 @runtime_checkable
 class Skill(Protocol):
-    """A low-level policy with its stop function, acting on batches of env slots."""
+    """A low-level policy with its stop function, acting on batches of env slots.
+
+    Optional member: ``run(env, slots, max_steps)``, the executions run to their end in one
+    call (:class:`~asa_plugin.contracts.optional.RunsToEnd`; see ``docs/architecture.md``).
+    """
 
     name: str
     stop_function: StopFunction
@@ -182,7 +193,8 @@ class DecisionRule(Protocol):
     with the run's budget (for rules that refer to a share of the run); ``observe(metrics)``,
     called before each :meth:`decide` with the iteration's metrics row (e.g.
     ``policy_entropy``); ``required_metrics``, the metric names ``observe`` must find (the
-    host refuses to build a run whose adapter cannot report them).
+    host refuses to build a run whose adapter cannot report them); ``needs_states`` (True
+    unless the rule never adds a skill: then the host does not require restorable states).
     """
 
     def decide(self, iteration: int, candidates: list[Candidate], n_added: int) -> Candidate | None:
@@ -322,7 +334,11 @@ class SequenceSource(Protocol):
 
 @runtime_checkable
 class SkillFactory(Protocol):
-    """Trains a new skill that performs a candidate's state transition directly."""
+    """Trains a new skill that performs a candidate's state transition directly.
+
+    Optional member: ``iterations``, its training budget in iterations (the length of the
+    run's progress bar of a skill's training).
+    """
 
     def __call__(self, candidate: Candidate, context: SkillTrainingContext) -> TrainedSkill:
         """Train from ``candidate.start_states`` towards the paired ``end_states``."""
@@ -392,7 +408,8 @@ class HRLAdapter(Protocol):
     ``action_probabilities(observations)`` (the high-level policy's skill probabilities, shape
     ``(k, n_skills)``: the host logs their mean normalised entropy over the batch's decision
     points as ``policy_entropy``) and ``load_pickled(directory)`` (restore a checkpoint an
-    earlier version wrote with pickle: only ``asa convert-checkpoint --trust`` calls it).
+    earlier version wrote with pickle: only ``asa convert-checkpoint --trust`` calls it) and
+    ``close()`` (release its envs; called when the host built it only to check it).
     """
 
     n_skills: int
@@ -427,17 +444,6 @@ class HRLAdapter(Protocol):
 REQUIRED_METRICS = ("avg_discounted_return", "avg_return", "avg_episode_length",
                     "low_level_steps", "n_episodes")
 
-#: The optional members of each contract and what the host uses when an object has none.
-OPTIONAL_MEMBERS: dict[str, dict[str, Any]] = {
-    "EnvSuite": {"skill_cap": None, "decision_reward": 0.0, "predicates": {}, "plot_batch": None},
-    "HRLAdapter": {"skills": None, "skill_cap": None, "action_probabilities": None,
-                   "load_pickled": None},
-    "Detector": {"rank_key": None},
-    "DecisionRule": {"set_run_length": None, "observe": None, "required_metrics": ()},
-    "SkillReward": {"eps": 0.1},
-}
-
-
 def skill_names(skills: Sequence[Any] | None, sequence: Iterable[int]) -> list[str] | None:
     """The names of the skills of ``sequence`` (indices into ``skills``), or None where the
     skills are not known or one of them has no name."""
@@ -445,18 +451,3 @@ def skill_names(skills: Sequence[Any] | None, sequence: Iterable[int]) -> list[s
         return None
     names = [getattr(skills[int(i)], "name", None) for i in sequence]
     return None if any(not isinstance(n, str) for n in names) else names
-
-
-def optional_member(obj: Any, name: str, contract: str | None = None) -> Any:
-    """``obj.name`` if ``obj`` has it (and it is not None), else the contract's default.
-
-    ``contract`` names the table of :data:`OPTIONAL_MEMBERS` (found by ``name`` when omitted;
-    a name listed by several contracts has the same default in each).
-    """
-    tables = [OPTIONAL_MEMBERS[contract]] if contract else [
-        t for t in OPTIONAL_MEMBERS.values() if name in t]
-    if not tables or name not in tables[0]:
-        raise KeyError(f"{name!r} is not an optional member of "
-                       f"{contract or 'any contract'} (see asa_plugin.contracts.protocols.OPTIONAL_MEMBERS)")
-    value = getattr(obj, name, None)
-    return tables[0][name] if value is None else value

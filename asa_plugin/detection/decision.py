@@ -210,5 +210,8 @@ class ManualRule(DecisionRule):
 class NeverRule(DecisionRule):
     """Never add a skill: the base agent without ASA (detection may still be logged)."""
 
+    #: it adds no skill, so the batch's steps need no restorable states
+    needs_states = False
+
     def decide(self, iteration: int, candidates: list[Candidate], n_added: int) -> Candidate | None:
         return None

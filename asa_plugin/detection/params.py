@@ -12,11 +12,10 @@ module for ``asa validate`` or ``asa plugins`` builds none of their own.
 
 from __future__ import annotations
 
-from typing import Literal
-
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 from asa_plugin.detection.param_checks import NullModel, _check_lengths
+from asa_plugin.spec.types import StopFunctionStepLimit
 
 
 class TrieDetectorParams(BaseModel):
@@ -37,11 +36,12 @@ class TrieDetectorParams(BaseModel):
         description="Skill probabilities of the null policy: 'empirical' (batch frequencies, "
         "as in the paper) or 'uniform' (1 / n_skills).",
     )
-    max_duration: int | Literal["t_max"] | None = Field(
+    max_duration: StopFunctionStepLimit = Field(
         None,
         description="Drop candidates whose occurrences took more primitive steps than this "
         "(median over occurrences); 't_max': the new skill's step limit (the stop function's "
-        "t_max), so every candidate can be done within it. None keeps every candidate.",
+        "t_max), so every candidate can be done within it; 'skill_cap': the hierarchy's cap "
+        "of one skill execution. None keeps every candidate.",
     )
     drop_last_step: bool = Field(
         False,
@@ -54,7 +54,8 @@ class TrieDetectorParams(BaseModel):
     @classmethod
     def _positive_duration(cls, value: int | str | None) -> int | str | None:
         if isinstance(value, int) and value < 1:
-            raise ValueError(f"max_duration must be >= 1 primitive steps, 't_max' or null, not {value}")
+            raise ValueError(f"max_duration must be >= 1 primitive steps, 't_max', 'skill_cap' "
+                             f"or null, not {value}")
         return value
 
     @model_validator(mode="after")

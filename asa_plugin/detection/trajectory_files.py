@@ -468,7 +468,8 @@ def load_batch_jsonl(path: str | Path, n_skills: int | None = None) -> Batch:
     trajectories = load_trajectories_jsonl(path, n_skills)
     highest = max((int(t.skills.max()) for t in trajectories if len(t)), default=-1)
     if highest < 0:
-        line = getattr(trajectories[0], "line", 1)
+        first = trajectories[0]
+        line = first.line if isinstance(first, LoggedTrajectory) and first.line else 1
         raise TrajectoryFileError(
             f"{path}:{line}: none of the file's {len(trajectories)} trajectories holds a skill "
             '("skills" is [] on every line); detection counts skill sequences, so give '

@@ -420,7 +420,7 @@ class Registry:
         and passed to the factory as built stop functions.
         """
         if isinstance(config, BaseModel):
-            name = getattr(config, "kind", None)
+            name = config.kind if "kind" in type(config).model_fields else None
             reg = self.get(role, name) if name is not None else None
             if reg is not None and (reg.params is None or isinstance(config, reg.params)):
                 # a section of a validated spec: its fields are the parameters, as validated

@@ -11,6 +11,7 @@ from asa_plugin.contracts.protocols import TrainedSkill, optional_member, skill_
 from asa_plugin.plugins.registry import PluginError
 from asa_plugin.run.failures import RunError
 from asa_plugin.run.progress import _progress_bar
+from asa_plugin.spec.types import fill_skill_cap
 
 
 class RunSkillAdding:
@@ -33,11 +34,15 @@ class RunSkillAdding:
             predicates=optional_member(self.suite, "predicates", "EnvSuite"),
             skill_cap=self.skill_cap,
         )
-        stop_function = self.registry.build("stop_function", self.spec.stop_function, context=stop_context)
+        try:
+            stop_spec = fill_skill_cap(self.spec.stop_function, self.skill_cap, "stop_function")
+        except ValueError as exc:
+            raise RunError(str(exc)) from None
+        stop_function = self.registry.build("stop_function", stop_spec, context=stop_context)
         name = f"asa_{self.state.n_added + 1}"
         curve: list[dict[str, float]] = []
 
-        budget = getattr(getattr(self.skill_factory, "params", None), "iterations", None)
+        budget = optional_member(self.skill_factory, "iterations", "SkillFactory")
         bar = _progress_bar(None, total=budget, initial=0, enabled=self.show_progress,
                             desc=f"  {name} skill training", unit="it", leave=False)
 

@@ -67,7 +67,7 @@ def _damage(exc: BaseException, checkpoint: Path) -> str:
     """What is wrong with a checkpoint, naming the damaged file where the error tells it."""
     if isinstance(exc, DamagedFileError):
         return str(exc)
-    name = getattr(exc, "filename", None)
+    name = exc.filename if isinstance(exc, OSError) else None
     text = f"{type(exc).__name__}: {exc}"
     return f"{name}: {text}" if name else f"{text} (a damaged file under {checkpoint})"
 

@@ -42,6 +42,7 @@ from asa_plugin.run.provenance import record_provenance
 from asa_plugin.run.recording import RunRecording
 from asa_plugin.run.saving import RunCheckpoints
 from asa_plugin.run.summary import format_timings
+from asa_plugin.spec.types import fill_skill_cap
 from asa_plugin.storage.files import (
     RunLockedError,
     atomic_write_text,
@@ -88,7 +89,7 @@ class Run(RunCheckpoints, RunRecording, RunSkillAdding):
         )
         self.skill_cap = optional_member(self.adapter, "skill_cap", "HRLAdapter") or \
             optional_member(self.suite, "skill_cap", "EnvSuite")
-        self.detector = build("detector", "detector", self._resolve_max_duration(spec.detector))
+        self.detector = build("detector", "detector", self._with_skill_cap("detector"))
         self.decision_rule = build("decision_rule", "decision_rule", spec.decision_rule)
         set_run_length = optional_member(self.decision_rule, "set_run_length", "DecisionRule")
         if set_run_length is not None:
@@ -146,24 +147,13 @@ class Run(RunCheckpoints, RunRecording, RunSkillAdding):
             raise BuildError(section, f"{type(exc).__name__}: {exc}" if not str(exc) else str(exc)
                              ) from exc
 
-    def _resolve_max_duration(self, detector: Any) -> Any:
-        """``detector.max_duration: t_max`` becomes the new skill's step limit in steps."""
-        if getattr(detector, "max_duration", None) != "t_max":
-            return detector
-        from asa_plugin.training.stop_functions import resolve_t_max
-
-        t_max = getattr(self.spec.stop_function, "t_max", None)
-        if t_max is None:
-            raise RunError(
-                f"detector.max_duration is 't_max', but stop_function "
-                f"{self.spec.stop_function.kind!r} has no t_max; give max_duration in primitive "
-                "steps, or use a stop function with t_max (end_region)"
-            )
+    def _with_skill_cap(self, section: str) -> Any:
+        """The spec's ``section`` with its step limits that say ``skill_cap`` filled in with
+        the run's skill cap (a ``t_max`` reference was resolved when the spec validated)."""
         try:
-            steps = resolve_t_max(t_max, self.skill_cap)
+            return fill_skill_cap(getattr(self.spec, section), self.skill_cap, section)
         except ValueError as exc:
             raise RunError(str(exc)) from None
-        return detector.model_copy(update={"max_duration": steps})
 
     def _hook(self, name: str, **kwargs: Any) -> None:
         from asa_plugin.plugins.registry import get_plugin_manager
@@ -247,7 +237,8 @@ class Run(RunCheckpoints, RunRecording, RunSkillAdding):
                 batch = self.adapter.collect_batch()
                 if iteration == first:  # the adapter's promises, checked once per process
                     check_iteration(self.adapter, metrics, batch, n_skills,
-                                    require_states=spec.decision_rule.kind != "never")
+                                    require_states=bool(optional_member(
+                                        self.decision_rule, "needs_states", "DecisionRule")))
                 self._time_adapter(metrics, trained_at - started)
                 batch.iteration = iteration
                 entropy = self._policy_entropy(batch)
@@ -281,7 +272,7 @@ class Run(RunCheckpoints, RunRecording, RunSkillAdding):
                     training_started = time.perf_counter()
                     self._add_asa_skill(iteration, chosen, batch)
                     self._time("skill_training", time.perf_counter() - training_started)
-                ref = getattr(spec, "reference_skill", None)
+                ref = spec.reference_skill
                 if ref is not None and ref.at_iteration == iteration:
                     self._add_reference_skill(iteration, candidates)
 

@@ -8,6 +8,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from asa_plugin.contracts.optional import Closable
 from asa_plugin.run.checkpoints import (
     RESUMABLE_CHANGES,
     RUNNER_STATE,
@@ -186,9 +187,8 @@ def check_run_spec(path: str | Path, overrides: list[dict] | None = None,
     spec, _ = load_spec(path, overrides=overrides or None)
     with tempfile.TemporaryDirectory() as tmp:
         run = _build_run(spec, Path(tmp) / "run", path, show_progress=False)
-        close = getattr(getattr(run.adapter, "vec_env", None), "close", None)
-        if callable(close):
-            close()
+        if isinstance(run.adapter, Closable):
+            run.adapter.close()
     return spec
 
 

@@ -23,6 +23,7 @@ from asa_plugin.contracts.boundary import (
     check_env_observations,
     check_env_rewards,
 )
+from asa_plugin.contracts.optional import optional_member
 from asa_plugin.contracts.protocols import Skill, VectorEnv
 
 _RNG_ATTRIBUTES = ("rng", "_rng", "np_random", "_np_random")
@@ -46,8 +47,8 @@ def find_generator(obj: Any) -> tuple[str, np.random.Generator] | None:
 
 def get_states(env: VectorEnv, indices: np.ndarray) -> list[Any]:
     """Restorable states of copies ``indices``: the env's batched ``get_states`` when it has one."""
-    batched = getattr(env, "get_states", None)
-    if callable(batched):
+    batched = optional_member(env, "get_states", "VectorEnv")
+    if batched is not None:
         return list(batched(indices))
     return [env.get_state(int(i)) for i in indices]
 
@@ -182,8 +183,8 @@ class SkillRunner:
             self._finished.append(done)
 
     def _run_to_end(self, skill: Any, group: np.ndarray, cap: int) -> tuple[np.ndarray, ...] | None:
-        run = getattr(skill, "run", None)
-        if not callable(run):
+        run = optional_member(skill, "run", "Skill")  # on the hot path: no isinstance
+        if run is None:
             return None
         result = run(self.env, group, cap)
         if result is None:

@@ -20,6 +20,7 @@ from gymnasium import spaces
 from stable_baselines3.common.vec_env import VecEnv
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvIndices
 
+from asa_plugin.contracts.optional import Closable
 from asa_plugin.contracts.protocols import Skill, VectorEnv
 from asa_plugin.contracts.records import Trajectory
 from asa_plugin.sampling.collect import Rollout
@@ -49,9 +50,8 @@ class VectorEnvShell(VecEnv):
         return [int(i) for i in indices]
 
     def close(self) -> None:
-        close = getattr(self.batched_env, "close", None)
-        if callable(close):
-            close()
+        if isinstance(self.batched_env, Closable):
+            self.batched_env.close()
 
     def get_images(self) -> Sequence[np.ndarray | None]:
         return [None] * self.num_envs

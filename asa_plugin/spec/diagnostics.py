@@ -132,7 +132,7 @@ def _unwrap(tp: Any, nested: Any = None) -> list[Any]:
 
 def _model_at(model: type[BaseModel], loc: tuple) -> type[BaseModel] | None:
     """The model that owns field ``loc[-1]``, walking pydantic's error location."""
-    nested = getattr(model, "_asa_nested_stop", None)
+    nested = model._asa_nested_stop  # an AsaSpec model (asa_plugin.spec.models.SpecBase)
     current: list[Any] = [model]
     for part in loc[:-1]:
         nxt: list[Any] = []
@@ -152,7 +152,7 @@ def _model_at(model: type[BaseModel], loc: tuple) -> type[BaseModel] | None:
 
 
 def _kinds(model: type[BaseModel]) -> tuple:
-    return getattr(model.model_fields["kind"].annotation, "__args__", ())
+    return get_args(model.model_fields["kind"].annotation)
 
 
 def _raw_path(raw: Any, loc: tuple) -> list[Any]:
@@ -262,6 +262,10 @@ def spec_problems(exc: ValidationError, raw: dict, root: yaml.Node | None, file:
         while len(path) > 1 and isinstance(path[-1], str) and _UNION_TAG.match(path[-1]):
             path = path[:-1]  # pydantic's name of a union member, not a key of the file
         path, message = _message(error, path, raw, spec_model, registry)
+        named = re.match(r"^(\w+)\.(\w+) ", message) if not path else None
+        if named and isinstance(raw.get(named[1]), dict) and named[2] in raw[named[1]]:
+            path = [named[1], named[2]]  # a check across sections, at the field it names
+            message = message[len(named[0]):]
         if tuple(path) in merged:
             merged[tuple(path)].append(message)
             continue

@@ -37,7 +37,7 @@ import copy
 import re
 import weakref
 from pathlib import Path
-from typing import Annotated, Any, Literal, Union
+from typing import Annotated, Any, ClassVar, Literal, Union
 
 import yaml
 from pydantic import (
@@ -45,6 +45,7 @@ from pydantic import (
     BaseModel,
     ConfigDict,
     Field,
+    PrivateAttr,
     ValidationError,
     create_model,
     field_validator,
@@ -61,6 +62,7 @@ from asa_plugin.spec.diagnostics import (
     spec_problems,
     too_large,
 )
+from asa_plugin.spec.types import STEP_LIMIT, T_MAX_REFERENCE, marked_fields
 from asa_plugin.storage.names import check_name, check_template, inside, name_in
 
 _NESTED_STOP = "StopFunctionSpec"  # forward reference of nested any_of / all_of items
@@ -161,6 +163,39 @@ class SkillGoal(_Strict):
 class SpecBase(_Strict):
     """Base of the generated ``AsaSpec`` model."""
 
+    #: the registry the model was built from, and the union nested stop-function specs
+    #: validate with (what the diagnostics walk an error's location through)
+    _asa_registry: ClassVar[Any] = None
+    _asa_nested_stop: ClassVar[Any] = None
+    #: (section, field) -> what the file wrote where validation filled in a reference
+    #: (``max_duration: t_max``): the resolved spec is written with the reference kept
+    _references: dict[tuple[str, str], Any] = PrivateAttr(default_factory=dict)
+
+    @model_validator(mode="after")
+    def _resolve_t_max(self) -> SpecBase:
+        """Every ``t_max`` of a :data:`~asa_plugin.spec.types.StopFunctionStepLimit` field
+        becomes the stop function's step limit (an int, or ``skill_cap`` for the host)."""
+        for section in type(self).model_fields:
+            value = getattr(self, section)
+            if not isinstance(value, BaseModel) or section == "stop_function":
+                continue
+            update = {}
+            for name in marked_fields(value, T_MAX_REFERENCE):
+                if getattr(value, name) != "t_max":
+                    continue
+                stop = self.stop_function  # a section: every variant model has its kind
+                limits = marked_fields(stop, STEP_LIMIT) if isinstance(stop, BaseModel) else []
+                if not limits:
+                    raise ValueError(
+                        f"{section}.{name} is 't_max', but stop_function {stop.kind!r} has no "
+                        f"t_max; give {name} in primitive steps, or use a stop function with "
+                        "t_max (end_region)")
+                update[name] = getattr(stop, limits[0])
+                self._references[(section, name)] = "t_max"
+            if update:
+                setattr(self, section, value.model_copy(update=update))
+        return self
+
     @field_validator("output_dir", check_fields=False)
     @classmethod
     def _placeholders(cls, value: str) -> str:
@@ -253,8 +288,8 @@ def build_spec_model(registry: Registry) -> type[BaseModel]:
     )
     model = create_model("AsaSpec", __base__=SpecBase, __module__=__name__, **fields)
     model.__doc__ = "An asa-plugin run: env, HRL adapter, budget and one strategy per ASA role."
-    model._asa_registry = registry  # type: ignore[attr-defined]
-    model._asa_nested_stop = nested_stop  # type: ignore[attr-defined]
+    model._asa_registry = registry
+    model._asa_nested_stop = nested_stop
     return model
 
 
@@ -405,7 +440,10 @@ def _kind_first(value: Any) -> Any:
 
 def dump_resolved(spec: BaseModel) -> str:
     """YAML of the fully resolved spec (every default filled in); loads back to the same spec."""
-    data = _kind_first(spec.model_dump(mode="json"))
+    data = spec.model_dump(mode="json")
+    for (section, name), written in spec._references.items():  # as the file wrote them
+        data[section][name] = written
+    data = _kind_first(data)
     header = "# resolved asa-plugin spec: every default filled in\n"
     return header + yaml.safe_dump(data, sort_keys=False, default_flow_style=None, width=100)
 

@@ -383,6 +383,11 @@ class SB3SkillFactory:
     def __init__(self, **params: Any):
         self.params = SB3SkillFactoryParams(**params)
 
+    @property
+    def iterations(self) -> int:
+        """The training budget (``skill_training.iterations``; SkillFactory's optional member)."""
+        return self.params.iterations
+
     def build_env(self, candidate: Candidate, context: SkillTrainingContext) -> SkillLearningVecEnv:
         """The skill-learning vector env for ``candidate`` (seeded with ``context.seed``)."""
         p = self.params

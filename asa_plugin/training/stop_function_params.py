@@ -11,9 +11,11 @@ module for ``asa validate`` or ``asa plugins`` builds none of their own.
 
 from __future__ import annotations
 
-from typing import Any, Literal
+from typing import Any
 
 from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from asa_plugin.spec.types import StepLimit
 
 
 class FixedDurationParams(BaseModel):
@@ -30,7 +32,7 @@ class EndRegionParams(BaseModel):
     model_config = ConfigDict(extra="forbid", defer_build=True)
 
     eps: float = Field(0.1, gt=0, description="half side of the end-region hypercube (phi units)")
-    t_max: int | Literal["skill_cap"] = Field(
+    t_max: StepLimit = Field(
         150,
         description="stop after this many primitive steps at the latest; 'skill_cap': the "
         "hierarchy's cap of one skill execution (the env suite's skill_cap), so one setting "
