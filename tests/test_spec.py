@@ -240,3 +240,24 @@ def test_skill_goal_is_validated_with_line_and_suggestion(tmp_path):
     ]
     spec, _ = load_spec(write(tmp_path, MINIMAL + "skill_goal: {dims: changed}\n"))
     assert spec.skill_goal.dims == "changed"
+
+
+def test_max_duration_t_max_is_resolved_when_the_spec_validates(tmp_path):
+    """``detector.max_duration: t_max`` is the stop function's t_max once the spec validated
+    (the resolved spec still says ``t_max``); a stop function without t_max is reported at the
+    detector's line, before anything is built."""
+    path = write(tmp_path, MINIMAL + "detector: {kind: trie, max_duration: t_max}\n"
+                 "stop_function: {kind: end_region, t_max: 40}\n")
+    spec, _ = load_spec(path)
+    assert spec.detector.max_duration == 40
+    again, _ = load_spec(write(tmp_path, dump_resolved(spec), "resolved.yaml"))
+    assert "max_duration: t_max" in dump_resolved(spec) and again == spec
+    symbolic, _ = load_spec(path, overrides={"stop_function": {"t_max": "skill_cap"}})
+    assert symbolic.detector.max_duration == "skill_cap"  # the host fills in its skill cap
+    with pytest.raises(SpecError) as info:
+        load_spec(write(tmp_path, MINIMAL + "detector: {kind: trie, max_duration: t_max}\n"
+                        "stop_function: {kind: fixed_duration, n: 5}\n", "fixed.yaml"))
+    assert info.value.problems == [
+        f"{tmp_path / 'fixed.yaml'}:5 detector.max_duration: is 't_max', but stop_function "
+        "'fixed_duration' has no t_max; give max_duration in primitive steps, or use a stop "
+        "function with t_max (end_region)"]
