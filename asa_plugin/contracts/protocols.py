@@ -312,11 +312,15 @@ class IntegrationContext:
         start_features: the policy head's input features at the candidate's start observations,
             shape ``(count, h)`` (torch tensor), so integrators can favour the new skill there.
         generator: torch generator for random initialisation.
+        pseudo_features: the head's input features at a sample of the batch's decision states
+            where the candidate did not start, shape ``(k, h)``, or None when the adapter gives
+            none (``pseudo_rehearsal`` keeps the old behaviour there and refuses None).
     """
 
     candidate: Candidate
     start_features: Any = None
     generator: Any = None
+    pseudo_features: Any = None
 
 
 @runtime_checkable
