@@ -78,6 +78,7 @@ from asa_plugin.adapter_kit import (
     low_level_steps_of,
     make_sampler,
     mean_of,
+    pseudo_features_of,
     read_checkpoint,
     skill_cap_of,
     start_features_of,
@@ -425,10 +426,12 @@ class OptionCriticAdapter:
         n = self.n_skills
         integrator = integrator_for(integrator, candidate)
         features = start_features_of(candidate, self.start_features)
+        pseudo = pseudo_features_of(self.collect_batch(), candidate, self.start_features,
+                                    seed=self.seed * 1_000_003 + 2 * n)
         for offset, head in enumerate(("pi_head", "q_head")):
             grown = grow_head(getattr(self.net, head), integrator, candidate, features,
                               seed=self.seed * 1_000_003 + 2 * n + offset,
-                              optimizer=self.optimizer)
+                              optimizer=self.optimizer, pseudo_features=pseudo)
             setattr(self.net, head, grown)
         self.vec_env.add_skill(trained.skill)
         self.added_skills.append(trained.skill)

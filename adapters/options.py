@@ -45,6 +45,7 @@ from asa_plugin.adapter_kit import (
     integrator_for,
     low_level_steps_of,
     make_sampler,
+    pseudo_features_of,
     read_checkpoint,
     skill_cap_of,
     start_features_of,
@@ -345,10 +346,13 @@ class OptionsAdapter:
         """
         policy = self.policy
         n = self.n_skills
+        seed = self.seed * 1_000_003 + n
         policy.action_net = grow_head(
             policy.action_net, integrator_for(integrator, candidate), candidate,
-            start_features_of(candidate, self.start_features), seed=self.seed * 1_000_003 + n,
+            start_features_of(candidate, self.start_features), seed=seed,
             optimizer=policy.optimizer,
+            pseudo_features=pseudo_features_of(self.collect_batch(), candidate,
+                                               self.start_features, seed),
         )
         grown = spaces.Discrete(n + 1)
         policy.action_space = grown

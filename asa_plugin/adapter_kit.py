@@ -10,10 +10,10 @@ restorable env states. The bundled adapters and the minimal example all use thes
 * :func:`episode_metrics` (with :func:`mean_of` and :func:`low_level_steps_of`): the metrics
   ``asa run`` requires, averaged over the episodes that ended in an iteration (NaN when none
   did);
-* :func:`integrator_for`, :func:`start_features_of` and :func:`grow_head`: one more row in a
-  ``torch.nn.Linear`` head over skills, warm-started by the spec's integrator, the optimizer's
-  state kept, and the ``random`` integrator (with a warning) when there is no candidate to
-  imitate;
+* :func:`integrator_for`, :func:`start_features_of`, :func:`pseudo_features_of` and
+  :func:`grow_head`: one more row in a ``torch.nn.Linear`` head over skills, warm-started by the
+  spec's integrator, the optimizer's state kept, and the ``random`` integrator (with a warning)
+  when there is no candidate to imitate;
 * :func:`get_states`: restorable states of several env copies, in one call where the env
   offers ``get_states``;
 * :func:`read_checkpoint`: the files a ``save`` wrote without pickle, read back and checked,
@@ -41,7 +41,7 @@ from asa_plugin.contracts.protocols import (
     decision_reward,
     optional_member,
 )
-from asa_plugin.contracts.records import Candidate, Trajectory
+from asa_plugin.contracts.records import Batch, Candidate, Trajectory
 from asa_plugin.sampling.sampler import HierarchySampler
 from asa_plugin.sampling.skill_runner import get_states
 from asa_plugin.storage.files import read_back
@@ -55,6 +55,7 @@ __all__ = [
     "low_level_steps_of",
     "make_sampler",
     "mean_of",
+    "pseudo_features_of",
     "read_checkpoint",
     "skill_cap_of",
     "start_features_of",
@@ -163,6 +164,45 @@ def start_features_of(candidate: Candidate | None, features: Callable[[np.ndarra
     return features(np.asarray(candidate.start_observations))
 
 
+#: the most batch states whose features :func:`pseudo_features_of` computes
+PSEUDO_FEATURES_LIMIT = 16384
+
+
+def _row_keys(rows: np.ndarray) -> np.ndarray:
+    """One bytes key per row (float32), so rows can be matched with ``np.isin``."""
+    flat = np.ascontiguousarray(rows.reshape(len(rows), -1), dtype=np.float32)
+    return flat.view(np.dtype((np.void, flat.dtype.itemsize * flat.shape[1]))).ravel()
+
+
+def pseudo_features_of(
+    batch: Batch | None,
+    candidate: Candidate | None,
+    features: Callable[[np.ndarray], Any],
+    seed: int,
+    limit: int = PSEUDO_FEATURES_LIMIT,
+) -> Any:
+    """``features(observations)`` at the batch's decision states where none of the
+    candidate's occurrences started (what integrators see as ``pseudo_features``: the states
+    ``pseudo_rehearsal`` keeps the old behaviour at); at most ``limit`` of them, drawn without
+    replacement with ``seed``. None when the batch has no such state."""
+    if batch is None:
+        return None
+    observations = [step.start_obs for t in batch.trajectories for step in t.steps]
+    if not observations:
+        return None
+    obs = np.stack([np.asarray(o) for o in observations])
+    if candidate is not None and len(candidate.start_observations):
+        starts = np.asarray(candidate.start_observations)
+        if starts.shape[1:] == obs.shape[1:]:
+            obs = obs[~np.isin(_row_keys(obs), _row_keys(starts))]
+    if not len(obs):
+        return None
+    if len(obs) > limit:
+        rng = np.random.default_rng(int(seed))
+        obs = obs[np.sort(rng.choice(len(obs), size=int(limit), replace=False))]
+    return features(obs)
+
+
 def grow_head(
     head: Any,
     integrator: Integrator,
@@ -170,10 +210,12 @@ def grow_head(
     start_features: Any,
     seed: int,
     optimizer: Any = None,
+    pseudo_features: Any = None,
 ) -> Any:
     """``head`` (a ``torch.nn.Linear`` over skills) with one more output row for a new skill.
 
-    The row is ``integrator``'s warm start from the candidate and ``start_features``; a random
+    The row is ``integrator``'s warm start from the candidate, ``start_features`` and
+    ``pseudo_features`` (:func:`pseudo_features_of`; ``pseudo_rehearsal`` needs them); a random
     warm start draws from a torch generator seeded with ``seed``. The old rows are kept exactly;
     with ``optimizer`` the new parameters replace the old ones in it, their Adam moments kept
     for the old rows (:func:`asa_plugin.integration.integrators.grow_linear_head`). Pass the integrator
@@ -184,7 +226,8 @@ def grow_head(
     from asa_plugin.integration.integrators import grow_linear_head
 
     context = IntegrationContext(candidate=candidate, start_features=start_features,
-                                 generator=torch.Generator().manual_seed(int(seed)))
+                                 generator=torch.Generator().manual_seed(int(seed)),
+                                 pseudo_features=pseudo_features)
     return grow_linear_head(head, integrator, context, optimizer=optimizer)
 
 

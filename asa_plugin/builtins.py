@@ -16,7 +16,7 @@ from __future__ import annotations
 
 from asa_plugin.detection.decision_params import FScoreJumpParams, ManualParams, ThresholdParams
 from asa_plugin.detection.params import TrieDetectorParams
-from asa_plugin.integration.params import INTEGRATOR_PARAMS
+from asa_plugin.integration.params import INTEGRATOR_PARAMS, PseudoRehearsalParams
 from asa_plugin.plugins.hookspecs import hookimpl
 from asa_plugin.training.reward_params import HypercubeParams, L2ThresholdParams, ShapedParams
 from asa_plugin.training.sb3_params import SB3SkillFactoryParams
@@ -105,6 +105,10 @@ def asa_register_integrators(register):
     for name, cls in INTEGRATOR_CLASSES.items():
         register(name, f"asa_plugin.integration.integrators:{cls}", params=INTEGRATOR_PARAMS.get(name),
                  description=_INTEGRATOR_DESCRIPTIONS[name])
+    register("pseudo_rehearsal",
+             "asa_plugin.integration.pseudo_rehearsal:PseudoRehearsalIntegrator",
+             params=PseudoRehearsalParams, description="Fit the new unit: old shares kept at "
+             "batch states, prior share at the start states.")
 
 
 @hookimpl

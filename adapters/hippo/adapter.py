@@ -21,6 +21,7 @@ from asa_plugin.adapter_kit import (
     grow_head,
     integrator_for,
     mean_of,
+    pseudo_features_of,
     read_checkpoint,
     skill_cap_of,
     start_features_of,
@@ -248,12 +249,16 @@ class HippoAdapter:
         skill = trained.skill
         if candidate is None:
             candidate = getattr(trained, "candidate", None)
+        seed = _derived_seed(self.seed, 1000 + self.n_skills)
         with torch.no_grad():
-            start_features = start_features_of(
-                candidate, lambda obs: self.manager.features(torch.as_tensor(self.scaler(obs))))
+            def features(obs):
+                return self.manager.features(torch.as_tensor(self.scaler(obs)))
+
+            start_features = start_features_of(candidate, features)
+            pseudo = pseudo_features_of(self._last_batch, candidate, features, seed)
         self.manager.head = grow_head(
             self.manager.head, integrator_for(integrator, candidate), candidate, start_features,
-            seed=_derived_seed(self.seed, 1000 + self.n_skills), optimizer=self.optimizer,
+            seed=seed, optimizer=self.optimizer, pseudo_features=pseudo,
         )
         nets = [self.skill_net]
         if isinstance(self.value_net, LatentValue):

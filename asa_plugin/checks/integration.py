@@ -24,8 +24,8 @@ def check_integrator(integrator: Any, n: int = 4, h: int = 5,
     """Every check of an :class:`~asa_plugin.contracts.protocols.Integrator`.
 
     Called on a ``torch.nn.Linear`` head of ``n`` units over ``h`` features (after one Adam
-    step, so its optimizer has moments) with a candidate of skills ``(0, 1)`` and its start
-    features: it must return a finite float ``(n + 1, h)`` weight and ``(n + 1,)`` bias
+    step, so its optimizer has moments) with a candidate of skills ``(0, 1)``, its start
+    features and pseudo features: it must return a finite float ``(n + 1, h)`` weight and ``(n + 1,)`` bias
     (:func:`asa_plugin.integration.integrators.check_grown_head`, what the host checks), rows ``0..n-1``
     bit for bit the old ones, without changing the tensors it was given; grown through
     :func:`~asa_plugin.integration.integrators.grow_linear_head` with the optimizer, the head's old rows
@@ -43,6 +43,7 @@ def check_integrator(integrator: Any, n: int = 4, h: int = 5,
         linear = torch.nn.Linear(h, n)
     optimizer = torch.optim.Adam(linear.parameters(), lr=1e-2)
     features = torch.randn(6, h, generator=torch_rng)
+    others = torch.randn(20, h, generator=torch_rng)  # batch states where it did not start
     (linear(features) ** 2).sum().backward()
     optimizer.step()
     optimizer.zero_grad()
@@ -52,7 +53,8 @@ def check_integrator(integrator: Any, n: int = 4, h: int = 5,
 
     def context() -> IntegrationContext:
         return IntegrationContext(candidate=candidate, start_features=features[:3].clone(),
-                                  generator=torch.Generator().manual_seed(1))
+                                  generator=torch.Generator().manual_seed(1),
+                                  pseudo_features=others.clone())
 
     checks = Checks(record, INTEGRATOR_CHECKS, f"Integrator ({_name(integrator)})")
     weight = linear.weight.detach().clone()

@@ -63,6 +63,75 @@ class SubpathFirstParams(BaseModel):
     )
 
 
+#: the warm starts ``pseudo_rehearsal`` can start its fit from (every kind above)
+WarmStart = Literal["random", "random_biased", "start_obs_avg", "subpath_avg",
+                    "subpath_smooth_avg", "subpath_first"]
+
+
+class PseudoRehearsalParams(BaseModel):
+    """Parameters of the ``pseudo_rehearsal`` integrator (its maths:
+    :mod:`asa_plugin.integration.pseudo_rehearsal`)."""
+
+    model_config = ConfigDict(extra="forbid", defer_build=True)
+
+    init: WarmStart = Field(
+        "start_obs_avg",
+        description="the warm start the fit begins from (with that integrator's default "
+        "parameters)",
+    )
+    prior_share: float = Field(
+        0.5,
+        gt=0,
+        lt=1,
+        description="the new unit's target probability at the candidate's start states; 0.5 is "
+        "the smallest share that makes the new skill the most likely choice there whatever the "
+        "old policy did (1/(n+1) would only make it as likely as the average old skill)",
+    )
+    far_share: float = Field(
+        0.001,
+        ge=0,
+        lt=1,
+        description="the new unit's target probability at the pseudo-items (states of the "
+        "batch, or draws of the pseudo-input distribution): small, so the old skills keep "
+        "1 - far_share of their probability there on average; 0 asks for none at all (the "
+        "new skill is then hardly ever tried away from the start states)",
+    )
+    rehearsal_weight: float = Field(
+        1.0,
+        gt=0,
+        description="weight of the pseudo-items' mean loss; the start items' mean loss has "
+        "weight 1",
+    )
+    pseudo_items: int = Field(
+        1024,
+        ge=1,
+        le=1_000_000,
+        description="pseudo-items drawn (without replacement from the batch's states, or from "
+        "the Gaussian); fewer states than this: all of them",
+    )
+    pseudo_inputs: Literal["batch", "gaussian"] = Field(
+        "batch",
+        description="'batch': the head's features at states of the batch; 'gaussian': features "
+        "drawn from a normal with the batch features' mean and covariance",
+    )
+    optimizer: Literal["lbfgs", "adam"] = Field(
+        "lbfgs",
+        description="'lbfgs': full-batch L-BFGS with a strong-Wolfe line search (the loss is "
+        "convex in the new row and bias); 'adam': full-batch Adam steps at learning_rate",
+    )
+    epochs: int = Field(
+        100,
+        ge=1,
+        le=100_000,
+        description="full-batch iterations of the optimizer over all the items",
+    )
+    learning_rate: float = Field(
+        0.05,
+        gt=0,
+        description="Adam's step size (L-BFGS takes steps of 1 scaled by its line search)",
+    )
+
+
 #: kind -> params model (``None``: no parameters), for the registry in builtins.py
 INTEGRATOR_PARAMS: dict[str, type[BaseModel] | None] = {
     "random": RandomParams,
