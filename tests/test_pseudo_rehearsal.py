@@ -6,6 +6,8 @@ its features are ``tanh`` of Gaussian inputs (the batch) and a tight cluster in 
 candidate's start states), so that the batch holds states far from the start states.
 """
 
+import warnings
+
 import numpy as np
 import pytest
 import torch
@@ -60,7 +62,9 @@ def test_old_behaviour_kept_far_from_the_starts_and_new_skill_preferred_at_them(
     head, batch, starts, far = scene()
     integrator = PseudoRehearsalIntegrator(pseudo_inputs=pseudo_inputs)
     assert isinstance(integrator, Integrator)
-    weight, bias = integrator(head.weight, head.bias, context(starts, batch))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # both targets met: no warning
+        weight, bias = integrator(head.weight, head.bias, context(starts, batch))
     # the old rows and biases bit for bit
     assert torch.equal(weight[:N], head.weight) and torch.equal(bias[:N], head.bias)
     old, new = probabilities(head.weight, head.bias, far), probabilities(weight, bias, far)
@@ -84,6 +88,14 @@ def test_old_behaviour_kept_far_from_the_starts_and_new_skill_preferred_at_them(
     assert fit["start_share_before"] == pytest.approx(float(warm.mean()), abs=1e-6)
     assert fit["start_share_after"] == pytest.approx(float(share.mean()), abs=1e-6)
     assert fit["far_share_after"] < 0.003 < fit["far_share_before"]
+
+
+def test_a_warning_when_the_features_cannot_tell_the_starts_apart():
+    head, batch, _, _ = scene()
+    starts = batch[:STARTS].clone()  # start states like any other state of the batch
+    with pytest.warns(UserWarning, match=r"do not tell the candidate's start states from the "
+                                         r"batch's other states.*raise rehearsal_weight"):
+        PseudoRehearsalIntegrator()(head.weight, head.bias, context(starts, batch[STARTS:]))
 
 
 def test_prior_and_far_share_are_what_the_fit_aims_at():

@@ -18,6 +18,10 @@ start_obs_avg         average of the old rows weighted by how often the policy c
 subpath_avg           mean of the rows of the skills in the candidate sequence
 subpath_smooth_avg    weighted mean, position ``j`` of the sequence weighted ``decay**j``
 subpath_first         row of the sequence's first skill (optionally plus small noise)
+pseudo_rehearsal      one of the above, then fitted so that the new skill takes ``far_share`` of
+                      the probability at the batch's other states (the old skills keep the rest)
+                      and ``prior_share`` at the start states (its own module,
+                      :mod:`asa_plugin.integration.pseudo_rehearsal`, with the maths)
 ====================  ===========================================================================
 
 :func:`grow_linear_head` applies an integrator to a ``torch.nn.Linear`` and swaps the grown

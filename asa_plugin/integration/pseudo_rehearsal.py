@@ -53,8 +53,12 @@ softmax(l(f), z(f))`` over ``n + 1`` skills.
 
 5. **Fit** ``theta`` from ``theta_0`` for ``epochs`` full-batch iterations: L-BFGS with a
    strong-Wolfe line search (the default; a convex problem in ``h + 1`` numbers), or Adam at
-   ``learning_rate``. The rows are not regularised otherwise: directions of feature space no
-   item spans get no gradient and keep the warm start.
+   ``learning_rate``, both in whitened features (centred, and scaled along the eigenvectors of
+   the items' weighted covariance: the same minimiser, far better conditioned). The row is not
+   regularised otherwise: directions of feature space no item spans keep the warm start.
+   When the features cannot tell the start states from the others (an early, barely trained
+   high level), no row meets both targets; the minimum is a compromise that ``lambda`` tilts,
+   and a warning gives the shares reached.
 
 Why ``prior_share`` 0.5 by default: the new skill is the most likely choice at a start state
 iff ``q_new >= (1 - q_new) max_i p_i``, i.e. ``q_new >= max_i p_i / (1 + max_i p_i)``, which
@@ -70,6 +74,8 @@ outputs as logits, as ``start_obs_avg`` does. The last fit's shares are kept in
 """
 
 from __future__ import annotations
+
+import warnings
 
 import torch
 
@@ -140,36 +146,57 @@ class PseudoRehearsalIntegrator(HeadIntegrator):
         """``-L(f) = -logsumexp(W f + b)`` per item: ``q_new = sigmoid(w . f + c - L(f))``."""
         return -torch.logsumexp(features @ weight.T + bias, dim=1)
 
-    def loss(self, theta: torch.Tensor, items: torch.Tensor, offsets: torch.Tensor,
-             targets: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
-        """``J(theta)`` without its constant: ``sum weight * (softplus(u) - t_new u)``."""
-        u = items @ theta[:-1] + theta[-1] + offsets
+    @staticmethod
+    def loss(u: torch.Tensor, targets: torch.Tensor, weights: torch.Tensor) -> torch.Tensor:
+        """``J`` without its constant, from ``u = z - L`` per item:
+        ``sum weight * (softplus(u) - t_new u)``."""
         return (weights * (torch.nn.functional.softplus(u) - targets * u)).sum()
 
     # 5. the fit ----------------------------------------------------------------------------
 
+    @staticmethod
+    def whitening(items: torch.Tensor, weights: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """``mu (h,)`` and ``A (r, h)`` such that ``A (f - mu)`` has the identity as its weighted
+        covariance over the items, in the ``r`` directions they span."""
+        share = weights / weights.sum()
+        mu = share @ items
+        centred = items - mu
+        values, vectors = torch.linalg.eigh(centred.T @ (centred * share[:, None]))
+        spanned = values > values.max().clamp(min=0.0) * 1e-10
+        return mu, (vectors[:, spanned] / values[spanned].sqrt()).T
+
     def fit(self, theta0: torch.Tensor, items, offsets, targets, weights) -> torch.Tensor:
-        """``theta`` after ``epochs`` full-batch iterations of the optimizer from ``theta0``."""
-        theta = theta0.clone().requires_grad_(True)
+        """``theta`` after ``epochs`` full-batch iterations of the optimizer from ``theta0``.
+
+        The optimizer moves ``theta = theta0 + (A^T d, e - d . A mu)``, i.e. ``u = u_0 + d . A (f -
+        mu) + e``: the same problem in whitened features, which L-BFGS and Adam solve in far fewer
+        iterations than in the raw, correlated ones (a trained MLP's units are).
+        """
+        mu, a = self.whitening(items, weights)
+        x = (items - mu) @ a.T
+        u0 = items @ theta0[:-1] + theta0[-1] + offsets
+        step = torch.zeros(x.shape[1] + 1, dtype=torch.float64, requires_grad=True)
 
         def closure() -> torch.Tensor:
             optimizer.zero_grad()
-            value = self.loss(theta, items, offsets, targets, weights)
+            value = self.loss(u0 + x @ step[:-1] + step[-1], targets, weights)
             value.backward()
             return value
 
         with torch.enable_grad():  # the host grows heads under torch.no_grad()
             if self.params.optimizer == "lbfgs":
                 optimizer = torch.optim.LBFGS(
-                    [theta], lr=1.0, max_iter=self.params.epochs, history_size=20,
+                    [step], lr=1.0, max_iter=self.params.epochs, history_size=20,
                     tolerance_grad=1e-10, tolerance_change=1e-14,
                     line_search_fn="strong_wolfe")
                 optimizer.step(closure)
             else:
-                optimizer = torch.optim.Adam([theta], lr=self.params.learning_rate)
+                optimizer = torch.optim.Adam([step], lr=self.params.learning_rate)
                 for _ in range(self.params.epochs):
                     optimizer.step(closure)
-        return theta.detach()
+        step = step.detach()
+        row = a.T @ step[:-1]
+        return theta0 + torch.cat([row, (step[-1] - row @ mu).reshape(1)])
 
     def new_unit(self, weight, bias, context):
         h = weight.shape[1]
@@ -191,7 +218,16 @@ class PseudoRehearsalIntegrator(HeadIntegrator):
         # 5. fit
         theta0 = torch.cat([row0.reshape(-1).to(torch.float64), bias0.reshape(1)])
         theta = self.fit(theta0, items, offsets, targets, weights)
-        self.last_fit = self._report(theta0, theta, far, starts, offsets, len(far))
+        self.last_fit = fit = self._report(theta0, theta, far, starts, offsets, len(far))
+        if (fit["far_share_after"] > p.far_share + 0.05
+                or abs(fit["start_share_after"] - p.prior_share) > 0.1):
+            warnings.warn(
+                "pseudo_rehearsal: the head's features do not tell the candidate's start states "
+                f"from the batch's other states: the new skill's mean share is "
+                f"{fit['far_share_after']:.3f} at those (far_share {p.far_share}) and "
+                f"{fit['start_share_after']:.3f} at the start states (prior_share "
+                f"{p.prior_share}); raise rehearsal_weight to keep more of the old behaviour",
+                stacklevel=2)
         return theta[:-1], theta[-1]
 
     @staticmethod
