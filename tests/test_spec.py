@@ -257,7 +257,7 @@ def test_max_duration_t_max_is_resolved_when_the_spec_validates(tmp_path):
     with pytest.raises(SpecError) as info:
         load_spec(write(tmp_path, MINIMAL + "detector: {kind: trie, max_duration: t_max}\n"
                         "stop_function: {kind: fixed_duration, n: 5}\n", "fixed.yaml"))
-    assert info.value.problems == [
+    assert info.value.problems == [(
         f"{tmp_path / 'fixed.yaml'}:5 detector.max_duration: is 't_max', but stop_function "
         "'fixed_duration' has no t_max; give max_duration in primitive steps, or use a stop "
-        "function with t_max (end_region)"]
+        "function with t_max (end_region)")]
