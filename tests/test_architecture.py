@@ -230,12 +230,10 @@ def declared_members(root: Path, contracts: tuple[str, ...] = CONTRACTS) -> set[
     return names
 
 
-def undeclared_probes(root: Path, declared: set[str], optional: set[str],
-                      allowed: dict[tuple[str, str], str]) -> list[str]:
-    """``file:line: probe`` for each ``getattr(x, "name", ...)`` or ``hasattr(x, "name")`` of
-    a name not in ``declared`` and each ``optional_member(x, "name", ...)`` of one not in
-    ``optional``, below ``root``, but for the ``(file, name)`` pairs of ``allowed``."""
-    problems = []
+def _probes(root: Path, declared: set[str], optional: set[str]) -> list[tuple[str, int, str, str]]:
+    """``(file, line, function, name)`` of each ``getattr``/``hasattr`` of a name not in
+    ``declared`` and each ``optional_member`` of one not in ``optional``, below ``root``."""
+    found = []
     for path in _modules(root):
         file = path.relative_to(root).as_posix()
         for node in ast.walk(ast.parse(path.read_text(), filename=str(path))):
@@ -253,21 +251,31 @@ def undeclared_probes(root: Path, declared: set[str], optional: set[str],
                 known = name in optional
             else:
                 continue
-            if not known and (file, name) not in allowed:
-                problems.append((file, node.lineno, f"{called}(..., {name!r})"))
-    return [f"{file}:{line}: {probe}" for file, line, probe in sorted(problems)]
+            if not known:
+                found.append((file, node.lineno, called, name))
+    return sorted(found)
+
+
+def undeclared_probes(root: Path, declared: set[str], optional: set[str],
+                      allowed: dict[tuple[str, str], str]) -> list[str]:
+    """``file:line: probe`` for each ``getattr(x, "name", ...)`` or ``hasattr(x, "name")`` of
+    a name not in ``declared`` and each ``optional_member(x, "name", ...)`` of one not in
+    ``optional``, below ``root``, but for the ``(file, name)`` pairs of ``allowed``."""
+    return [f"{file}:{line}: {called}(..., {name!r})"
+            for file, line, called, name in _probes(root, declared, optional)
+            if (file, name) not in allowed]
 
 
 def test_the_core_probes_only_declared_members():
     from asa_plugin.contracts.optional import OPTIONAL_MEMBERS
 
     optional = {name for members in OPTIONAL_MEMBERS.values() for name in members}
-    problems = undeclared_probes(CORE, declared_members(CORE), optional, THIRD_PARTY_PROBES)
+    probes = _probes(CORE, declared_members(CORE), optional)
+    problems = [f"{file}:{line}: {called}(..., {name!r})" for file, line, called, name in probes
+                if (file, name) not in THIRD_PARTY_PROBES]
     assert not problems, ("probes of members no contract declares (declare them in "
                           "asa_plugin/contracts/optional.py):\n" + "\n".join(problems))
-    unused = [key for key in THIRD_PARTY_PROBES
-              if undeclared_probes(CORE, declared_members(CORE), optional, {
-                  k: v for k, v in THIRD_PARTY_PROBES.items() if k != key}) == []]
+    unused = sorted(set(THIRD_PARTY_PROBES) - {(file, name) for file, _, _, name in probes})
     assert not unused, f"allowed probes the core no longer makes: {unused}"
 
 
