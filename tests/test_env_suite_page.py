@@ -236,7 +236,7 @@ def test_the_package_installs_and_registers_through_the_entry_point(tmp_path, ca
         assert main(["check", str(tmp_path / "grid_room_spec.yaml")]) == 0
         table = capsys.readouterr().out
         assert re.search(r"^env +grid/GridRoom-v0 .*passed$", table, flags=re.MULTILINE), table
-        assert re.search(r"\b0 failed\b", table) and not re.search(r" failed$", table, re.M), table
+        assert re.search(r"\b0 failed\b", table) and not re.search(r" failed$", table, re.MULTILINE), table
     finally:
         sys.path.remove(str(target))
         sys.modules.pop("grid_room", None)
