@@ -150,11 +150,12 @@ def run_raw(batch, rng, n_ticks: int) -> tuple[float, int, int, float]:
 
 
 #: the learner and skill code paths the whole runs had before the second speed round (issue 27):
-#: sb3-contrib's TRPO update, learned skills ticked one numpy forward per low-level step, the
-#: wheeled Maze-bot robot; every one is still a spec field, so "today" and "before" run side by side
+#: sb3-contrib's TRPO update (high level and skill factory), learned skills ticked one numpy
+#: forward per low-level step, the wheeled Maze-bot robot; every one is still a spec field, so "today" and "before" run side by side
 BEFORE_LEARNER = ["adapter.fisher=autograd", "adapter.fvp_sub_sampling=1",
                   "adapter.critic_fit=minibatch"]
-BEFORE_SKILLS = ["skill_training.compiled_run=false"]
+BEFORE_SKILLS = ["skill_training.compiled_run=false", "skill_training.fisher=autograd",
+                 "skill_training.fvp_sub_sampling=1", "skill_training.critic_fit=minibatch"]
 WHOLE_RUNS = [  # label, spec, the --set of the code paths before, the target (s) of today's
     ("Coin-gatherer base", "coin_gatherer_base.yaml", BEFORE_LEARNER, 45),
     ("Coin-gatherer ASA", "coin_gatherer.yaml", BEFORE_LEARNER + BEFORE_SKILLS, 120),
@@ -173,15 +174,17 @@ def whole_run(spec: str, run_dir: Path, settings: list[str]) -> tuple[float, dic
     return wall, json.loads((run_dir / "timings.json").read_text())
 
 
-def whole_runs(out: Path, before: bool = True) -> None:
+def whole_runs(out: Path, before: bool = True, only: str | None = None) -> None:
     """``asa run`` at the paper's budget, one at a time: the four runs with today's defaults,
     then (if ``before``) those with code paths of this round again with the paths before it
     (the slowest last, so an interrupted benchmark still has every run of today): wall time,
     time split and the high-level learner's time per update (``learner_update`` / iterations)."""
     print(f"# whole runs at the paper budget, one at a time; load {os.getloadavg()[0]:.2f}")
-    jobs = [(label, spec, "today", [], target) for label, spec, _, target in WHOLE_RUNS]
+    chosen = [run for run in WHOLE_RUNS
+              if only is None or any(w.strip().lower() in run[0].lower() for w in only.split(","))]
+    jobs = [(label, spec, "today", [], target) for label, spec, _, target in chosen]
     jobs += [(label, spec, "before", settings, target)
-             for label, spec, settings, target in WHOLE_RUNS if before and settings]
+             for label, spec, settings, target in chosen if before and settings]
     for label, spec, which, extra, target in jobs:
         run_dir = out / f"{spec.replace('.yaml', '')}_{which}"
         wall, timings = whole_run(spec, run_dir, extra)
@@ -192,7 +195,7 @@ def whole_runs(out: Path, before: bool = True) -> None:
                    if which == "today" else ", ".join(extra))
         print(f"{label:20s} {which:6s} {wall:6.0f} s wall, {per_update * 1e3:4.0f} ms per "
               f"update ({split}; load {os.getloadavg()[0]:.2f}; {verdict})", flush=True)
-    for label, _, settings, _ in WHOLE_RUNS:
+    for label, _, settings, _ in chosen:
         if not settings:
             print(f"{label:20s} no code path of this round applies (its defaults are the "
                   "earlier ones), so it runs once")
@@ -241,6 +244,9 @@ def main() -> None:
                         "Maze-bot's physics per step for both robots and the CLI start-up")
     parser.add_argument("--no-before", action="store_true",
                         help="with --whole-runs: only today's code paths")
+    parser.add_argument("--only", default=None, metavar="LABELS",
+                        help="with --whole-runs: only the runs whose label contains one of these "
+                        "comma-separated words, e.g. 'base,Coin-gatherer ASA'")
     args = parser.parse_args()
     suite = CoinGathererSuite()
     rng = np.random.default_rng(0)
@@ -307,10 +313,11 @@ def main() -> None:
     before, today = updates["sb3-contrib's update (before)"], updates["today's defaults"]
     print(f"TRPO update, before / today: {before / today:.1f}x (target: today's <= 0.080 s)")
     if args.whole_runs:
-        cli_startup(args.repeats)
-        maze_robot_costs()
+        if args.only is None:  # --only: the chosen whole runs alone
+            cli_startup(args.repeats)
+            maze_robot_costs()
         with tempfile.TemporaryDirectory() as tmp:
-            whole_runs(Path(tmp), before=not args.no_before)
+            whole_runs(Path(tmp), before=not args.no_before, only=args.only)
 
 
 if __name__ == "__main__":
