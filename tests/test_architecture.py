@@ -43,7 +43,7 @@ THIRD_PARTY_PROBES: dict[tuple[str, str], str] = {
     ("storage/plain_decode.py", "__setstate__"): "Python's object protocol",
     ("contracts/boundary.py", "__dict__"): "Python objects of any class (slots have none)",
     ("checks/adapter.py", "__dict__"): "Python objects of any class (slots have none)",
-    ("plugins/registry.py", "__module__"): "a registered factory: any Python callable",
+    ("plugins/registration.py", "__module__"): "a registered factory: any Python callable",
     ("plugins/registry.py", "__doc__"): "a registered factory: any Python callable",
     ("plugins/registry.py", "dist"): "importlib.metadata.EntryPoint (no dist before 3.10)",
     ("run/failures.py", "__name__"): "a pluggy plugin: a module or any object",

@@ -31,6 +31,7 @@ from asa_plugin.contracts.checking import (
     ContractError,
 )
 from asa_plugin.contracts.optional import Closable
+from asa_plugin.plugins.roles import strategy_fields
 
 #: spec section -> field -> the value ``asa check`` lowers it to (when the section's parameter
 #: model has the field and its value is a larger integer)
@@ -44,11 +45,8 @@ TINY: dict[str, dict[str, int]] = {
 #: high-level steps per env copy in one of the adapter's iterations (``budget``)
 TINY_STEPS_PER_COPY = 5
 
-#: spec section -> role in the registry
-SECTION_ROLES = {"env": "env", "adapter": "adapter", "detector": "detector",
-                 "decision_rule": "decision_rule", "reward": "reward",
-                 "stop_function": "stop_function", "integrator": "integrator",
-                 "skill_training": "skill_factory"}
+#: spec section -> role in the registry (from the role table)
+SECTION_ROLES = strategy_fields()
 
 
 @dataclass

@@ -13,7 +13,7 @@ once per strategy::
     def asa_register_detectors(register):
         register("my_detector", MyDetector, params=MyDetectorParams, description="...")
 
-``register(name, factory, params=None, description="")``:
+``register(name, factory, params=None, description="", **options)``:
 
 * ``name`` is the ``kind`` users write in YAML (envs use their gymnasium id);
 * ``factory`` builds the strategy from the validated parameters (see ``docs/architecture.md``
@@ -21,7 +21,12 @@ once per strategy::
   the registry imports only when a run first builds the strategy (so listing plugins and
   validating specs import no heavy library; keep ``params`` in a light module then);
 * ``params`` is a pydantic model (``extra="forbid"``) of the parameters without ``kind``, or
-  ``None`` when the strategy takes none.
+  ``None`` when the strategy takes none;
+* ``options`` are the role's registration options (:attr:`Role.options`): an env suite may
+  name the adapter a spec without ``adapter.kind`` uses, ``default_adapter="options"``.
+
+One registration hook per role of :data:`asa_plugin.plugins.roles.ROLE_TABLE`, made from it
+below (``asa_register_detectors``, ..., ``asa_register_envs``).
 
 Lifecycle hooks are called by the ``asa run`` loop; their return values are ignored.
 """
@@ -33,58 +38,39 @@ from typing import Any
 
 import pluggy
 
+from asa_plugin.plugins.roles import ROLE_TABLE, Role, registration_hooks
+
 PROJECT_NAME = "asa_plugin"
 
 hookspec = pluggy.HookspecMarker(PROJECT_NAME)
 hookimpl = pluggy.HookimplMarker(PROJECT_NAME)
 
-#: ``register(name, factory, params=None, description="")``; ``factory`` is a callable or a
+#: ``register(name, factory, params=None, description="", **options)``; ``factory`` is a callable or a
 #: ``"module:attr"`` import path
 RegisterCallback = Callable[..., None]
 
 
-# ---- registration hooks: one per role -----------------------------------------------------
+# ---- registration hooks: one per role of the role table ----------------------------------
 
 
-@hookspec
-def asa_register_detectors(register: RegisterCallback) -> None:
-    """Register detectors: ``factory(**params)`` -> object with ``detect(batch)``."""
+def _registration_hook(role: Role) -> Callable[[RegisterCallback], None]:
+    """The hookspec ``asa_register_<role>s(register)`` of one role."""
+
+    def spec(register: RegisterCallback) -> None:
+        pass
+
+    spec.__name__ = spec.__qualname__ = role.hook
+    spec.__module__ = __name__
+    extra = ", " + ", ".join(f"{name}=None" for name in role.options) if role.options else ""
+    spec.__doc__ = (f"Register {role.plural}: ``register(name, factory, params=None, "
+                    f"description=''{extra})``; the host calls ``{role.call}`` -> "
+                    f"``{role.contract}``.")
+    return hookspec(spec)
 
 
-@hookspec
-def asa_register_decision_rules(register: RegisterCallback) -> None:
-    """Register decision rules: ``factory(**params)`` -> object with ``decide(...)``."""
-
-
-@hookspec
-def asa_register_rewards(register: RegisterCallback) -> None:
-    """Register skill-training rewards: ``factory(**params)`` -> ``SkillReward``."""
-
-
-@hookspec
-def asa_register_stop_functions(register: RegisterCallback) -> None:
-    """Register stop functions: ``factory(context=StopFunctionContext, **params)``."""
-
-
-@hookspec
-def asa_register_integrators(register: RegisterCallback) -> None:
-    """Register integrators: ``factory(**params)`` -> ``Integrator``."""
-
-
-@hookspec
-def asa_register_skill_factories(register: RegisterCallback) -> None:
-    """Register skill factories: ``factory(**params)`` -> ``SkillFactory``."""
-
-
-@hookspec
-def asa_register_adapters(register: RegisterCallback) -> None:
-    """Register HRL adapters: ``factory(suite=EnvSuite, seed=int, steps_per_iteration=int,
-    **params)`` -> ``HRLAdapter``."""
-
-
-@hookspec
-def asa_register_envs(register: RegisterCallback) -> None:
-    """Register env suites under their gymnasium id: ``factory(**params)`` -> ``EnvSuite``."""
+for _role in ROLE_TABLE:
+    globals()[_role.hook] = _registration_hook(_role)
+del _role
 
 
 # ---- lifecycle hooks: called by the ASA loop ----------------------------------------------
@@ -110,16 +96,7 @@ def asa_iteration_end(iteration: int, metrics: dict[str, Any]) -> None:
     """An ASA iteration ended with ``metrics`` (what is logged for that iteration)."""
 
 
-#: role -> name of its registration hook
-REGISTRATION_HOOKS: dict[str, str] = {
-    "detector": "asa_register_detectors",
-    "decision_rule": "asa_register_decision_rules",
-    "reward": "asa_register_rewards",
-    "stop_function": "asa_register_stop_functions",
-    "integrator": "asa_register_integrators",
-    "skill_factory": "asa_register_skill_factories",
-    "adapter": "asa_register_adapters",
-    "env": "asa_register_envs",
-}
+#: role -> name of its registration hook (from :data:`~asa_plugin.plugins.roles.ROLE_TABLE`)
+REGISTRATION_HOOKS: dict[str, str] = registration_hooks()
 
 ROLES: tuple[str, ...] = tuple(REGISTRATION_HOOKS)

@@ -23,135 +23,31 @@ Typical use::
 
 from __future__ import annotations
 
-import difflib
 import importlib
 import importlib.metadata
 import logging
-import re
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
 from typing import Any
 
 import pluggy
 from pydantic import BaseModel, ValidationError
 
-from asa_plugin.errors import AsaError
 from asa_plugin.plugins import hookspecs
-from asa_plugin.plugins.hookspecs import REGISTRATION_HOOKS, ROLES
+from asa_plugin.plugins.registration import (
+    FACTORY_PATH,
+    PluginError,
+    Registration,
+    RegistryError,
+    Unavailable,
+    did_you_mean,
+)
+from asa_plugin.plugins.roles import ROLE_TABLE, Role
 
 logger = logging.getLogger(__name__)
 
 ENTRY_POINT_GROUP = "asa_plugin"
 BUILTIN_PLUGIN_NAME = "asa_plugin.builtins"
 BUILTIN_DISTRIBUTION = "asa-plugin"
-
-
-class PluginError(AsaError):
-    """A plugin could not be loaded, or registered something invalid."""
-
-
-class RegistryError(PluginError):
-    """A registration is invalid or a strategy name is unknown."""
-
-
-# ---- records -------------------------------------------------------------------------------
-
-#: ``"package.module:attr"`` (``attr`` may be dotted, e.g. ``Class.from_params``)
-FACTORY_PATH = re.compile(r"^[A-Za-z_]\w*(\.[A-Za-z_]\w*)*:[A-Za-z_]\w*(\.[A-Za-z_]\w*)*$")
-
-
-@dataclass(frozen=True)
-class Registration:
-    """One strategy made available by a plugin.
-
-    Attributes:
-        role: one of :data:`asa_plugin.plugins.hookspecs.ROLES`.
-        name: the ``kind`` users write in YAML.
-        target: what the plugin registered as the factory: the callable, or its import path
-            ``"module:attr"`` (imported on first use of :attr:`factory`).
-        params: pydantic model of the parameters (without ``kind``), or ``None``.
-        description: one line shown by ``asa plugins``.
-        plugin: name of the plugin in the plugin manager.
-        distribution: installed distribution that provides the plugin ("" if none).
-        version: version of that distribution ("" if none).
-    """
-
-    role: str
-    name: str
-    target: Callable[..., Any] | str
-    params: type[BaseModel] | None
-    description: str
-    plugin: str
-    distribution: str = ""
-    version: str = ""
-
-    @property
-    def lazy(self) -> bool:
-        """True when the factory was registered by import path (imported on first use)."""
-        return isinstance(self.target, str)
-
-    @property
-    def module(self) -> str:
-        """The module that defines the factory, named without importing it."""
-        if isinstance(self.target, str):
-            return self.target.partition(":")[0]
-        return getattr(self.target, "__module__", "") or ""
-
-    @property
-    def factory(self) -> Callable[..., Any]:
-        """The callable that builds the strategy (see ``docs/architecture.md`` for each role's
-        call); a factory registered by path is imported here, on first use.
-
-        Raises:
-            PluginError: the module cannot be imported, lacks the attribute, or the attribute
-                is not callable; the message names the plugin, the path and the cause.
-        """
-        if not isinstance(self.target, str):
-            return self.target
-        return _load_factory(self)
-
-    @property
-    def source(self) -> str:
-        """``distribution (version)``, or ``plugin`` when not installed from a distribution."""
-        if self.distribution:
-            return f"{self.distribution} ({self.version})" if self.version else self.distribution
-        return f"plugin {self.plugin}"
-
-
-@dataclass(frozen=True)
-class Unavailable:
-    """A strategy (or a whole module of them) a plugin could not register, and why."""
-
-    role: str
-    what: str
-    reason: str
-    plugin: str
-
-
-def _load_factory(reg: Registration) -> Callable[..., Any]:
-    """Import ``reg.target`` (``"module:attr"``); modules are cached by ``sys.modules``."""
-    path = str(reg.target)
-    module_name, _, attr = path.partition(":")
-    where = (f"{reg.role} {reg.name!r} of plugin {reg.plugin!r} ({reg.source}), factory "
-             f"{path!r}")
-    try:
-        obj: Any = importlib.import_module(module_name)
-    except Exception as exc:  # re-raised with the strategy and plugin named
-        raise PluginError(
-            f"could not import {module_name} for {where}: {type(exc).__name__}: {exc}. Install "
-            f"what the module needs, or choose another {reg.role} kind."
-        ) from exc
-    for part in attr.split("."):
-        if not hasattr(obj, part):
-            raise PluginError(
-                f"{where}: {module_name} has no attribute {attr!r}; fix the path given to "
-                "register() (\"module:attr\")."
-            )
-        obj = getattr(obj, part)
-    if not callable(obj):
-        raise PluginError(f"{where}: {path} is a {type(obj).__name__}, not a callable; register "
-                          "a class or function.")
-    return obj
 
 
 # ---- plugin manager ------------------------------------------------------------------------
@@ -262,19 +158,15 @@ def plugin_distribution(name: str) -> tuple[str, str]:
     return _distributions.get(name, ("", ""))
 
 
-def did_you_mean(word: str, choices: list[str] | tuple[str, ...]) -> str:
-    """``"; did you mean 'x'?"`` for the closest choice, or ``""``."""
-    close = difflib.get_close_matches(str(word), list(choices), n=1, cutoff=0.6)
-    return f"; did you mean {close[0]!r}?" if close else ""
-
-
 # ---- registry ------------------------------------------------------------------------------
 
 
 class Registrar:
     """The ``register`` callback handed to one plugin's registration hook for one role.
 
-    ``register(name, factory, params=None, description="")`` adds a strategy; ``factory`` is
+    ``register(name, factory, params=None, description="", **options)`` adds a strategy
+    (``options``: the role's registration options, e.g. an env suite's
+    ``default_adapter="options"``, the adapter kind of a spec that names none); ``factory`` is
     the callable, or its import path ``"module:attr"`` to import it only when a run builds the
     strategy (then ``params`` should come from a module that imports nothing heavy, and the
     description is best given: without importing the factory it cannot come from its
@@ -287,6 +179,7 @@ class Registrar:
         self._registry = registry
         self.role = role
         self.plugin = plugin
+        self._options = registry.role(role).options
 
     def __call__(
         self,
@@ -294,9 +187,20 @@ class Registrar:
         factory: Callable[..., Any] | str,
         params: type[BaseModel] | None = None,
         description: str = "",
+        **options: Any,
     ) -> None:
         dist, version = _distributions.get(self.plugin, ("", ""))
         where = f"plugin {self.plugin!r}"
+        for option, value in options.items():
+            if option not in self._options:
+                allowed = ", ".join(self._options) or "none"
+                raise RegistryError(
+                    f"{where}: register() of {self.role} {name!r} got the unknown keyword "
+                    f"{option!r}{did_you_mean(option, self._options)} (a {self.role} takes "
+                    f"name, factory, params, description; options: {allowed})")
+            if value is not None and not (isinstance(value, str) and value):
+                raise RegistryError(f"{where}: {option} of {self.role} {name!r} must be a "
+                                    f"non-empty string (a kind) or None, not {value!r}")
         if not isinstance(name, str) or not name:
             raise RegistryError(f"{where}: a {self.role} name must be a non-empty string, "
                                 f"not {name!r}")
@@ -325,7 +229,7 @@ class Registrar:
             description = doc.splitlines()[0] if doc else ""
         self._registry._add(
             Registration(self.role, name, factory, params, description, self.plugin, dist,
-                         version)
+                         version, {k: v for k, v in options.items() if v is not None})
         )
 
     def unavailable(self, what: str, reason: str) -> None:
@@ -336,17 +240,20 @@ class Registrar:
 
 
 class Registry:
-    """Every registered strategy, by role and name."""
+    """Every registered strategy, by role and name; ``roles`` is the role table it keeps
+    (:data:`asa_plugin.plugins.roles.ROLE_TABLE` unless given)."""
 
-    def __init__(self) -> None:
-        self._by_role: dict[str, dict[str, Registration]] = {role: {} for role in ROLES}
+    def __init__(self, roles: tuple[Role, ...] = ROLE_TABLE) -> None:
+        self.roles: tuple[Role, ...] = tuple(roles)
+        self._role: dict[str, Role] = {role.name: role for role in self.roles}
+        self._by_role: dict[str, dict[str, Registration]] = {r.name: {} for r in self.roles}
         self.unavailable: list[Unavailable] = []
 
     @classmethod
     def from_plugin_manager(cls, pm: pluggy.PluginManager) -> Registry:
         """Call every plugin's registration hooks, one plugin at a time."""
         registry = cls()
-        for role, hook_name in REGISTRATION_HOOKS.items():
+        for role, hook_name in ((r.name, r.hook) for r in registry.roles):
             hook = getattr(pm.hook, hook_name)
             # pluggy returns implementations last-registered first; register in plugin order.
             for impl in reversed(hook.get_hookimpls()):
@@ -376,13 +283,31 @@ class Registry:
 
     # -- queries --
 
+    def role(self, name: str) -> Role:
+        """The record of role ``name``; :class:`RegistryError` with a suggestion."""
+        self._roles(name)
+        return self._role[name]
+
+    def default_kind(self, role: str, spec: Mapping[str, Any]) -> str | None:
+        """The kind a spec that names none of ``role`` uses: the role's default, or the one a
+        registration of another role gives (the env suite's ``default_adapter``); None when
+        neither does (or the other role's kind is unknown)."""
+        record = self.role(role)
+        if record.default_from is None:
+            return record.default_kind
+        other, option = record.default_from
+        section = spec.get(self.role(other).spec_field)
+        kind = section.get("kind") if isinstance(section, Mapping) else None
+        reg = self._by_role[other].get(kind) if isinstance(kind, str) else None
+        return reg.options.get(option) if reg is not None else None
+
     def names(self, role: str) -> list[str]:
         """Registered names of ``role``, in registration order."""
         return list(self._roles(role))
 
     def registrations(self, role: str | None = None) -> list[Registration]:
         """Registrations of ``role`` (all roles when None), in registration order."""
-        roles = ROLES if role is None else (role,)
+        roles = tuple(self._role) if role is None else (role,)
         return [reg for r in roles for reg in self._roles(r).values()]
 
     def get(self, role: str, name: str) -> Registration:
@@ -402,8 +327,8 @@ class Registry:
 
     def _roles(self, role: str) -> dict[str, Registration]:
         if role not in self._by_role:
-            raise RegistryError(f"unknown role {role!r}{did_you_mean(role, ROLES)} "
-                                f"(roles: {', '.join(ROLES)})")
+            raise RegistryError(f"unknown role {role!r}{did_you_mean(role, list(self._role))} "
+                                f"(roles: {', '.join(self._role)})")
         return self._by_role[role]
 
     # -- building --
@@ -415,9 +340,10 @@ class Registry:
         ``config`` is a mapping with ``kind`` and the parameters (validated here), or a section
         of a validated spec (from :mod:`asa_plugin.spec.models`), whose fields are passed as they are,
         without validating them again. ``extra`` are the host-supplied arguments of the role
-        (``context=`` for stop functions, ``suite=``/``seed=``/... for adapters). For stop
-        functions, nested ``items`` specs (``any_of``/``all_of``) are built first, recursively,
-        and passed to the factory as built stop functions.
+        (``context=`` for stop functions, ``suite=``/``seed=``/... for adapters). The role's
+        nested-spec fields (:attr:`Role.nested`: the stop function's ``items`` of
+        ``any_of``/``all_of``) are built first, recursively, with the same ``extra``, and
+        passed to the factory as built strategies.
         """
         if isinstance(config, BaseModel):
             name = config.kind if "kind" in type(config).model_fields else None
@@ -426,10 +352,7 @@ class Registry:
                 # a section of a validated spec: its fields are the parameters, as validated
                 fields = reg.params.model_fields if reg.params is not None else {}
                 kwargs = {key: getattr(config, key) for key in fields}
-                items = kwargs.get("items") if role == "stop_function" else None
-                if isinstance(items, list):
-                    kwargs["items"] = [self.build(role, item, **extra) for item in items]
-                return reg.factory(**extra, **kwargs)
+                return reg.factory(**extra, **self._built_nested(role, kwargs, extra))
             data = config.model_dump()
         else:
             data = dict(config)
@@ -440,13 +363,20 @@ class Registry:
             )
         name = data.pop("kind")
         reg = self.get(role, name)
-        nested = None
-        if role == "stop_function" and isinstance(data.get("items"), list):
-            nested = [self.build(role, item, **extra) for item in data["items"]]
+        nested = self._built_nested(role, data, extra)
         kwargs = self._validate_params(reg, data)
-        if nested is not None:
-            kwargs["items"] = nested
+        kwargs.update({key: nested[key] for key in self.role(role).nested if key in nested})
         return reg.factory(**extra, **kwargs)
+
+    def _built_nested(self, role: str, values: dict[str, Any], extra: dict[str, Any]
+                      ) -> dict[str, Any]:
+        """``values`` with each nested-spec field of ``role`` that holds a list built, item by
+        item, as strategies of the same role."""
+        out = dict(values)
+        for key in self.role(role).nested:
+            if isinstance(out.get(key), list):
+                out[key] = [self.build(role, item, **extra) for item in out[key]]
+        return out
 
     @staticmethod
     def _validate_params(reg: Registration, data: dict[str, Any]) -> dict[str, Any]:

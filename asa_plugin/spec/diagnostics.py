@@ -17,30 +17,14 @@ import yaml
 from pydantic import BaseModel, ValidationError
 
 from asa_plugin.plugins.registry import Registry, did_you_mean
+from asa_plugin.plugins.roles import default_kinds, strategy_fields
 
-#: spec field -> registry role (the strategy sections of a spec)
-STRATEGY_FIELDS: dict[str, str] = {
-    "env": "env",
-    "adapter": "adapter",
-    "detector": "detector",
-    "decision_rule": "decision_rule",
-    "reward": "reward",
-    "skill_training": "skill_factory",
-    "integrator": "integrator",
-    "stop_function": "stop_function",
-}
+#: spec field -> registry role (the strategy sections of a spec), from the role table
+STRATEGY_FIELDS: dict[str, str] = strategy_fields()
 
-#: role -> kind used when the section is left out (None: the section is required)
-DEFAULT_KINDS: dict[str, str | None] = {
-    "env": None,
-    "adapter": "options",
-    "detector": "trie",
-    "decision_rule": "f_score_jump",
-    "reward": "hypercube",
-    "skill_factory": "sb3",
-    "integrator": "start_obs_avg",
-    "stop_function": "end_region",
-}
+#: role -> kind used when the section is left out (None: the section is required, or another
+#: role's registration names its kind: the adapter's comes from the env suite), from the table
+DEFAULT_KINDS: dict[str, str | None] = default_kinds()
 
 
 # ---- YAML with line numbers ----------------------------------------------------------------
@@ -118,10 +102,12 @@ def dotted(path: list[Any]) -> str:
 # ---- pydantic errors -> spec problems ------------------------------------------------------
 
 
-def _unwrap(tp: Any, nested: Any = None) -> list[Any]:
-    """The member types of an annotation (through Annotated / Union / Optional)."""
-    if isinstance(tp, (str, ForwardRef)) and nested is not None:
-        return _unwrap(nested)  # the only forward reference is the nested stop-function union
+def _unwrap(tp: Any, nested: dict[str, Any]) -> list[Any]:
+    """The member types of an annotation (through Annotated / Union / Optional, and the
+    forward references of nested specs, ``nested``: name -> the role's union)."""
+    if isinstance(tp, (str, ForwardRef)):
+        name = tp if isinstance(tp, str) else tp.__forward_arg__
+        return _unwrap(nested[name], nested) if name in nested else [tp]
     origin = get_origin(tp)
     if origin is Annotated:
         return _unwrap(get_args(tp)[0], nested)
@@ -132,7 +118,7 @@ def _unwrap(tp: Any, nested: Any = None) -> list[Any]:
 
 def _model_at(model: type[BaseModel], loc: tuple) -> type[BaseModel] | None:
     """The model that owns field ``loc[-1]``, walking pydantic's error location."""
-    nested = model._asa_nested_stop  # an AsaSpec model (asa_plugin.spec.models.SpecBase)
+    nested = model._asa_nested  # an AsaSpec model (asa_plugin.spec.models.SpecBase)
     current: list[Any] = [model]
     for part in loc[:-1]:
         nxt: list[Any] = []
@@ -178,8 +164,9 @@ def _raw_path(raw: Any, loc: tuple) -> list[Any]:
     return path
 
 
-def _role_of(path: list[Any]) -> str:
-    return STRATEGY_FIELDS.get(str(path[0]), str(path[0])) if path else "spec"
+def _role_of(path: list[Any], registry: Registry) -> str:
+    fields = {role.spec_field: role.name for role in registry.roles}
+    return fields.get(str(path[0]), str(path[0])) if path else "spec"
 
 
 def _short(value: Any) -> str:
@@ -192,8 +179,9 @@ def _message(error: dict, path: list[Any], raw: Any, spec_model: type[BaseModel]
     """A readable message for one pydantic error, and the path it belongs to."""
     kind = error["type"]
     loc = tuple(error["loc"])
-    role = _role_of(path)
-    known = registry.names(role) if role in DEFAULT_KINDS else []
+    role = _role_of(path, registry)
+    records = {record.name: record for record in registry.roles}
+    known = registry.names(role) if role in records else []
     known_text = ", ".join(known) or "none registered"
     if kind == "union_tag_invalid" or (kind == "literal_error" and path[-1:] == ["kind"]):
         tag = error.get("ctx", {}).get("tag", error.get("input"))
@@ -209,12 +197,14 @@ def _message(error: dict, path: list[Any], raw: Any, spec_model: type[BaseModel]
         hint = did_you_mean(path[-1], allowed)
         return path, f"unknown field {path[-1]!r}{hint} (allowed: {', '.join(allowed)})"
     if kind == "missing":
-        if len(path) == 1 and role in DEFAULT_KINDS and not known:
+        if len(path) == 1 and role in records and not known:
             skipped = [f"{u.what}: {u.reason}" for u in registry.unavailable if u.role == role]
             why = f" ({'; '.join(skipped)})" if skipped else ""
             return path, f"no {role} strategy is registered{why}; install a plugin that adds one"
-        if len(path) == 1 and role in DEFAULT_KINDS:
-            default = DEFAULT_KINDS[role]
+        if len(path) == 1 and role in records and records[role].default_from is not None:
+            return path, _no_default_from(records[role], raw, registry, known)
+        if len(path) == 1 and role in records:
+            default = records[role].default_kind
             note = ""
             if default and default not in known:
                 skipped = [u.reason for u in registry.unavailable if u.role == role
@@ -224,13 +214,28 @@ def _message(error: dict, path: list[Any], raw: Any, spec_model: type[BaseModel]
             return path, (f"missing required section{note}; you must add e.g. "
                           f"{path[0]}: {{kind: {known[0]}}}")
         return path, "missing required field"
-    if len(path) == 1 and role in DEFAULT_KINDS and not known:
+    if len(path) == 1 and role in records and not known:
         return path, f"no {role} strategy is registered; install a plugin that adds one"
     if kind in ("model_type", "model_attributes_type", "dict_type"):
         return path, f"must be a mapping (key: value lines), not {_short(error.get('input'))}"
     if kind in ("value_error", "assertion_error"):
         return path, re.sub(r"^(Value|Assertion) error, ", "", error["msg"])
     return path, f"{error['msg']} (got {_short(error.get('input'))})"
+
+
+def _no_default_from(role: Any, raw: Any, registry: Registry, known: list[str]) -> str:
+    """Why a section whose default another role's registration gives is missing (the env
+    suite names no default adapter), and what to write."""
+    other, option = role.default_from
+    field = registry.role(other).spec_field
+    section = raw.get(field) if isinstance(raw, dict) else None
+    kind = section.get("kind") if isinstance(section, dict) else None
+    example = f"{role.spec_field}: {{kind: {known[0]}}}" if known else f"{role.spec_field}: {{kind: ...}}"
+    if kind not in registry.names(other):
+        return (f"missing required section (its default comes from {field}.kind, which names no "
+                f"registered {other}); you must add e.g. {example}")
+    return (f"missing required section ({other} {kind!r} names no {option} in its "
+            f"registration); you must add e.g. {example}")
 
 
 #: pydantic's location parts naming a member of a union (``int``, ``literal['skill_cap']``)

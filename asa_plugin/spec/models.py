@@ -13,7 +13,9 @@ discriminated union over ``kind``, so third-party strategies validate exactly li
 
 Defaults (the paper's set-up; used when a section is left out):
 
-* ``adapter: {kind: options}``: state-terminated options agent, TRPO high level;
+* ``adapter``: the env suite's default adapter (``default_adapter=`` of its registration; the
+  bundled suites name ``options``, the state-terminated options agent with a TRPO high level),
+  also when the section is written without ``kind``;
 * ``detector: {kind: trie}``: subsequences of length 2..5, ``min_count`` 10, ``min_f_score`` 2;
 * ``decision_rule: {kind: f_score_jump}``: add a skill when the best f-score jumps by 1.5x;
 * ``reward: {kind: hypercube}``: eps 0.1 in the batch-normalised state space;
@@ -54,18 +56,15 @@ from pydantic import (
 
 from asa_plugin.errors import AsaError
 from asa_plugin.plugins.registry import Registration, Registry, get_registry
+from asa_plugin.plugins.roles import Role, in_spec_order
 from asa_plugin.spec.diagnostics import (
-    DEFAULT_KINDS,
     MAX_NODES,
-    STRATEGY_FIELDS,
     duplicate_keys,
     spec_problems,
     too_large,
 )
 from asa_plugin.spec.types import STEP_LIMIT, T_MAX_REFERENCE, marked_fields
 from asa_plugin.storage.names import check_name, check_template, inside, name_in
-
-_NESTED_STOP = "StopFunctionSpec"  # forward reference of nested any_of / all_of items
 
 
 class SpecError(AsaError, ValueError):
@@ -163,13 +162,32 @@ class SkillGoal(_Strict):
 class SpecBase(_Strict):
     """Base of the generated ``AsaSpec`` model."""
 
-    #: the registry the model was built from, and the union nested stop-function specs
-    #: validate with (what the diagnostics walk an error's location through)
+    #: the registry the model was built from, and the forward reference -> union the nested
+    #: specs of each role validate with (what the diagnostics walk an error's location through)
     _asa_registry: ClassVar[Any] = None
-    _asa_nested_stop: ClassVar[Any] = None
+    _asa_nested: ClassVar[dict[str, Any]] = {}
     #: (section, field) -> what the file wrote where validation filled in a reference
     #: (``max_duration: t_max``): the resolved spec is written with the reference kept
     _references: dict[tuple[str, str], Any] = PrivateAttr(default_factory=dict)
+
+    @model_validator(mode="before")
+    @classmethod
+    def _defaults_from_other_roles(cls, data: Any) -> Any:
+        """A role whose default kind another role's registration gives (the adapter: the env
+        suite's ``default_adapter``) gets it when its section is left out or names no kind."""
+        registry = cls._asa_registry
+        if not isinstance(data, dict) or registry is None:
+            return data
+        data = dict(data)  # the caller's mapping stays as written (diagnostics read it)
+        for role in registry.roles:
+            section = data.get(role.spec_field)
+            if role.default_from is None or not (section is None or (
+                    isinstance(section, dict) and "kind" not in section)):
+                continue
+            kind = registry.default_kind(role.name, data)
+            if kind is not None:
+                data[role.spec_field] = {"kind": kind, **(section or {})}
+        return data
 
     @model_validator(mode="after")
     def _resolve_t_max(self) -> SpecBase:
@@ -210,18 +228,26 @@ def _class_name(role: str, name: str) -> str:
     return "".join(w[:1].upper() + w[1:] for w in words if w) + "Spec"
 
 
-def _variant_model(role: str, reg: Registration) -> type[BaseModel]:
-    """``{kind: Literal[name], **params}`` for one registration, always ``extra="forbid"``."""
+def _nested_ref(role: Role) -> str:
+    """The forward reference a nested-spec field of ``role`` is annotated with (resolved to the
+    role's union once every variant exists): ``StopFunctionSpec``."""
+    return _class_name(role.name, "")
+
+
+def _variant_model(role: Role, reg: Registration) -> type[BaseModel]:
+    """``{kind: Literal[name], **params}`` for one registration, always ``extra="forbid"``;
+    the role's nested-spec fields are lists of the role's own specs."""
     bases = (reg.params, _Strict) if reg.params is not None else (_Strict,)
     fields: dict[str, Any] = {
         "kind": (Literal[reg.name], Field(description=f"{reg.description} [{reg.source}]")),
     }
-    if role == "stop_function" and reg.params is not None and "items" in reg.params.model_fields:
-        # same constraints and default as the plugin's field, but items validated as specs
-        info = copy.copy(reg.params.model_fields["items"])
-        fields["items"] = (list[_NESTED_STOP], info)  # type: ignore[valid-type]
+    for name in role.nested:
+        if reg.params is not None and name in reg.params.model_fields:
+            # same constraints and default as the plugin's field, but validated as specs
+            info = copy.copy(reg.params.model_fields[name])
+            fields[name] = (list[_nested_ref(role)], info)  # type: ignore[name-defined]
     return create_model(
-        _class_name(role, reg.name),
+        _class_name(role.name, reg.name),
         __base__=bases,
         __module__=__name__,
         __doc__=reg.description or None,
@@ -235,9 +261,13 @@ def _union(variants: list[type[BaseModel]]) -> Any:
     return Annotated[Union[tuple(variants)], Field(discriminator="kind")]  # noqa: UP007
 
 
-def _strategy_field(role: str, registry: Registry, union: Any, variants: dict[str, Any]) -> Any:
-    description = f"{role} strategy: {{kind: one of {', '.join(variants) or 'none'}, ...params}}"
-    default_kind = DEFAULT_KINDS.get(role)
+def _strategy_field(role: Role, union: Any, variants: dict[str, Any]) -> Any:
+    description = (f"{role.name} strategy: {{kind: one of {', '.join(variants) or 'none'}, "
+                   "...params}")
+    if role.default_from is not None:
+        description += (f"; left out or without kind: the {role.default_from[0]}'s "
+                        f"{role.default_from[1]}")
+    default_kind = role.default_kind
     if default_kind in variants:
         try:
             default = variants[default_kind].model_validate({"kind": default_kind})
@@ -267,21 +297,22 @@ def build_spec_model(registry: Registry) -> type[BaseModel]:
             Field(default_factory=SkillGoal, description="state dimensions of new skills' goals"),
         ),
     }
-    nested_stop = None
-    for field_name, role in STRATEGY_FIELDS.items():
-        if field_name == "detector":
+    nested: dict[str, Any] = {}
+    for role in in_spec_order(registry.roles):
+        if role.spec_field == "detector":
             fields["budget"] = (Budget, Field(description="training budget"))
-        registrations = registry.registrations(role)
+        registrations = registry.registrations(role.name)
         variants = {reg.name: _variant_model(role, reg) for reg in registrations}
         if not variants:  # nothing registered: any value fails with an explanation
-            fields[field_name] = (dict[str, Any], Field(description=f"no {role} is registered"))
+            fields[role.spec_field] = (dict[str, Any],
+                                       Field(description=f"no {role.name} is registered"))
             continue
         union = _union(list(variants.values()))
-        if role == "stop_function":
-            nested_stop = union
+        if role.nested:
+            nested[_nested_ref(role)] = union
             for model in variants.values():
-                model.model_rebuild(_types_namespace={_NESTED_STOP: union})
-        fields[field_name] = _strategy_field(role, registry, union, variants)
+                model.model_rebuild(_types_namespace={_nested_ref(role): union})
+        fields[role.spec_field] = _strategy_field(role, union, variants)
     fields["reference_skill"] = (
         ReferenceSkill | None,
         Field(None, description="add a hand-made reference skill of the env suite instead"),
@@ -289,7 +320,7 @@ def build_spec_model(registry: Registry) -> type[BaseModel]:
     model = create_model("AsaSpec", __base__=SpecBase, __module__=__name__, **fields)
     model.__doc__ = "An asa-plugin run: env, HRL adapter, budget and one strategy per ASA role."
     model._asa_registry = registry
-    model._asa_nested_stop = nested_stop
+    model._asa_nested = nested
     return model
 
 

@@ -27,6 +27,7 @@ import numpy as np
 from pydantic import BaseModel
 
 from asa_plugin.contracts.protocols import StopFunctionContext
+from asa_plugin.plugins.registry import get_registry
 from asa_plugin.storage.plain_data import checkpointable
 from asa_plugin.training.normalization import RunningNormalizer, matches_any
 
@@ -250,7 +251,8 @@ class Predicate(StopFunctionBase):
 
 
 class _Composite(StopFunctionBase):
-    """Combination of stop functions; dict items are built-in specs built without a context."""
+    """Combination of stop functions; dict items are specs, built by the registry without a
+    context."""
 
     _combine: Callable[..., np.ndarray]
 
@@ -359,20 +361,21 @@ def make_predicate(context: StopFunctionContext | None, name: str) -> Predicate:
 
 
 def _build_items(context: StopFunctionContext | None, items: Sequence[Any], where: str) -> list:
+    """``items`` with each spec (a mapping with ``kind``) built by the registry, the one path
+    of nested specs (:attr:`asa_plugin.plugins.roles.Role.nested`): built-in and third-party
+    kinds alike, with ``context``; built stop functions are kept as they are."""
+    registry = get_registry()
+    known = registry.names("stop_function")
     built = []
     for i, item in enumerate(items):
         if isinstance(item, Mapping):
-            spec = dict(item)
-            kind = spec.pop("kind", None)
-            if kind not in STOP_FUNCTION_FACTORIES:
-                known = ", ".join(sorted(STOP_FUNCTION_FACTORIES))
+            kind = item.get("kind")
+            if kind not in known:
                 raise ValueError(
                     f"{where} items[{i}]: unknown stop-function kind {kind!r}; use one of "
-                    f"{known} (third-party kinds are built by the registry)"
+                    f"{', '.join(sorted(known))}"
                 )
-            factory, params = STOP_FUNCTION_FACTORIES[kind]
-            values = params.model_validate(spec).model_dump() if params is not None else spec
-            built.append(factory(context, **values))
+            built.append(registry.build("stop_function", item, context=context))
         else:
             built.append(item)
     return built
