@@ -78,25 +78,21 @@ class Run(RunCheckpoints, RunRecording, RunSkillAdding):
         seed_everything(spec.seed)
 
         build = self._build
-        self.suite = build("env", "env", spec.env)
-        self.adapter = build(
-            "adapter",
-            "adapter",
-            spec.adapter,
-            suite=self.suite,
-            seed=spec.seed,
-            steps_per_iteration=spec.budget.steps_per_iteration,
-        )
+        #: what the host passes to factories; the role table says which role takes which
+        self._host: dict[str, Any] = {"seed": spec.seed,
+                                      "steps_per_iteration": spec.budget.steps_per_iteration}
+        self.suite = self._host["suite"] = build("env")
+        self.adapter = build("adapter")
         self.skill_cap = optional_member(self.adapter, "skill_cap", "HRLAdapter") or \
             optional_member(self.suite, "skill_cap", "EnvSuite")
-        self.detector = build("detector", "detector", self._with_skill_cap("detector"))
-        self.decision_rule = build("decision_rule", "decision_rule", spec.decision_rule)
+        self.detector = build("detector", self._with_skill_cap("detector"))
+        self.decision_rule = build("decision_rule")
         set_run_length = optional_member(self.decision_rule, "set_run_length", "DecisionRule")
         if set_run_length is not None:
             set_run_length(spec.budget.iterations)
         self._check_required_metrics()
-        self.integrator = build("integrator", "integrator", spec.integrator)
-        self.skill_factory = build("skill_training", "skill_factory", spec.skill_training)
+        self.integrator = build("integrator")
+        self.skill_factory = build("skill_factory")
         ref = spec.reference_skill
         if ref is not None:
             names = sorted(self.suite.reference_skills())
@@ -136,11 +132,16 @@ class Run(RunCheckpoints, RunRecording, RunSkillAdding):
             return float("nan")
         return policy_entropy(probabilities(np.concatenate(parts, axis=0)))
 
-    def _build(self, section: str, role: str, config: Any, **extra: Any) -> Any:
-        """``registry.build``; a factory's refusal (ValueError, TypeError, ImportError...)
-        becomes a :class:`BuildError` naming the spec section."""
+    def _build(self, role: str, config: Any = None) -> Any:
+        """``registry.build`` of ``role`` from ``config`` (default: the role's spec section)
+        with the host arguments the role table lists for the role; a factory's refusal
+        (ValueError, TypeError, ImportError...) becomes a :class:`BuildError` naming the spec
+        section."""
+        record = self.registry.role(role)
+        section = record.spec_field
+        config = getattr(self.spec, section) if config is None else config
         try:
-            return self.registry.build(role, config, **extra)
+            return self.registry.build(role, config, **record.host_kwargs(self._host))
         except AsaError:
             raise
         except (ValueError, TypeError, ImportError, KeyError, AssertionError) as exc:

@@ -148,9 +148,8 @@ class RunCheckpoints:
     def _rebuild_components(self) -> None:
         """Fresh adapter and decision rule (after a failed load left them half restored)."""
         spec = self.spec
-        self.adapter = self.registry.build("adapter", spec.adapter, suite=self.suite,
-                                           seed=spec.seed,
-                                           steps_per_iteration=spec.budget.steps_per_iteration)
+        self.adapter = self.registry.build(
+            "adapter", spec.adapter, **self.registry.role("adapter").host_kwargs(self._host))
         self.decision_rule = self.registry.build("decision_rule", spec.decision_rule)
         set_run_length = optional_member(self.decision_rule, "set_run_length", "DecisionRule")
         if set_run_length is not None:
