@@ -159,6 +159,22 @@ def test_a_spec_without_adapter_kind_takes_the_env_suites_default(tmp_path):
                           "adapter": {"num_envs": 4}})
     assert (spec.adapter.kind, spec.adapter.num_envs) == ("options", 4)
 
+    # the adapter's parameters, written without kind, are reported at their own lines
+    path = tmp_path / "spec.yaml"
+    path.write_text(f"name: r\nenv: {{kind: {ENV}}}\nbudget: {{iterations: 1}}\n"
+                    "adapter:\n  num_envs: -1\n  horizn: 3\n")
+    with pytest.raises(SpecError) as caught:
+        load_spec(path)
+    assert [p.split(": ")[0] for p in caught.value.problems] == [
+        f"{path}:5 adapter.num_envs", f"{path}:6 adapter.horizn"]
+    from asa_plugin.spec.models import spec_json_schema
+
+    assert "adapter" not in spec_json_schema()["required"]
+    path.write_text("name: r\nenv: {kind: asa/Nope-v0}\nbudget: {iterations: 1}\n")
+    with pytest.raises(SpecError) as caught:  # the env's error only: no adapter line after it
+        load_spec(path)
+    assert [p.split(": ")[0] for p in caught.value.problems] == [f"{path}:2 env.kind"]
+
     # a suite that names another default: its spec gets that adapter
     registry = Registry()
     for r in get_registry().registrations():

@@ -175,8 +175,9 @@ def _short(value: Any) -> str:
 
 
 def _message(error: dict, path: list[Any], raw: Any, spec_model: type[BaseModel],
-             registry: Registry) -> tuple[list[Any], str]:
-    """A readable message for one pydantic error, and the path it belongs to."""
+             registry: Registry) -> tuple[list[Any], str | None]:
+    """A readable message for one pydantic error, and the path it belongs to (None: the error
+    follows from another one, which is reported)."""
     kind = error["type"]
     loc = tuple(error["loc"])
     role = _role_of(path, registry)
@@ -223,17 +224,17 @@ def _message(error: dict, path: list[Any], raw: Any, spec_model: type[BaseModel]
     return path, f"{error['msg']} (got {_short(error.get('input'))})"
 
 
-def _no_default_from(role: Any, raw: Any, registry: Registry, known: list[str]) -> str:
+def _no_default_from(role: Any, raw: Any, registry: Registry, known: list[str]) -> str | None:
     """Why a section whose default another role's registration gives is missing (the env
-    suite names no default adapter), and what to write."""
+    suite names no default adapter), and what to write; None when the other role's kind is
+    itself wrong (that error is reported)."""
     other, option = role.default_from
     field = registry.role(other).spec_field
     section = raw.get(field) if isinstance(raw, dict) else None
     kind = section.get("kind") if isinstance(section, dict) else None
     example = f"{role.spec_field}: {{kind: {known[0]}}}" if known else f"{role.spec_field}: {{kind: ...}}"
     if kind not in registry.names(other):
-        return (f"missing required section (its default comes from {field}.kind, which names no "
-                f"registered {other}); you must add e.g. {example}")
+        return None
     return (f"missing required section ({other} {kind!r} names no {option} in its "
             f"registration); you must add e.g. {example}")
 
@@ -267,6 +268,8 @@ def spec_problems(exc: ValidationError, raw: dict, root: yaml.Node | None, file:
         while len(path) > 1 and isinstance(path[-1], str) and _UNION_TAG.match(path[-1]):
             path = path[:-1]  # pydantic's name of a union member, not a key of the file
         path, message = _message(error, path, raw, spec_model, registry)
+        if message is None:
+            continue
         named = re.match(r"^(\w+)\.(\w+) ", message) if not path else None
         if named and isinstance(raw.get(named[1]), dict) and named[2] in raw[named[1]]:
             path = [named[1], named[2]]  # a check across sections, at the field it names

@@ -173,8 +173,13 @@ class SpecBase(_Strict):
     @model_validator(mode="before")
     @classmethod
     def _defaults_from_other_roles(cls, data: Any) -> Any:
-        """A role whose default kind another role's registration gives (the adapter: the env
-        suite's ``default_adapter``) gets it when its section is left out or names no kind."""
+        return cls.with_default_kinds(data)
+
+    @classmethod
+    def with_default_kinds(cls, data: Any) -> Any:
+        """``data`` (a copy) where a role whose default kind another role's registration gives
+        (the adapter: the env suite's ``default_adapter``) has it, when its section is left
+        out or names no kind (what the model validates, and the diagnostics walk)."""
         registry = cls._asa_registry
         if not isinstance(data, dict) or registry is None:
             return data
@@ -387,7 +392,8 @@ def validate_spec(raw: Any, file: str = "<spec>", root: yaml.Node | None = None,
     try:
         spec = spec_model.model_validate(raw)
     except ValidationError as exc:
-        problems += spec_problems(exc, raw, root, file, overridden or set(), spec_model, registry)
+        problems += spec_problems(exc, spec_model.with_default_kinds(raw), root, file,
+                                  overridden or set(), spec_model, registry)
         spec = None
     if problems:
         raise SpecError([text for _, text in sorted(problems, key=lambda p: p[0])])
@@ -480,5 +486,12 @@ def dump_resolved(spec: BaseModel) -> str:
 
 
 def spec_json_schema(registry: Registry | None = None) -> dict:
-    """JSON Schema of ``AsaSpec`` (what ``asa schema`` prints)."""
-    return get_spec_model(registry).model_json_schema()
+    """JSON Schema of ``AsaSpec`` (what ``asa schema`` prints). A section whose default kind
+    another role's registration gives (``adapter``) is not required: the spec may leave it
+    out when that registration names one."""
+    model = get_spec_model(registry)
+    schema = model.model_json_schema()
+    filled = {role.spec_field for role in model._asa_registry.roles if role.default_from}
+    if "required" in schema:
+        schema["required"] = [name for name in schema["required"] if name not in filled]
+    return schema
