@@ -310,6 +310,22 @@ class CoinGathererEnv(gym.Env):
 # --------------------------------------------------------------------------------------------
 
 
+@njit(cache=True, inline="always")
+def _enter(nc, h, picked_row, coin_at, dropoff):  # pragma: no cover - compiled
+    """Enter tile ``nc`` holding ``h``: pick up its coin when empty-handed and the coin is still
+    there (``picked_row`` is updated), then deliver when holding on a drop-off tile.
+
+    Returns the new holding flag and the coins delivered by this step (0 or 1).
+    """
+    coin = coin_at[nc]
+    if coin >= 0 and not h and not picked_row[coin]:
+        picked_row[coin] = True
+        h = True
+    if h and dropoff[nc]:
+        return False, 1
+    return h, 0
+
+
 @njit(cache=True)
 def _run_skill(cell, holding, picked, delivered, slots, policy, actions, stop_cells,
                stop_on_blocked, max_steps, next_cell, coin_at, dropoff, n_coins,
@@ -333,14 +349,9 @@ def _run_skill(cell, holding, picked, delivered, slots, policy, actions, stop_ce
             a = policy[c] if use_table else actions[j, steps]
             nc = next_cell[c, a]
             steps += 1
-            coin = coin_at[nc]
-            if coin >= 0 and not h and not picked[i, coin]:
-                picked[i, coin] = True
-                h = True
-            if h and dropoff[nc]:
-                h = False
-                d += 1
-                reward += 1.0
+            h, gained = _enter(nc, h, picked[i], coin_at, dropoff)
+            d += gained
+            reward += gained
             blocked = nc == c
             c = nc
             if d == n_coins:
@@ -528,14 +539,9 @@ def _run_mlp_skill(cell, holding, picked, delivered, slots, weights, biases, siz
                 out_actions[j, steps] = a
             nc = next_cell[c, a]
             steps += 1
-            coin = coin_at[nc]
-            if coin >= 0 and not h and not picked[i, coin]:
-                picked[i, coin] = True
-                h = True
-            if h and dropoff[nc]:
-                h = False
-                d += 1
-                reward += 1.0
+            h, gained = _enter(nc, h, picked[i], coin_at, dropoff)
+            d += gained
+            reward += gained
             c = nc
             if d == n_coins:
                 term = True
