@@ -637,6 +637,36 @@ def _spaces(lidar_rays: int, discrete_actions: bool) -> tuple[spaces.Space, spac
     return observation_space, action_space
 
 
+def _set_robot(
+    env: Any, robot: str, frame_skip: int | None, timestep: float | None, step_penalty: float
+) -> tuple[int, float]:
+    """Check that MuJoCo is there, set ``env.robot`` and ``env.step_penalty``, and return
+    ``frame_skip`` and ``timestep`` with the robot's defaults filled in (:func:`_robot_defaults`)."""
+    _require_mujoco()
+    frame_skip, timestep = _robot_defaults(robot, frame_skip, timestep)
+    env.robot = robot
+    env.step_penalty = float(step_penalty)
+    return frame_skip, timestep
+
+
+def _configure(
+    env: Any,
+    lidar_rays: int,
+    frame_skip: int,
+    discrete_actions: bool,
+    max_episode_steps: int | None,
+    mazes: list[int] | None,
+) -> None:
+    """Set the settings the single and the batched env share on ``env`` (``mazes`` None: all
+    mazes) and its observation and action spaces."""
+    env.lidar_rays = int(lidar_rays)
+    env.frame_skip = int(frame_skip)
+    env.discrete_actions = bool(discrete_actions)
+    env.max_episode_steps = max_episode_steps
+    env.mazes = list(range(len(load_mazes()))) if mazes is None else list(mazes)
+    env.observation_space, env.action_space = _spaces(env.lidar_rays, discrete_actions)
+
+
 # ------------------------------------------------------------------------------- single env
 class MazeBotEnv(gym.Env):
     """The Maze-bot gymnasium env (see the module docstring)."""
@@ -655,19 +685,11 @@ class MazeBotEnv(gym.Env):
         step_penalty: float = STEP_PENALTY,
         robot: Robot = "wheels",
     ):
-        _require_mujoco()
-        frame_skip, timestep = _robot_defaults(robot, frame_skip, timestep)
-        self.robot = robot
-        self.step_penalty = float(step_penalty)
+        frame_skip, timestep = _set_robot(self, robot, frame_skip, timestep, step_penalty)
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', not {render_mode!r}")
-        self.lidar_rays = int(lidar_rays)
-        self.frame_skip = int(frame_skip)
-        self.discrete_actions = bool(discrete_actions)
-        self.max_episode_steps = max_episode_steps
         self.render_mode = render_mode
-        self.mazes = list(range(len(load_mazes()))) if mazes is None else list(mazes)
-        self.observation_space, self.action_space = _spaces(self.lidar_rays, discrete_actions)
+        _configure(self, lidar_rays, frame_skip, discrete_actions, max_episode_steps, mazes)
         self._sim = _make_copy(robot, self.lidar_rays, timestep)
         self._renderer = None
 
@@ -760,10 +782,7 @@ class MazeBotVectorEnv:
         step_penalty: float = STEP_PENALTY,
         robot: Robot = "wheels",
     ):
-        _require_mujoco()
-        frame_skip, timestep = _robot_defaults(robot, frame_skip, timestep)
-        self.robot = robot
-        self.step_penalty = float(step_penalty)
+        frame_skip, timestep = _set_robot(self, robot, frame_skip, timestep, step_penalty)
         if num_envs < 1:
             raise ValueError(f"num_envs must be >= 1, not {num_envs}")
         if strategy not in ("loop", "threads", "rollout"):
@@ -774,13 +793,8 @@ class MazeBotVectorEnv:
                 "before every substep, which mujoco.rollout cannot do; use 'loop' or 'threads'"
             )
         self.num_envs = int(num_envs)
-        self.lidar_rays = int(lidar_rays)
-        self.frame_skip = int(frame_skip)
-        self.discrete_actions = bool(discrete_actions)
-        self.max_episode_steps = max_episode_steps
         self.strategy = strategy
-        self.mazes = list(range(len(load_mazes()))) if mazes is None else list(mazes)
-        self.observation_space, self.action_space = _spaces(self.lidar_rays, discrete_actions)
+        _configure(self, lidar_rays, frame_skip, discrete_actions, max_episode_steps, mazes)
         self._copies = [
             _make_copy(robot, self.lidar_rays, timestep) for _ in range(self.num_envs)
         ]
