@@ -5,6 +5,7 @@ import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+import numpy as np
 import pytest
 import torch
 
@@ -25,3 +26,36 @@ def assert_same_metrics(a, b):
     assert len(a) == len(b)
     for i, (ma, mb) in enumerate(zip(a, b)):
         assert ma == pytest.approx(mb, nan_ok=True), f"iteration {i}"
+
+
+def assert_compiled_matches_ticked(suite, extra_skills, choose, iterations):
+    """Step the suite's hierarchical vec env (24 copies, horizon 6, seed 3; the skills
+    ``extra_skills()`` returns added after the suite's) ``iterations`` times with the skill indices ``choose(venv, rng)``
+    (``rng`` seeded 4), once compiled and once ticked; assert equal transitions and step records
+    and that the compiled run ticked no primitive step. Returns the ticked run's records
+    ``(skill, start_obs, end_obs, start_state, end_state, low_level_steps, reward)``."""
+    from asa_plugin.sampling.vec_env import HierarchicalVecEnv
+
+    results = []
+    for compiled in (True, False):
+        venv = HierarchicalVecEnv(suite.make_vector_env(24, seed=3), suite.skills(), horizon=6,
+                                  skill_cap=suite.skill_cap, seed=3, compiled=compiled)
+        for skill in extra_skills():
+            venv.add_skill(skill)
+        rng = np.random.default_rng(4)
+        out = []
+        for _ in range(iterations):
+            obs, rewards, dones, infos = venv.step(choose(venv, rng))
+            out.append((obs.copy(), rewards.copy(), dones.copy(),
+                        [i["low_level_steps"] for i in infos]))
+        records = [(s.skill, s.start_obs.tolist(), s.end_obs.tolist(), s.start_state.tolist(),
+                    s.end_state.tolist(), s.low_level_steps, s.reward)
+                   for t in venv.pop_trajectories() for s in t.steps]
+        results.append((out, records, venv.sampler.runner.ticks))
+    (fast, fast_records, fast_ticks), (slow, slow_records, slow_ticks) = results
+    for a, b in zip(fast, slow):
+        for x, y in zip(a, b):
+            np.testing.assert_array_equal(x, y)
+    assert fast_records == slow_records
+    assert fast_ticks == 0 < slow_ticks
+    return slow_records

@@ -6,6 +6,7 @@ import pickle
 
 import numpy as np
 import pytest
+from conftest import assert_compiled_matches_ticked
 from pydantic import ValidationError
 
 from asa_plugin.contracts.protocols import EnvSuite, Skill
@@ -322,28 +323,7 @@ def test_exact_search_original_skills_need_40_decisions_for_six_coins():
 def test_compiled_runs_give_the_tick_path_transitions_for_every_skill(kind):
     """Every bundled skill (region, step, ideal, bad) executed in one compiled call gives the
     same transitions, records and states as ticking it primitive step by primitive step."""
-    from asa_plugin.sampling.vec_env import HierarchicalVecEnv
-
     suite = CoinGathererSuite(skills=kind)
-    results = []
-    for compiled in (True, False):
-        venv = HierarchicalVecEnv(suite.make_vector_env(24, seed=3), suite.skills(), horizon=6,
-                                  skill_cap=suite.skill_cap, seed=3, compiled=compiled)
-        for skill in suite.reference_skills().values():
-            venv.add_skill(skill)
-        rng = np.random.default_rng(4)
-        out = []
-        for _ in range(20):
-            obs, rewards, dones, infos = venv.step(rng.integers(venv.n_skills, size=24))
-            out.append((obs.copy(), rewards.copy(), dones.copy(),
-                        [i["low_level_steps"] for i in infos]))
-        records = [(s.skill, s.start_obs.tolist(), s.end_obs.tolist(), s.start_state.tolist(),
-                    s.end_state.tolist(), s.low_level_steps, s.reward)
-                   for t in venv.pop_trajectories() for s in t.steps]
-        results.append((out, records, venv.sampler.runner.ticks))
-    (fast, fast_records, fast_ticks), (slow, slow_records, slow_ticks) = results
-    for a, b in zip(fast, slow):
-        for x, y in zip(a, b):
-            np.testing.assert_array_equal(x, y)
-    assert fast_records == slow_records
-    assert fast_ticks == 0 < slow_ticks  # every bundled skill ran compiled
+    # the helper also asserts that every bundled skill ran compiled (no primitive step ticked)
+    assert_compiled_matches_ticked(suite, lambda: suite.reference_skills().values(),
+                                   lambda venv, rng: rng.integers(venv.n_skills, size=24), 20)

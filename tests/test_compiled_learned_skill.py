@@ -16,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from conftest import assert_compiled_matches_ticked
 from gymnasium import spaces
 from numba import njit
 from stable_baselines3.common.policies import ActorCriticPolicy
@@ -29,7 +30,6 @@ from asa_plugin.envs.coin_gatherer import OBS_SIZE, CoinGathererVectorEnv, load_
 from asa_plugin.envs.coin_gatherer_suite import CoinGathererSuite
 from asa_plugin.sampling.numpy_policy import numpy_forward, pack_layers
 from asa_plugin.sampling.skill_runner import SkillRunner
-from asa_plugin.sampling.vec_env import HierarchicalVecEnv
 from asa_plugin.training.normalization import RunningNormalizer
 from asa_plugin.training.rewards import HypercubeReward
 from asa_plugin.training.sb3 import LearnedSkill, SB3SkillFactory
@@ -209,30 +209,13 @@ def test_hierarchy_with_a_learned_skill_records_the_same_steps_compiled_and_tick
     suite = CoinGathererSuite()
     states = random_states(300, np.random.default_rng(1))
     skill = coin_skill("time_feature", states)
-    results = []
-    for compiled in (True, False):
-        venv = HierarchicalVecEnv(suite.make_vector_env(24, seed=3), suite.skills(), horizon=6,
-                                  skill_cap=suite.skill_cap, seed=3, compiled=compiled)
-        venv.add_skill(skill)
-        learned = venv.n_skills - 1
-        rng = np.random.default_rng(4)
-        out = []
-        for _ in range(15):
-            actions = np.where(rng.random(24) < 0.5, learned, rng.integers(learned, size=24))
-            obs, rewards, dones, infos = venv.step(actions)
-            out.append((obs.copy(), rewards.copy(), dones.copy(),
-                        [i["low_level_steps"] for i in infos]))
-        records = [(s.skill, s.start_obs.tolist(), s.end_obs.tolist(), s.start_state.tolist(),
-                    s.end_state.tolist(), s.low_level_steps, s.reward)
-                   for t in venv.pop_trajectories() for s in t.steps]
-        results.append((out, records, venv.sampler.runner.ticks))
-    (fast, fast_records, fast_ticks), (slow, slow_records, slow_ticks) = results
-    for a, b in zip(fast, slow):
-        for x, y in zip(a, b):
-            np.testing.assert_array_equal(x, y)
-    assert fast_records == slow_records
-    assert sum(r[0] == learned for r in slow_records) > 100
-    assert fast_ticks == 0 < slow_ticks
+    learned = len(suite.skills())  # the index the learned skill takes, after the suite's
+
+    def choose(venv, rng):
+        return np.where(rng.random(24) < 0.5, learned, rng.integers(learned, size=24))
+
+    records = assert_compiled_matches_ticked(suite, lambda: [skill], choose, 15)
+    assert sum(r[0] == learned for r in records) > 100
 
 
 def test_a_skill_trained_by_the_factory_runs_compiled_unless_compiled_run_is_off():
