@@ -72,6 +72,7 @@ import torch
 from torch import nn
 
 from asa_plugin.adapter_kit import (
+    VecEnvSkills,
     episode_metrics,
     grow_head,
     integrator_for,
@@ -213,7 +214,7 @@ def lambda_returns(
 # ---------------------------------------------------------------------------- adapter
 
 
-class OptionCriticAdapter:
+class OptionCriticAdapter(VecEnvSkills):
     """Fixed-duration option-critic implementing :class:`~asa_plugin.contracts.protocols.HRLAdapter`.
 
     Args:
@@ -261,21 +262,6 @@ class OptionCriticAdapter:
             skill_cap=self.skill_cap, gamma=p.gamma, record_states=p.record_states))
 
     # ------------------------------------------------------------------ policy
-    @property
-    def n_skills(self) -> int:
-        """Size of the current option set."""
-        return self.vec_env.n_skills
-
-    @property
-    def skills(self) -> list[Any]:
-        """The executable skills in high-level action order (added ones last), as the sampler
-        runs them; ASA's ``replay`` warm start replays candidates with them."""
-        return list(self.vec_env.skills)
-
-    def close(self) -> None:
-        """Close the env copies the sampler steps."""
-        self.vec_env.close()
-
     @property
     def epsilon(self) -> float:
         """Current epsilon of the epsilon-greedy policy (linear schedule over iterations)."""

@@ -40,6 +40,7 @@ from stable_baselines3.common.logger import Logger, make_output_format
 from stable_baselines3.common.on_policy_algorithm import OnPolicyAlgorithm
 
 from asa_plugin.adapter_kit import (
+    VecEnvSkills,
     episode_metrics,
     grow_head,
     integrator_for,
@@ -76,7 +77,7 @@ def _default_batch_size(buffer_size: int, limit: int = 256) -> int:
     return 1
 
 
-class OptionsAdapter:
+class OptionsAdapter(VecEnvSkills):
     """State-terminated options agent implementing :class:`~asa_plugin.contracts.protocols.HRLAdapter`.
 
     Args:
@@ -199,21 +200,6 @@ class OptionsAdapter:
             random.setstate(outer[2])
 
     # ------------------------------------------------------------------ HRLAdapter
-    @property
-    def n_skills(self) -> int:
-        """Size of the current skill set (the high level's number of actions)."""
-        return self.vec_env.n_skills
-
-    @property
-    def skills(self) -> list[Any]:
-        """The executable skills in high-level action order (added ones last), as the sampler
-        runs them; ASA's ``replay`` warm start replays candidates with them."""
-        return list(self.vec_env.skills)
-
-    def close(self) -> None:
-        """Close the env copies the sampler steps."""
-        self.vec_env.close()
-
     @property
     def policy(self):
         return self.model.policy

@@ -16,6 +16,8 @@ restorable env states. The bundled adapters and the minimal example all use thes
   when there is no candidate to imitate;
 * :func:`get_states`: restorable states of several env copies, in one call where the env
   offers ``get_states``;
+* :class:`VecEnvSkills`: ``n_skills``, ``skills`` and ``close`` of an adapter that steps a
+  :class:`~asa_plugin.sampling.vec_env.HierarchicalVecEnv` held as ``vec_env``;
 * :func:`read_checkpoint`: the files a ``save`` wrote without pickle, read back and checked,
   with the one-line errors a resume shows (a file missing, an earlier pickled format, another
   writer).
@@ -48,6 +50,7 @@ from asa_plugin.storage.files import read_back
 from asa_plugin.storage.plain_state import read_state, read_weights
 
 __all__ = [
+    "VecEnvSkills",
     "episode_metrics",
     "get_states",
     "grow_head",
@@ -60,6 +63,28 @@ __all__ = [
     "skill_cap_of",
     "start_features_of",
 ]
+
+
+class VecEnvSkills:
+    """The skill-set members of an adapter that steps a
+    :class:`~asa_plugin.sampling.vec_env.HierarchicalVecEnv` held as ``self.vec_env``."""
+
+    vec_env: Any
+
+    @property
+    def n_skills(self) -> int:
+        """Size of the current skill set (the high level's number of actions)."""
+        return self.vec_env.n_skills
+
+    @property
+    def skills(self) -> list[Any]:
+        """The executable skills in high-level action order (added ones last), as the sampler
+        runs them; ASA's ``replay`` warm start replays candidates with them."""
+        return list(self.vec_env.skills)
+
+    def close(self) -> None:
+        """Close the env copies the sampler steps."""
+        self.vec_env.close()
 
 
 # ---- the core sampler --------------------------------------------------------------------
