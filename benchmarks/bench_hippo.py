@@ -222,6 +222,18 @@ def breakdown_new(adapter: Any) -> tuple[dict[str, float], float]:
     return parts, total
 
 
+def print_old_new(what: str, times: dict[str, list[float]]) -> None:
+    """The timings of ``what`` per variant (median, min, all) and the new/old ratios of the
+    medians and of the minima."""
+    for name, ts in times.items():
+        print(f"  {name} {what}: median {median(ts):.3f} s, min {min(ts):.3f} s, "
+              f"all {[round(x, 3) for x in ts]}")
+    r = median(times["new"]) / median(times["old"])
+    r_min = min(times["new"]) / min(times["old"])
+    print(f"  ratio new/old of the medians {r:.3f} (speed-up {1 / r:.2f}x), of the minima "
+          f"{r_min:.3f} (speed-up {1 / r_min:.2f}x)  ({load()})")
+
+
 def print_breakdown(title: str, parts: dict[str, float], total: float, ticks: int) -> None:
     print(f"  {title}: {total:.3f} s per rollout, {total / ticks * 1e6:.0f} us per tick")
     for name, seconds in parts.items():
@@ -232,6 +244,25 @@ def print_breakdown(title: str, parts: dict[str, float], total: float, ticks: in
 # --------------------------------------------------------------------------------------------
 # main
 # --------------------------------------------------------------------------------------------
+
+
+def asa_run_command(folder: str, *options: str) -> tuple[list[str], Path]:
+    """``asa run`` of SPEC with ``options``, writing to ``folder`` in the temporary directory
+    (emptied first); the command and that output folder."""
+    out = Path(tempfile.gettempdir()) / folder
+    shutil.rmtree(out, ignore_errors=True)
+    return ["asa", "run", str(SPEC.relative_to(REPO)), *options, "--out", str(out)], out
+
+
+def run_timed(cmd: list[str], out: Path) -> tuple[float, list[dict[str, str]]]:
+    """Run ``cmd`` in the repository with its output silenced; its wall time in seconds and
+    the rows of the ``metrics.csv`` it wrote in ``out``."""
+    started = time.perf_counter()
+    subprocess.run(cmd, cwd=REPO, check=True, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    wall = time.perf_counter() - started
+    with open(out / "metrics.csv") as f:
+        return wall, list(csv.DictReader(f))
 
 
 def main() -> None:
@@ -315,13 +346,7 @@ def main() -> None:
                 started = time.perf_counter()
                 adapter._update(data)
                 update_times[name].append(time.perf_counter() - started)
-    for name, ts in update_times.items():
-        print(f"  {name} update: median {median(ts):.3f} s, min {min(ts):.3f} s, "
-              f"all {[round(x, 3) for x in ts]}")
-    r = median(update_times["new"]) / median(update_times["old"])
-    r_min = min(update_times["new"]) / min(update_times["old"])
-    print(f"  ratio new/old of the medians {r:.3f} (speed-up {1 / r:.2f}x), of the minima "
-          f"{r_min:.3f} (speed-up {1 / r_min:.2f}x)  ({load()})")
+    print_old_new("update", update_times)
     print()
 
     # 4 -------------------------------------------------------------------------------------
@@ -338,13 +363,7 @@ def main() -> None:
             it_times[name].append(time.perf_counter() - started)
             if name == "new":
                 splits.append({k: v for k, v in m.items() if k.startswith("time_")})
-    for name, ts in it_times.items():
-        print(f"  {name} iteration: median {median(ts):.3f} s, min {min(ts):.3f} s, "
-              f"all {[round(x, 3) for x in ts]}")
-    ratio = median(it_times["new"]) / median(it_times["old"])
-    r_min = min(it_times["new"]) / min(it_times["old"])
-    print(f"  ratio new/old of the medians {ratio:.3f} (speed-up {1 / ratio:.2f}x), of the "
-          f"minima {r_min:.3f} (speed-up {1 / r_min:.2f}x)  ({load()})")
+    print_old_new("iteration", it_times)
     split = {k: median([s[k] for s in splits]) for k in splits[0]}
     print("  new timing split (medians, s): " + ", ".join(f"{k} {v:.3f}" for k, v in split.items()))
     for name, ts in it_times.items():
@@ -368,17 +387,9 @@ def main() -> None:
 
     # 5 -------------------------------------------------------------------------------------
     if args.run:
-        out = Path(tempfile.gettempdir()) / "hippo_bench"
-        shutil.rmtree(out, ignore_errors=True)
-        cmd = ["asa", "run", str(SPEC.relative_to(REPO)), "--budget", "iterations=5",
-               "--out", str(out)]
+        cmd, out = asa_run_command("hippo_bench", "--budget", "iterations=5")
         print(f"## 5. {' '.join(cmd)} ({load()})")
-        started = time.perf_counter()
-        subprocess.run(cmd, cwd=REPO, check=True, stdout=subprocess.DEVNULL,
-                       stderr=subprocess.DEVNULL)
-        wall = time.perf_counter() - started
-        with open(out / "metrics.csv") as f:
-            rows = list(csv.DictReader(f))
+        wall, rows = run_timed(cmd, out)
         cumulative = [float(r["wall_time"]) for r in rows]
         per_iteration = np.diff([0.0, *cumulative])
         startup = wall - cumulative[-1]
@@ -391,16 +402,9 @@ def main() -> None:
         print()
 
     if args.full_run:
-        out = Path(tempfile.gettempdir()) / "hippo_full"
-        shutil.rmtree(out, ignore_errors=True)
-        cmd = ["asa", "run", str(SPEC.relative_to(REPO)), "--out", str(out)]
+        cmd, out = asa_run_command("hippo_full")
         print(f"## 5b. {' '.join(cmd)}: the whole {iterations}-iteration run ({load()})")
-        started = time.perf_counter()
-        subprocess.run(cmd, cwd=REPO, check=True, stdout=subprocess.DEVNULL,
-                       stderr=subprocess.DEVNULL)
-        wall = time.perf_counter() - started
-        with open(out / "metrics.csv") as f:
-            rows = list(csv.DictReader(f))
+        wall, rows = run_timed(cmd, out)
         per_iteration = np.diff([0.0, *[float(r["wall_time"]) for r in rows]])
         split = ""
         if (out / "timings.json").exists():
