@@ -35,9 +35,7 @@ from __future__ import annotations
 import argparse
 import copy
 import csv
-import importlib.util
 import json
-import os
 import shutil
 import statistics
 import subprocess
@@ -49,54 +47,18 @@ from typing import Any
 
 import numpy as np
 import torch
-import yaml
+from hippo_common import REPO, SPEC, hippo_at, load, make, spec_settings
 
 from asa_plugin.adapters import hippo as new_hippo
 from asa_plugin.training.threads import torch_threads
 
-REPO = Path(__file__).resolve().parent.parent
 #: adapters/hippo.py before the numpy sampler and the cheaper update
 OLD_COMMIT = "ae286e174a197f15a88aec70de18a12a70fd5af5"
-SPEC = REPO / "examples" / "coin_gatherer_hippo.yaml"
-
-
-def load() -> str:
-    one, five, fifteen = os.getloadavg()
-    return f"load average {one:.2f} {five:.2f} {fifteen:.2f} (2 cores)"
 
 
 def old_module() -> Any:
     """``adapters/hippo.py`` at :data:`OLD_COMMIT` as a module."""
-    text = subprocess.run(
-        ["git", "show", f"{OLD_COMMIT}:adapters/hippo.py"], cwd=REPO, check=True,
-        capture_output=True, text=True,
-    ).stdout
-    path = Path(tempfile.mkdtemp(prefix="hippo_old_")) / "hippo_old.py"
-    path.write_text(text)
-    spec = importlib.util.spec_from_file_location("hippo_old", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["hippo_old"] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-def spec_settings(path: Path) -> tuple[Any, dict[str, Any], dict[str, Any]]:
-    """(suite, adapter params, budget) of a HiPPO spec file."""
-    from asa_plugin.plugins.registry import get_registry
-
-    raw = yaml.safe_load(path.read_text())
-    env = dict(raw["env"])
-    suite = get_registry().build("env", env)
-    params = {k: v for k, v in raw["adapter"].items() if k != "kind"}
-    return suite, params, dict(raw["budget"])
-
-
-def make(module: Any, path: Path = SPEC, seed: int = 0, **overrides: Any) -> Any:
-    suite, params, budget = spec_settings(path)
-    params.update(overrides)
-    return module.HippoAdapter(
-        suite, seed=seed, steps_per_iteration=budget["steps_per_iteration"], **params
-    )
+    return hippo_at(OLD_COMMIT, "hippo_old")
 
 
 def median(xs: list[float]) -> float:

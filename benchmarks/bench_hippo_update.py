@@ -36,24 +36,19 @@ from __future__ import annotations
 
 import argparse
 import copy
-import importlib.util
 import os
 import statistics
-import subprocess
 import sys
-import tempfile
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
+from hippo_common import REPO, SPEC, hippo_at, load, make, spec_settings
 
 from asa_plugin.adapters import hippo as new_hippo
 from asa_plugin.training.threads import torch_threads
 
-REPO = Path(__file__).resolve().parent.parent
-SPEC = REPO / "examples" / "coin_gatherer_hippo.yaml"
 #: adapters/hippo.py before the cheaper update (the committed results' code)
 BASE_COMMIT = "852d817fd2e2b194f0191a69bf745726fe94930c"
 #: name -> (code: "today" or "new", params overrides)
@@ -78,44 +73,9 @@ THREADS = {"torch_threads=2": ("new", {"torch_threads": 2})}
 RUN_WALL, RUN_UPDATE = 491.0, 382.0
 
 
-def load() -> str:
-    one, five, fifteen = os.getloadavg()
-    return f"load average {one:.2f} {five:.2f} {fifteen:.2f} (2 cores)"
-
-
 def today_module() -> Any:
     """``adapters/hippo.py`` at :data:`BASE_COMMIT` as a module."""
-    text = subprocess.run(
-        ["git", "show", f"{BASE_COMMIT}:adapters/hippo.py"], cwd=REPO, check=True,
-        capture_output=True, text=True,
-    ).stdout
-    path = Path(tempfile.mkdtemp(prefix="hippo_today_")) / "hippo_today.py"
-    path.write_text(text)
-    spec = importlib.util.spec_from_file_location("hippo_today", path)
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["hippo_today"] = module
-    spec.loader.exec_module(module)
-    return module
-
-
-def spec_settings() -> tuple[Any, dict[str, Any], dict[str, Any]]:
-    """(suite, adapter params, budget) of :data:`SPEC`."""
-    import yaml
-
-    from asa_plugin.plugins.registry import get_registry
-
-    raw = yaml.safe_load(SPEC.read_text())
-    suite = get_registry().build("env", dict(raw["env"]))
-    params = {k: v for k, v in raw["adapter"].items() if k != "kind"}
-    return suite, params, dict(raw["budget"])
-
-
-def build(module: Any, seed: int = 0, **overrides: Any) -> Any:
-    suite, params, budget = spec_settings()
-    params.update(overrides)
-    return module.HippoAdapter(
-        suite, seed=seed, steps_per_iteration=budget["steps_per_iteration"], **params
-    )
+    return hippo_at(BASE_COMMIT, "hippo_today")
 
 
 def weights(adapter: Any) -> list[torch.Tensor]:
@@ -128,7 +88,7 @@ def same_weights(a: list[torch.Tensor], b: list[torch.Tensor]) -> bool:
 
 def one_update(module: Any, buf: dict[str, np.ndarray], rng_state: Any, **overrides: Any) -> Any:
     """A fresh adapter (seed 0) updated once on ``buf`` from minibatch-order state ``rng_state``."""
-    adapter = build(module, **overrides)
+    adapter = make(module, **overrides)
     adapter.rng.bit_generator.state = rng_state
     with torch_threads(adapter.params.torch_threads):
         metrics = adapter._update(copy.deepcopy(buf))
@@ -139,7 +99,7 @@ def check_iterations(today: Any, n: int) -> bool:
     """``n`` whole iterations of today's and the current code from seed 0: same metrics?"""
     runs = []
     for module in (today, new_hippo):
-        adapter = build(module)
+        adapter = make(module)
         rows = [adapter.train_iteration() for _ in range(n)]
         runs.append(([{k: v for k, v in m.items() if not k.startswith("time_")} for m in rows],
                      weights(adapter)))
@@ -165,7 +125,7 @@ def measure(
     configs = CONFIGS if configs is None else configs
     today = today_module()
     modules = {"today": today, "new": new_hippo}
-    sampler = build(new_hippo)
+    sampler = make(new_hippo)
     with torch_threads(1):
         buf = sampler._rollout()
     rng_state = copy.deepcopy(sampler.rng.bit_generator.state)
@@ -179,7 +139,7 @@ def measure(
         value_rows[name] = getattr(adapter, "value_rows", None)
         if code == "new" and not overrides:
             identical = same_weights(w, ref_weights) and metrics == ref_metrics
-    adapters = {name: build(modules[code], **overrides)
+    adapters = {name: make(modules[code], **overrides)
                 for name, (code, overrides) in configs.items()}
     times: dict[str, list[float]] = {name: [] for name in configs}
     cpu: dict[str, list[float]] = {name: [] for name in configs}
@@ -238,7 +198,7 @@ def tanh_costs(repeats: int = 40) -> dict[str, float]:
 
 def profile_default(top: int = 12) -> str:
     """The torch profiler's top operators (self CPU time) of one default update."""
-    adapter = build(new_hippo)
+    adapter = make(new_hippo)
     with torch_threads(1):
         buf = adapter._rollout()
         adapter._update(buf)
