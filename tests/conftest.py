@@ -5,11 +5,39 @@ import os
 
 os.environ.setdefault("MPLBACKEND", "Agg")
 
+import textwrap
+
 import numpy as np
 import pytest
 import torch
 
 torch.set_num_threads(1)
+
+#: the smallest spec: a three-iteration HiPPO run on Coin-gatherer
+TINY_SPEC = """\
+name: tiny
+env: {kind: asa/CoinGatherer-v0}
+adapter: {kind: hippo}
+budget: {iterations: 3}
+"""
+
+
+@pytest.fixture
+def fresh_registry():
+    """An empty plugin registry before and after the test (``pytestmark =
+    pytest.mark.usefixtures("fresh_registry")`` in a module that registers plugins)."""
+    from asa_plugin.plugins.registry import reset_registry
+
+    reset_registry()
+    yield
+    reset_registry()
+
+
+def write_spec(tmp_path, text, name="spec.yaml"):
+    """``text`` (dedented) written to ``tmp_path / name``; the path."""
+    path = tmp_path / name
+    path.write_text(textwrap.dedent(text))
+    return path
 
 
 def untimed(metrics):

@@ -3,40 +3,21 @@
 from __future__ import annotations
 
 import json
-import textwrap
 
 import pytest
+from conftest import TINY_SPEC, write_spec
 
 from asa_plugin import cli
-from asa_plugin.plugins.registry import reset_registry
 
-SPEC = """\
-name: tiny
-env: {kind: asa/CoinGatherer-v0}
-adapter: {kind: hippo}
-budget: {iterations: 3}
-"""
-
-
-@pytest.fixture(autouse=True)
-def fresh_registry():
-    reset_registry()
-    yield
-    reset_registry()
-
-
-def write(tmp_path, name, text):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return path
+pytestmark = pytest.mark.usefixtures("fresh_registry")
 
 
 def test_validate_ok_and_problems(tmp_path, capsys):
-    good = write(tmp_path, "good.yaml", SPEC)
+    good = write_spec(tmp_path, TINY_SPEC, "good.yaml")
     assert cli.main(["validate", str(good)]) == 0
     assert capsys.readouterr().out == f"{good}: ok\n"
-    bad = write(tmp_path, "bad.yaml", SPEC + "detector: {kind: tri}\nreward: {kind: hypercube, "
-                "eps: -1}\n")
+    bad = write_spec(tmp_path, TINY_SPEC + "detector: {kind: tri}\nreward: {kind: hypercube, "
+                     "eps: -1}\n", "bad.yaml")
     assert cli.main(["validate", str(bad)]) == 2
     err = capsys.readouterr().err.splitlines()
     assert len(err) == 2
@@ -183,7 +164,7 @@ def test_run_and_experiment_pass_their_arguments(tmp_path, monkeypatch):
 def test_run_errors_exit_2_and_write_nothing(tmp_path, capsys):
     assert cli.main(["run"]) == 2
     assert "needs SPEC.yaml, or --resume DIR" in capsys.readouterr().err
-    bad = write(tmp_path, "bad.yaml", SPEC + "detector: {kind: trie, min_count: -3}\n")
+    bad = write_spec(tmp_path, TINY_SPEC + "detector: {kind: trie, min_count: -3}\n", "bad.yaml")
     out = tmp_path / "out"
     assert cli.main(["run", str(bad), "--out", str(out)]) == 2
     assert capsys.readouterr().err.startswith(f"{bad}:5 detector.min_count: ")

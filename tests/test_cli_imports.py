@@ -26,10 +26,10 @@ from asa_plugin.plugins.registry import (
     RegistryError,
     get_plugin_manager,
     get_registry,
-    reset_registry,
 )
 
-pytestmark = pytest.mark.slow  # each test starts a fresh interpreter
+pytestmark = [pytest.mark.slow,  # each test starts a fresh interpreter
+              pytest.mark.usefixtures("fresh_registry")]
 
 ROOT = Path(__file__).resolve().parents[1]
 HEAVY = ("torch", "stable_baselines3", "sb3_contrib", "mujoco", "minigrid", "pygame")
@@ -47,13 +47,6 @@ PROBE = textwrap.dedent("""\
     print(json.dumps({{"status": status, "err": err.getvalue(),
                       "loaded": [m for m in names if m in sys.modules]}}))
 """).format(names=HEAVY + NUMERIC + MODELS)
-
-
-@pytest.fixture(autouse=True)
-def fresh_registry():
-    reset_registry()
-    yield
-    reset_registry()
 
 
 def run_asa(*args: str) -> dict:

@@ -21,12 +21,7 @@ from asa_plugin.plugins.registry import (
 from asa_plugin.training.normalization import RunningNormalizer
 from asa_plugin.training.stop_functions import StopFunctionContext
 
-
-@pytest.fixture(autouse=True)
-def fresh_registry():
-    reset_registry()
-    yield
-    reset_registry()
+pytestmark = pytest.mark.usefixtures("fresh_registry")
 
 
 class EchoParams(BaseModel):

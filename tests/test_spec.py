@@ -6,10 +6,11 @@ import json
 import textwrap
 
 import pytest
+from conftest import TINY_SPEC, write_spec
 from pydantic import BaseModel, ConfigDict, Field
 
 from asa_plugin.plugins.hookspecs import hookimpl
-from asa_plugin.plugins.registry import get_plugin_manager, get_registry, reset_registry
+from asa_plugin.plugins.registry import get_plugin_manager, get_registry
 from asa_plugin.spec.models import (
     SpecError,
     dump_resolved,
@@ -19,25 +20,7 @@ from asa_plugin.spec.models import (
     spec_json_schema,
 )
 
-MINIMAL = """\
-name: tiny
-env: {kind: asa/CoinGatherer-v0}
-adapter: {kind: hippo}
-budget: {iterations: 3}
-"""
-
-
-@pytest.fixture(autouse=True)
-def fresh_registry():
-    reset_registry()
-    yield
-    reset_registry()
-
-
-def write(tmp_path, text, name="spec.yaml"):
-    path = tmp_path / name
-    path.write_text(textwrap.dedent(text))
-    return path
+pytestmark = pytest.mark.usefixtures("fresh_registry")
 
 
 def problems(path, **kwargs):
@@ -47,7 +30,7 @@ def problems(path, **kwargs):
 
 
 def test_minimal_spec_gets_the_papers_defaults(tmp_path):
-    spec, raw = load_spec(write(tmp_path, MINIMAL))
+    spec, raw = load_spec(write_spec(tmp_path, TINY_SPEC))
     assert raw["name"] == "tiny" and "detector" not in raw
     assert (spec.seed, spec.output_dir, str(resolve_output_dir(spec))) == (0, "runs/{name}",
                                                                            "runs/tiny")
@@ -65,13 +48,13 @@ def test_minimal_spec_gets_the_papers_defaults(tmp_path):
 
 
 def test_defaults_are_not_shared_between_specs(tmp_path):
-    a, _ = load_spec(write(tmp_path, MINIMAL))
-    b, _ = load_spec(write(tmp_path, MINIMAL))
+    a, _ = load_spec(write_spec(tmp_path, TINY_SPEC))
+    b, _ = load_spec(write_spec(tmp_path, TINY_SPEC))
     assert a.detector == b.detector and a.detector is not b.detector
 
 
 def test_unknown_kind_says_did_you_mean_with_line(tmp_path):
-    path = write(tmp_path, MINIMAL + "detector:\n  kind: tri\n  min_count: 3\n")
+    path = write_spec(tmp_path, TINY_SPEC + "detector:\n  kind: tri\n  min_count: 3\n")
     assert problems(path) == [
         (f"{path}:6 detector.kind: unknown detector kind 'tri'; did you mean 'trie'? "
         f"(known: {', '.join(get_registry().names('detector'))})")
@@ -79,23 +62,23 @@ def test_unknown_kind_says_did_you_mean_with_line(tmp_path):
 
 
 def test_unknown_field_says_did_you_mean_with_line(tmp_path):
-    path = write(tmp_path, MINIMAL + "reward:\n  kind: hypercube\n  epz: 0.2\n")
+    path = write_spec(tmp_path, TINY_SPEC + "reward:\n  kind: hypercube\n  epz: 0.2\n")
     assert problems(path) == [
         f"{path}:7 reward.epz: unknown field 'epz'; did you mean 'eps'? (allowed: kind, eps)"
     ]
-    path = write(tmp_path, MINIMAL + "sede: 3\n")
+    path = write_spec(tmp_path, TINY_SPEC + "sede: 3\n")
     [line] = problems(path)
     assert line.startswith(f"{path}:5 sede: unknown field 'sede'; did you mean 'seed'?")
 
 
 def test_wrong_type_names_field_line_and_value(tmp_path):
-    path = write(tmp_path, MINIMAL.replace("{iterations: 3}", "\n  iterations: lots"))
+    path = write_spec(tmp_path, TINY_SPEC.replace("{iterations: 3}", "\n  iterations: lots"))
     [line] = problems(path)
     assert line == f"{path}:5 budget.iterations: Input should be a valid integer (got 'lots')"
 
 
 def test_several_problems_are_sorted_by_line(tmp_path):
-    path = write(tmp_path, """\
+    path = write_spec(tmp_path, """\
         name: tiny
         seed: -1
         env: {kind: asa/CoinGatherer-v0}
@@ -112,17 +95,17 @@ def test_several_problems_are_sorted_by_line(tmp_path):
 
 
 def test_missing_required_fields(tmp_path):
-    path = write(tmp_path, "env: {kind: asa/CoinGatherer-v0}\nadapter: {kind: hippo}\n")
+    path = write_spec(tmp_path, "env: {kind: asa/CoinGatherer-v0}\nadapter: {kind: hippo}\n")
     lines = problems(path)
     assert f"{path}:1 name: missing required field" in lines
     assert f"{path}:1 budget: missing required field" in lines
-    path = write(tmp_path, "name: x\nadapter: {kind: hippo}\nbudget: {iterations: 1}\n")
+    path = write_spec(tmp_path, "name: x\nadapter: {kind: hippo}\nbudget: {iterations: 1}\n")
     [line] = problems(path)
     assert line.startswith(f"{path}:1 env: missing required section; you must add e.g. env: ")
 
 
 def test_nested_stop_function_items_are_validated(tmp_path):
-    path = write(tmp_path, MINIMAL + textwrap.dedent("""\
+    path = write_spec(tmp_path, TINY_SPEC + textwrap.dedent("""\
         stop_function:
           kind: any_of
           items:
@@ -136,25 +119,25 @@ def test_nested_stop_function_items_are_validated(tmp_path):
                                f"kind 'end_regon'; did you mean 'end_region'?")
     assert lines[1] == (f"{path}:11 stop_function.items.2.t_maks: unknown field 't_maks'; did "
                         f"you mean 't_max'? (allowed: kind, eps, t_max)")
-    ok = write(tmp_path, MINIMAL + "stop_function:\n  kind: all_of\n  items:\n"
+    ok = write_spec(tmp_path, TINY_SPEC + "stop_function:\n  kind: all_of\n  items:\n"
                "    - {kind: fixed_duration}\n    - {kind: any_of, items: [{kind: end_region}]}\n")
     spec, _ = load_spec(ok)
     assert spec.stop_function.items[1].items[0].t_max == 150
-    empty = write(tmp_path, MINIMAL + "stop_function: {kind: any_of, items: []}\n")
+    empty = write_spec(tmp_path, TINY_SPEC + "stop_function: {kind: any_of, items: []}\n")
     [line] = problems(empty)
     assert line.startswith(f"{empty}:5 stop_function.items: List should have at least 1 item")
 
 
 def test_yaml_syntax_error_and_duplicate_keys_have_lines(tmp_path):
-    path = write(tmp_path, MINIMAL + "detector:\n  kind: trie\n    min_count: 3\n")
+    path = write_spec(tmp_path, TINY_SPEC + "detector:\n  kind: trie\n    min_count: 3\n")
     [line] = problems(path)
     assert line.startswith(f"{path}:7 (column 14): YAML syntax error: ")
-    path = write(tmp_path, MINIMAL + "seed: 1\nseed: 2\n")
+    path = write_spec(tmp_path, TINY_SPEC + "seed: 1\nseed: 2\n")
     assert problems(path) == [f"{path}:6 seed: duplicate key (first at line 5); keep only one"]
 
 
 def test_not_a_mapping_and_missing_file(tmp_path):
-    path = write(tmp_path, "- a\n- b\n")
+    path = write_spec(tmp_path, "- a\n- b\n")
     [line] = problems(path)
     assert line.startswith(f"{path}:1 (top level): the spec must be a mapping") and "list" in line
     assert problems(tmp_path / "nope.yaml") == [(f"{tmp_path / 'nope.yaml'}: no such file; "
@@ -162,7 +145,7 @@ def test_not_a_mapping_and_missing_file(tmp_path):
 
 
 def test_overrides_merge_dotted_and_nested_and_replace_on_new_kind(tmp_path):
-    path = write(tmp_path, MINIMAL + "detector: {kind: trie, min_count: 3}\n")
+    path = write_spec(tmp_path, TINY_SPEC + "detector: {kind: trie, min_count: 3}\n")
     spec, raw = load_spec(path, overrides={"seed": 9, "budget": {"iterations": 7},
                                            "detector.max_length": 4})
     assert (spec.seed, spec.budget.iterations, spec.detector.max_length) == (9, 7, 4)
@@ -178,8 +161,9 @@ def test_overrides_merge_dotted_and_nested_and_replace_on_new_kind(tmp_path):
 
 
 def test_dump_resolved_round_trips(tmp_path):
-    path = write(tmp_path, MINIMAL + "stop_function: {kind: any_of, items: [{kind: end_region}, "
-                 "{kind: fixed_duration, n: 4}]}\nreference_skill: {name: ideal, at_iteration: 2}\n")
+    path = write_spec(tmp_path, TINY_SPEC + "stop_function: {kind: any_of, items: "
+                      "[{kind: end_region}, {kind: fixed_duration, n: 4}]}\n"
+                      "reference_skill: {name: ideal, at_iteration: 2}\n")
     spec, _ = load_spec(path)
     text = dump_resolved(spec)
     assert "min_count: 10" in text and "kind: start_obs_avg" in text
@@ -221,10 +205,10 @@ class LongPlugin:
 def test_third_party_strategy_validates_like_a_builtin(tmp_path):
     get_plugin_manager().register(LongPlugin(), name="long-plugin")
     registry = get_registry()
-    path = write(tmp_path, MINIMAL + "detector: {kind: longest, min_count: 8}\n")
+    path = write_spec(tmp_path, TINY_SPEC + "detector: {kind: longest, min_count: 8}\n")
     spec, _ = load_spec(path)
     assert registry.build("detector", spec.detector).min_count == 8
-    bad = write(tmp_path, MINIMAL + "detector: {kind: longest, min_cnt: 8}\n")
+    bad = write_spec(tmp_path, TINY_SPEC + "detector: {kind: longest, min_cnt: 8}\n")
     [line] = problems(bad)
     assert line == (f"{bad}:5 detector.min_cnt: unknown field 'min_cnt'; did you mean "
                     f"'min_count'? (allowed: kind, min_count)")
@@ -232,13 +216,13 @@ def test_third_party_strategy_validates_like_a_builtin(tmp_path):
 
 
 def test_skill_goal_is_validated_with_line_and_suggestion(tmp_path):
-    path = write(tmp_path, MINIMAL + "skill_goal: {dims: chnaged, max_chang_rate: 0.2}\n")
+    path = write_spec(tmp_path, TINY_SPEC + "skill_goal: {dims: chnaged, max_chang_rate: 0.2}\n")
     assert problems(path) == [
         f"{path}:5 skill_goal.dims: Input should be 'all' or 'changed' (got 'chnaged')",
         (f"{path}:5 skill_goal.max_chang_rate: unknown field 'max_chang_rate'; did you mean "
          "'max_change_rate'? (allowed: dims, max_change_rate)"),
     ]
-    spec, _ = load_spec(write(tmp_path, MINIMAL + "skill_goal: {dims: changed}\n"))
+    spec, _ = load_spec(write_spec(tmp_path, TINY_SPEC + "skill_goal: {dims: changed}\n"))
     assert spec.skill_goal.dims == "changed"
 
 
@@ -246,16 +230,16 @@ def test_max_duration_t_max_is_resolved_when_the_spec_validates(tmp_path):
     """``detector.max_duration: t_max`` is the stop function's t_max once the spec validated
     (the resolved spec still says ``t_max``); a stop function without t_max is reported at the
     detector's line, before anything is built."""
-    path = write(tmp_path, MINIMAL + "detector: {kind: trie, max_duration: t_max}\n"
+    path = write_spec(tmp_path, TINY_SPEC + "detector: {kind: trie, max_duration: t_max}\n"
                  "stop_function: {kind: end_region, t_max: 40}\n")
     spec, _ = load_spec(path)
     assert spec.detector.max_duration == 40
-    again, _ = load_spec(write(tmp_path, dump_resolved(spec), "resolved.yaml"))
+    again, _ = load_spec(write_spec(tmp_path, dump_resolved(spec), "resolved.yaml"))
     assert "max_duration: t_max" in dump_resolved(spec) and again == spec
     symbolic, _ = load_spec(path, overrides={"stop_function": {"t_max": "skill_cap"}})
     assert symbolic.detector.max_duration == "skill_cap"  # the host fills in its skill cap
     with pytest.raises(SpecError) as info:
-        load_spec(write(tmp_path, MINIMAL + "detector: {kind: trie, max_duration: t_max}\n"
+        load_spec(write_spec(tmp_path, TINY_SPEC + "detector: {kind: trie, max_duration: t_max}\n"
                         "stop_function: {kind: fixed_duration, n: 5}\n", "fixed.yaml"))
     assert info.value.problems == [(
         f"{tmp_path / 'fixed.yaml'}:5 detector.max_duration: is 't_max', but stop_function "
