@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 
 import mujoco
 import numpy as np
+from maze_poses import MAZES, add_random_poses
 
 from asa_plugin.envs.maze_bot import (
     BUMPER_RADIUS,
@@ -49,12 +50,10 @@ from asa_plugin.envs.maze_bot import (
     TIMESTEP,
     WHEEL_RADIUS,
     MazeBotVectorEnv,
-    load_mazes,
     maze_xml,
     wall_boxes,
 )
 
-MAZES = load_mazes()
 COMMANDS = {
     "forward": ((1.0, 1.0), 5),
     "backward": ((-1.0, -1.0), 5),
@@ -166,26 +165,14 @@ def start_states(rng: np.random.Generator, count: int) -> list[tuple[int, np.nda
     for maze in range(len(MAZES)):
         m = mujoco.MjModel.from_xml_string(maze_xml(MAZES[maze], 16))
         out.append((maze, m.qpos0.copy()))
-    while len(out) < count:
-        maze = int(rng.integers(len(MAZES)))
-        layout = MAZES[maze]
-        free = [(r, c) for r in range(layout.rows) for c in range(layout.cols)
-                if not layout.is_wall(r, c)]
-        cx, cy = layout.tile_center(*free[int(rng.integers(len(free)))])
-        near = len(out) % 2 == 0
-        for _ in range(200):
-            x, y = cx + rng.uniform(-0.3, 0.3) * TILE, cy + rng.uniform(-0.3, 0.3) * TILE
-            gap = bumper_gap(maze, x, y)
-            if gap >= 0 and (not near or gap < 0.01):
-                break
-        else:
-            continue
-        yaw = int(rng.integers(4)) * math.pi / 2 + math.radians(rng.uniform(-15, 15))
+
+    def rest_state(maze: int, x: float, y: float, yaw: float) -> tuple[int, np.ndarray]:
         q = np.zeros(9)
         q[0:3] = x, y, WHEEL_RADIUS
         q[3], q[6] = math.cos(yaw / 2), math.sin(yaw / 2)
-        out.append((maze, q))
-    return out
+        return maze, q
+
+    return add_random_poses(out, rng, count, bumper_gap, rest_state)
 
 
 def place(m, d, qpos, qvel=None, warm=None) -> None:

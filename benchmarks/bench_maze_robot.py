@@ -37,6 +37,7 @@ is ``benchmarks/bench_maze_robot.txt``.
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import subprocess
@@ -44,6 +45,7 @@ import time
 
 import mujoco
 import numpy as np
+from maze_poses import MAZES, add_random_poses
 
 from asa_plugin.envs.maze_bot import (
     BUMPER_RADIUS,
@@ -51,12 +53,10 @@ from asa_plugin.envs.maze_bot import (
     TILE,
     TIMESTEP,
     MazeBotVectorEnv,
-    load_mazes,
     maze_model,
     wall_boxes,
 )
 
-MAZES = load_mazes()
 #: the original's kinematics (tiles of this world): distance at full power, robot width
 STEP = 0.2 * TILE
 WIDTH = 2.4 / math.pi * TILE
@@ -139,24 +139,12 @@ def start_poses(rng: np.random.Generator, count: int) -> list[tuple[int, float, 
     for m in MAZES:
         x, y = m.tile_center(*m.start)
         out.append((m.index, x, y, math.pi / 2))
-    while len(out) < count:
-        maze = int(rng.integers(len(MAZES)))
-        layout = MAZES[maze]
-        boxes = padded_boxes([maze])
-        free = [(r, c) for r in range(layout.rows) for c in range(layout.cols)
-                if not layout.is_wall(r, c)]
-        cx, cy = layout.tile_center(*free[int(rng.integers(len(free)))])
-        near = len(out) % 2 == 0
-        for _ in range(200):
-            x, y = cx + rng.uniform(-0.3, 0.3) * TILE, cy + rng.uniform(-0.3, 0.3) * TILE
-            gap = float(wall_gap(boxes, np.array([x]), np.array([y]))[0])
-            if gap >= 0 and (not near or gap < 0.01):
-                break
-        else:
-            continue
-        yaw = int(rng.integers(4)) * math.pi / 2 + math.radians(rng.uniform(-15, 15))
-        out.append((maze, x, y, yaw))
-    return out
+    boxes = functools.cache(lambda maze: padded_boxes([maze]))
+
+    def gap(maze: int, x: float, y: float) -> float:
+        return float(wall_gap(boxes(maze), np.array([x]), np.array([y]))[0])
+
+    return add_random_poses(out, rng, count, gap, lambda *pose: pose)
 
 
 def robot_env(robot: str, starts, frame_skip: int | None = None) -> MazeBotVectorEnv:
