@@ -59,9 +59,8 @@ class SB3SkillFactoryParams(BaseModel):
         "of at most critic_steps iterations on the whole batch; minibatch: sb3-contrib's 10 "
         "epochs of n_minibatches Adam steps (the default before results/learned_skill_check/); "
         "adam: critic_steps Adam steps on the whole batch. The defaults (analytic, 5, lbfgs, "
-        "10) passed the rule of benchmarks/learned_skill_check_experiment.yaml on Coin-gatherer "
-        "(warm-started skills, 2 informative seeds; training 1.8x faster on the same "
-        "iterations)",
+        "10) passed the rules of benchmarks/learned_skill_check*_experiment.yaml on Coin-gatherer "
+        "and Maze-bot (warm-started skills, 3 seeds each; results/learned_skill_check*/)",
     )
     critic_steps: int = Field(
         10, ge=1, description="TRPO, critic_fit adam / lbfgs: Adam steps or L-BFGS iterations"
