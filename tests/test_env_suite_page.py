@@ -9,13 +9,12 @@ import importlib
 import inspect
 import json
 import re
-import shutil
-import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from example_packages import installed_package
 
 from asa_plugin.plugins.registry import (
     RegistryError,
@@ -216,13 +215,7 @@ def test_the_package_installs_and_registers_through_the_entry_point(tmp_path, ca
     from asa_plugin.cli import plugins_table
 
     source = write_package(tmp_path)
-    target = tmp_path / "site"
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
-                    "--no-build-isolation", "--no-index", "--target", str(target), str(source)],
-                   check=True, capture_output=True, text=True)
-    sys.path.insert(0, str(target))
-    reset_registry()
-    try:
+    with installed_package(source, tmp_path / "site", "grid_room") as target:
         reg = get_registry().get("env", ENV_ID)
         assert (reg.distribution, reg.version, reg.plugin) == ("asa-grid-room", "0.1.0",
                                                               "grid_room")
@@ -237,8 +230,3 @@ def test_the_package_installs_and_registers_through_the_entry_point(tmp_path, ca
         table = capsys.readouterr().out
         assert re.search(r"^env +grid/GridRoom-v0 .*passed$", table, flags=re.MULTILINE), table
         assert re.search(r"\b0 failed\b", table) and not re.search(r" failed$", table, re.MULTILINE), table
-    finally:
-        sys.path.remove(str(target))
-        sys.modules.pop("grid_room", None)
-        reset_registry()
-        shutil.rmtree(target, ignore_errors=True)

@@ -6,13 +6,12 @@ from __future__ import annotations
 import json
 import re
 import shutil
-import subprocess
-import sys
 from pathlib import Path
 
 import pytest
+from example_packages import installed_package
 
-from asa_plugin.plugins.registry import get_registry, reset_registry
+from asa_plugin.plugins.registry import get_registry
 
 pytestmark = pytest.mark.slow  # installs the page's package with pip
 
@@ -39,18 +38,10 @@ def installed(tmp_path_factory):
     files = page_files()
     for name in ("pyproject.toml", "my_strategies.py"):
         (source / name).write_text(files[name])
-    target = root / "site"
-    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps",
-                    "--no-build-isolation", "--no-index", "--target", str(target), str(source)],
-                   check=True, capture_output=True, text=True)
-    sys.path.insert(0, str(target))
-    reset_registry()
     try:
-        yield root, files
+        with installed_package(source, root / "site", "my_strategies"):
+            yield root, files
     finally:
-        sys.path.remove(str(target))
-        sys.modules.pop("my_strategies", None)
-        reset_registry()
         shutil.rmtree(root, ignore_errors=True)
 
 
