@@ -3,25 +3,19 @@
 The plugin registry imports this module to validate specs and list strategies; the adapter
 itself (:mod:`asa_plugin.adapters.option_critic`, with torch) is imported only when a run
 builds it. ``asa_plugin.adapters.option_critic`` re-exports :class:`OptionCriticParams`.
-
-The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
-module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from asa_plugin.spec.types import LayerSizes
+from asa_plugin.spec.types import LayerSizes, ParamsBase
 
 
-class OptionCriticParams(BaseModel):
+class OptionCriticParams(ParamsBase):
     """Parameters of the ``option_critic`` adapter (the high level; skills come from the suite)."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     num_envs: int = Field(50, ge=1, description="Env copies sampled together.")
     horizon: int = Field(50, ge=1, description="High-level steps per episode (then truncated).")

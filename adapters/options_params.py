@@ -3,25 +3,19 @@
 The plugin registry imports this module to validate specs and list strategies; the adapter
 itself (:mod:`asa_plugin.adapters.options`, with torch and SB3) is imported only when a run
 builds it. ``asa_plugin.adapters.options`` re-exports :class:`OptionsAdapterParams`.
-
-The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
-module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from asa_plugin.spec.types import AlgorithmName, LayerSizes
+from asa_plugin.spec.types import AlgorithmName, LayerSizes, ParamsBase
 
 
-class OptionsAdapterParams(BaseModel):
+class OptionsAdapterParams(ParamsBase):
     """Parameters of the ``options`` adapter (the high level; skills come from the suite)."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     algorithm: AlgorithmName = Field(
         "trpo", description="High-level learner: sb3-contrib TRPO (as in the paper) or SB3 PPO."

@@ -3,26 +3,22 @@
 The plugin registry imports this module to validate specs and list strategies; the suite itself
 (:mod:`asa_plugin.envs.coin_gatherer_suite`, with numba and gymnasium) is imported only when a
 run builds it. ``asa_plugin.envs.coin_gatherer_suite`` re-exports both names defined here.
-
-The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
-module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from asa_plugin.spec.types import ParamsBase
 
 #: tiles a step skill moves by default
 STEP_LENGTH = 7
 
 
-class CoinGathererSuiteParams(BaseModel):
+class CoinGathererSuiteParams(ParamsBase):
     """Parameters of the ``asa/CoinGatherer-v0`` env suite."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     skill_cap: int = Field(
         150, ge=1, description="maximum primitive steps of one skill execution in the hierarchy"

@@ -3,27 +3,23 @@
 The plugin registry imports this module to validate specs and list strategies; the suite itself
 (:mod:`asa_plugin.envs.maze_bot_suite`, with the MuJoCo env behind it) is imported only when a
 run builds it. ``asa_plugin.envs.maze_bot_suite`` re-exports every name defined here.
-
-The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
-module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
 
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
+
+from asa_plugin.spec.types import ParamsBase
 
 #: names the suite's ``skills`` parameter accepts
 SkillName = Literal["forward", "backward", "turn_left", "turn_right"]
 DEFAULT_SKILLS: tuple[str, ...] = ("forward", "turn_left")
 
 
-class MazeBotSuiteParams(BaseModel):
+class MazeBotSuiteParams(ParamsBase):
     """Parameters of the ``asa/MazeBot-v0`` env suite."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     lidar_rays: int = Field(16, ge=1, description="number of horizontal LIDAR rays")
     robot: Literal["wheels", "planar"] = Field(

@@ -10,16 +10,16 @@ suites' models do.
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from asa_plugin.spec.types import ParamsBase
 
 #: the sizes MiniGrid registers DoorKey with are 5, 6, 8 and 16; every size from 5 works
 MIN_SIZE = 5
 
 
-class MiniGridDoorKeySuiteParams(BaseModel):
+class MiniGridDoorKeySuiteParams(ParamsBase):
     """Parameters of the ``asa/MiniGridDoorKey-v0`` env suite."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     size: int = Field(
         8, ge=MIN_SIZE, le=32,

@@ -4,22 +4,18 @@ The plugin registry imports this module to validate specs and list strategies; t
 itself (:mod:`asa_plugin.adapters.hippo.adapter`, with torch) is imported only when a run
 builds it. ``asa_plugin.adapters.hippo`` and its ``adapter`` module re-export
 :class:`HippoParams`.
-
-The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
-module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import Field, model_validator
 
-from asa_plugin.spec.types import LayerSizes
+from asa_plugin.spec.types import LayerSizes, ParamsBase
 
 
-class HippoParams(BaseModel):
+class HippoParams(ParamsBase):
     """Parameters of the ``hippo`` adapter (YAML: ``adapter: {kind: hippo, <field>: ...}``).
 
     The adapter knows no environment by name: env-specific settings (the period range, the
@@ -28,8 +24,6 @@ class HippoParams(BaseModel):
     from the suite's protocol when the adapter is built: ``latent_dim`` from the size of its
     skill set, ``skill_cap`` from its ``skill_cap``.
     """
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     latent_dim: int | None = Field(
         default=None,

@@ -3,21 +3,17 @@
 The plugin registry imports this module to validate specs and list strategies; the rules
 themselves (:mod:`asa_plugin.detection.decision`, with numpy) are imported only when a run builds one.
 ``asa_plugin.detection.decision`` re-exports every name defined here.
-
-The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
-module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import Field, field_validator
+
+from asa_plugin.spec.types import ParamsBase
 
 
-class FScoreJumpParams(BaseModel):
+class FScoreJumpParams(ParamsBase):
     """Parameters of the ``f_score_jump`` rule."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     factor: float = Field(
         1.5, gt=0.0, description="Add when the top f-score exceeds factor x the previous one."
@@ -47,20 +43,16 @@ class FScoreJumpParams(BaseModel):
     )
 
 
-class ThresholdParams(BaseModel):
+class ThresholdParams(ParamsBase):
     """Parameters of the ``threshold`` rule."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     min_f_score: float = Field(5.0, ge=0.0, description="Add when the top f-score is >= this.")
     max_skills: int = Field(1, ge=0, description="Add at most this many skills in a run.")
     min_iteration: int = Field(1, ge=0, description="Never add before this iteration.")
 
 
-class ManualParams(BaseModel):
+class ManualParams(ParamsBase):
     """Parameters of the ``manual`` rule."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     iterations: list[int] = Field(
         default_factory=list,

@@ -4,24 +4,18 @@ The plugin registry imports this module to validate specs and list strategies; t
 itself (:mod:`asa_plugin.detection.trie`, with numpy) is imported only when a run or ``asa detect``
 uses it. ``asa_plugin.detection.trie`` re-exports :class:`TrieDetectorParams` (importing this
 module on first access, so ``asa detect`` needs no pydantic).
-
-The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
-module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import Field, field_validator, model_validator
 
 from asa_plugin.detection.param_checks import NullModel, _check_lengths
-from asa_plugin.spec.types import StopFunctionStepLimit
+from asa_plugin.spec.types import ParamsBase, StopFunctionStepLimit
 
 
-class TrieDetectorParams(BaseModel):
+class TrieDetectorParams(ParamsBase):
     """Parameters of the ``trie`` detector."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     min_length: int = Field(2, description="Shortest skill sequence counted (>= 2).")
     max_length: int = Field(5, description="Longest skill sequence counted (>= min_length).")

@@ -3,23 +3,19 @@
 The plugin registry imports this module to validate specs and list strategies; the integrators
 themselves (:mod:`asa_plugin.integration.integrators`, with torch) are imported only when a run builds one.
 ``asa_plugin.integration.integrators`` re-exports every name defined here.
-
-The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
-module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, Field
+
+from asa_plugin.spec.types import ParamsBase
 
 
-class RandomParams(BaseModel):
+class RandomParams(ParamsBase):
     """Parameters of the ``random`` integrator."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     init: Literal["default", "match"] = Field(
         "default",
@@ -39,10 +35,8 @@ class RandomBiasedParams(RandomParams):
     )
 
 
-class SubpathSmoothAvgParams(BaseModel):
+class SubpathSmoothAvgParams(ParamsBase):
     """Parameters of the ``subpath_smooth_avg`` integrator."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     decay: float = Field(
         0.5,
@@ -53,10 +47,8 @@ class SubpathSmoothAvgParams(BaseModel):
     )
 
 
-class SubpathFirstParams(BaseModel):
+class SubpathFirstParams(ParamsBase):
     """Parameters of the ``subpath_first`` integrator."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     noise: float = Field(
         0.0, ge=0, description="std of Gaussian noise added to the copied row and bias"
@@ -68,11 +60,9 @@ WarmStart = Literal["random", "random_biased", "start_obs_avg", "subpath_avg",
                     "subpath_smooth_avg", "subpath_first"]
 
 
-class PseudoRehearsalParams(BaseModel):
+class PseudoRehearsalParams(ParamsBase):
     """Parameters of the ``pseudo_rehearsal`` integrator (its maths:
     :mod:`asa_plugin.integration.pseudo_rehearsal`)."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     init: WarmStart = Field(
         "start_obs_avg",

@@ -1,11 +1,26 @@
-"""Field types that strategy parameters share (so their bounds are written once), and the
-step limits the host fills in (``skill_cap``) or the spec resolves (``t_max``)."""
+"""What parameter models share: their base (:class:`ParamsBase`), field types (so their bounds
+are written once), and the step limits the host fills in (``skill_cap``) or the spec resolves
+(``t_max``)."""
 
 from __future__ import annotations
 
 from typing import Annotated, Literal
 
-from pydantic import BaseModel, Field
+from pydantic import BaseModel, ConfigDict, Field
+
+
+class ParamsBase(BaseModel):
+    """Base of the bundled parameter models (strategies, adapters, env suites): an unknown
+    field is an error, and a model builds its validators on first use (``defer_build``).
+
+    The plugin registry imports the parameter modules (which import only pydantic) to validate
+    specs and list strategies; the code they parametrise is imported only when a run builds
+    it. A spec is validated by the spec models :mod:`asa_plugin.spec.models` derives from the
+    parameter models, so importing them for ``asa validate`` or ``asa plugins`` builds none of
+    their own validators."""
+
+    model_config = ConfigDict(extra="forbid", defer_build=True)
+
 
 #: hidden-layer sizes of an MLP: at least one layer, each of 1..4096 units
 LayerSizes = Annotated[list[Annotated[int, Field(ge=1, le=4096)]], Field(min_length=1)]

@@ -3,41 +3,33 @@
 The plugin registry imports this module to validate specs and list strategies; the rewards
 themselves (:mod:`asa_plugin.training.rewards`, with numpy) are imported only when a run builds one.
 ``asa_plugin.training.rewards`` re-exports every name defined here.
-
-The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
-module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
+
+from asa_plugin.spec.types import ParamsBase
 
 
-class HypercubeParams(BaseModel):
+class HypercubeParams(ParamsBase):
     """Parameters of the ``hypercube`` reward."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     eps: float = Field(
         0.1, gt=0, description="half side of the end-region hypercube in normalised units"
     )
 
 
-class L2ThresholdParams(BaseModel):
+class L2ThresholdParams(ParamsBase):
     """Parameters of the ``l2_threshold`` reward."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     eps: float = Field(
         1.0, gt=0, description="radius of the end-region ball in raw (unnormalised) state units"
     )
 
 
-class ShapedParams(BaseModel):
+class ShapedParams(ParamsBase):
     """Parameters of the ``shaped`` reward."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     eps: float = Field(0.1, gt=0, description="half side of the success hypercube (normalised)")
     gamma: float = Field(

@@ -3,25 +3,19 @@
 The plugin registry imports this module to validate specs and list strategies; the factory
 itself (:mod:`asa_plugin.training.sb3`, with torch and SB3) is imported only when a run builds
 it. ``asa_plugin.training.sb3`` re-exports :class:`SB3SkillFactoryParams`.
-
-The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
-module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
 
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import Field
 
-from asa_plugin.spec.types import AlgorithmName, LayerSizes
+from asa_plugin.spec.types import AlgorithmName, LayerSizes, ParamsBase
 
 
-class SB3SkillFactoryParams(BaseModel):
+class SB3SkillFactoryParams(ParamsBase):
     """Parameters of the ``sb3`` skill factory (defaults: the paper's budget)."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     algorithm: AlgorithmName = Field(
         "trpo", description="policy optimiser: sb3-contrib TRPO (paper) or SB3 PPO"

@@ -3,33 +3,25 @@
 The plugin registry imports this module to validate specs and list strategies; the stop
 functions themselves (:mod:`asa_plugin.training.stop_functions`, with numpy) are imported only when a
 run builds one. ``asa_plugin.training.stop_functions`` re-exports every name defined here.
-
-The models defer building their validators to first use (``defer_build``): a spec is
-validated by the spec models :mod:`asa_plugin.spec.models` derives from them, so importing this
-module for ``asa validate`` or ``asa plugins`` builds none of their own.
 """
 
 from __future__ import annotations
 
 from typing import Any
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+from pydantic import BaseModel, Field, field_validator, model_validator
 
-from asa_plugin.spec.types import StepLimit
+from asa_plugin.spec.types import ParamsBase, StepLimit
 
 
-class FixedDurationParams(BaseModel):
+class FixedDurationParams(ParamsBase):
     """Parameters of the ``fixed_duration`` stop function."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     n: int = Field(10, ge=1, description="number of primitive steps per execution")
 
 
-class EndRegionParams(BaseModel):
+class EndRegionParams(ParamsBase):
     """Parameters of the ``end_region`` stop function."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     eps: float = Field(0.1, gt=0, description="half side of the end-region hypercube (phi units)")
     t_max: StepLimit = Field(
@@ -47,10 +39,8 @@ class EndRegionParams(BaseModel):
         return value
 
 
-class RandomDurationParams(BaseModel):
+class RandomDurationParams(ParamsBase):
     """Parameters of the ``random_duration`` stop function."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     min: int = Field(5, ge=1, description="shortest execution, primitive steps (inclusive)")
     max: int = Field(15, ge=1, description="longest execution, primitive steps (inclusive)")
@@ -62,18 +52,14 @@ class RandomDurationParams(BaseModel):
         return self
 
 
-class PredicateParams(BaseModel):
+class PredicateParams(ParamsBase):
     """Parameters of the ``predicate`` stop function."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     name: str = Field(description="name of a function in StopFunctionContext.predicates")
 
 
-class CompositeParams(BaseModel):
+class CompositeParams(ParamsBase):
     """Parameters of the ``any_of`` / ``all_of`` stop functions."""
-
-    model_config = ConfigDict(extra="forbid", defer_build=True)
 
     items: list[dict[str, Any]] = Field(
         min_length=1, description="stop-function specs, each {kind: ..., ...}"
