@@ -81,6 +81,7 @@ from asa_plugin.adapter_kit import (
     mean_of,
     pseudo_features_of,
     read_checkpoint,
+    read_pickled_torch,
     skill_cap_of,
     start_features_of,
 )
@@ -456,8 +457,7 @@ class OptionCriticAdapter(VecEnvSkills):
         """Restore a checkpoint of an earlier version (``option_critic.pt``, loaded with
         ``weights_only=False``, which runs any code it holds). Only ``asa convert-checkpoint
         --trust`` calls it, to write it again with :meth:`save`."""
-        path = Path(directory) / PICKLED_FILE
-        self._restore(path, torch.load(path, weights_only=False))  # the user trusts the folder
+        self._restore(*read_pickled_torch(directory, PICKLED_FILE))
 
     def _restore(self, path: Path, state: dict[str, Any]) -> None:
         base = with_durations(self.suite.skills(), self.params.option_durations)

@@ -20,7 +20,8 @@ restorable env states. The bundled adapters and the minimal example all use thes
   :class:`~asa_plugin.sampling.vec_env.HierarchicalVecEnv` held as ``vec_env``;
 * :func:`read_checkpoint`: the files a ``save`` wrote without pickle, read back and checked,
   with the one-line errors a resume shows (a file missing, an earlier pickled format, another
-  writer).
+  writer); :func:`read_pickled_torch`: an earlier version's pickled ``torch.save`` file, for
+  ``asa convert-checkpoint --trust``.
 
 Importing this module imports neither torch nor an RL library (the head functions import
 torch when called).
@@ -60,6 +61,7 @@ __all__ = [
     "mean_of",
     "pseudo_features_of",
     "read_checkpoint",
+    "read_pickled_torch",
     "skill_cap_of",
     "start_features_of",
 ]
@@ -296,3 +298,14 @@ def read_checkpoint(
             and isinstance(weights, dict) and set(weight_keys) <= set(weights)):
         raise ValueError(f"{directory}: not a checkpoint written by {owner}.save()")
     return states, weights
+
+
+def read_pickled_torch(directory: str | Path, name: str) -> tuple[Path, Any]:
+    """The pickled checkpoint file ``name`` an earlier version wrote with ``torch.save`` in
+    ``directory``: its path and contents. It is loaded with ``weights_only=False``, which runs
+    any code it holds: only ``load_pickled`` calls it, for ``asa convert-checkpoint --trust``
+    (the user trusts the folder)."""
+    import torch
+
+    path = Path(directory) / name
+    return path, torch.load(path, weights_only=False)

@@ -23,6 +23,7 @@ from asa_plugin.adapter_kit import (
     mean_of,
     pseudo_features_of,
     read_checkpoint,
+    read_pickled_torch,
     skill_cap_of,
     start_features_of,
 )
@@ -323,8 +324,7 @@ class HippoAdapter:
         """Restore a checkpoint of an earlier version (``hippo_adapter.pt``, loaded with
         ``weights_only=False``, which runs any code it holds). Only ``asa convert-checkpoint
         --trust`` calls it, to write it again with :meth:`save`."""
-        path = Path(directory) / PICKLED_FILE
-        self._restore(path, torch.load(path, weights_only=False))  # the user trusts the folder
+        self._restore(*read_pickled_torch(directory, PICKLED_FILE))
 
     def _restore(self, path: Path, payload: dict[str, Any]) -> None:
         if payload["params"] != self.params.model_dump():
