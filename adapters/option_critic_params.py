@@ -1,9 +1,6 @@
-"""Parameters of the ``option_critic`` adapter, in a module that imports only pydantic.
-
-The plugin registry imports this module to validate specs and list strategies; the adapter
-itself (:mod:`asa_plugin.adapters.option_critic`, with torch) is imported only when a run
-builds it. ``asa_plugin.adapters.option_critic`` re-exports :class:`OptionCriticParams`.
-"""
+"""Parameters of the ``option_critic`` adapter :mod:`asa_plugin.adapters.option_critic` (with
+torch), which re-exports :class:`OptionCriticParams`; this module imports only pydantic
+(:class:`~asa_plugin.spec.types.ParamsBase` says why)."""
 
 from __future__ import annotations
 

@@ -1,9 +1,6 @@
-"""Parameters of the ``options`` adapter, in a module that imports only pydantic.
-
-The plugin registry imports this module to validate specs and list strategies; the adapter
-itself (:mod:`asa_plugin.adapters.options`, with torch and SB3) is imported only when a run
-builds it. ``asa_plugin.adapters.options`` re-exports :class:`OptionsAdapterParams`.
-"""
+"""Parameters of the ``options`` adapter :mod:`asa_plugin.adapters.options` (with torch and SB3),
+which re-exports :class:`OptionsAdapterParams`; this module imports only pydantic
+(:class:`~asa_plugin.spec.types.ParamsBase` says why)."""
 
 from __future__ import annotations
 

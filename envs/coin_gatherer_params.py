@@ -1,9 +1,6 @@
-"""Parameters of the ``asa/CoinGatherer-v0`` env suite, in a module that imports only pydantic.
-
-The plugin registry imports this module to validate specs and list strategies; the suite itself
-(:mod:`asa_plugin.envs.coin_gatherer_suite`, with numba and gymnasium) is imported only when a
-run builds it. ``asa_plugin.envs.coin_gatherer_suite`` re-exports both names defined here.
-"""
+"""Parameters of the ``asa/CoinGatherer-v0`` env suite :mod:`asa_plugin.envs.coin_gatherer_suite`
+(with numba and gymnasium), which re-exports both names defined here; this module imports
+only pydantic (:class:`~asa_plugin.spec.types.ParamsBase` says why)."""
 
 from __future__ import annotations
 

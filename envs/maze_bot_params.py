@@ -1,9 +1,6 @@
-"""Parameters of the ``asa/MazeBot-v0`` env suite, in a module that imports only pydantic.
-
-The plugin registry imports this module to validate specs and list strategies; the suite itself
-(:mod:`asa_plugin.envs.maze_bot_suite`, with the MuJoCo env behind it) is imported only when a
-run builds it. ``asa_plugin.envs.maze_bot_suite`` re-exports every name defined here.
-"""
+"""Parameters of the ``asa/MazeBot-v0`` env suite :mod:`asa_plugin.envs.maze_bot_suite` (with the
+MuJoCo env behind it), which re-exports every name defined here; this module imports only
+pydantic (:class:`~asa_plugin.spec.types.ParamsBase` says why)."""
 
 from __future__ import annotations
 

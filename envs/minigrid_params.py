@@ -1,12 +1,6 @@
-"""Parameters of the ``asa/MiniGridDoorKey-v0`` env suite, in a module that imports only pydantic.
-
-The plugin registry imports this module to validate specs and list strategies; the suite itself
-(:mod:`asa_plugin.envs.minigrid_suite`, with the ``minigrid`` package behind it) is imported
-only when a run builds it. ``asa_plugin.envs.minigrid_suite`` re-exports the names defined here.
-
-The model defers building its validator to first use (``defer_build``), as the other bundled
-suites' models do.
-"""
+"""Parameters of the ``asa/MiniGridDoorKey-v0`` env suite :mod:`asa_plugin.envs.minigrid_suite`
+(with the ``minigrid`` package behind it), which re-exports the names defined here; this
+module imports only pydantic (:class:`~asa_plugin.spec.types.ParamsBase` says why)."""
 
 from __future__ import annotations
 

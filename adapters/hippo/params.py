@@ -1,10 +1,6 @@
-"""Parameters of the ``hippo`` adapter, in a module that imports only pydantic.
-
-The plugin registry imports this module to validate specs and list strategies; the adapter
-itself (:mod:`asa_plugin.adapters.hippo.adapter`, with torch) is imported only when a run
-builds it. ``asa_plugin.adapters.hippo`` and its ``adapter`` module re-export
-:class:`HippoParams`.
-"""
+"""Parameters of the ``hippo`` adapter :mod:`asa_plugin.adapters.hippo.adapter` (with torch);
+``asa_plugin.adapters.hippo`` and its ``adapter`` module re-export :class:`HippoParams`. This
+module imports only pydantic (:class:`~asa_plugin.spec.types.ParamsBase` says why)."""
 
 from __future__ import annotations
 

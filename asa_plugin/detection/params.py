@@ -1,10 +1,8 @@
-"""Parameters of the ``trie`` detector, in a module that imports no numpy.
-
-The plugin registry imports this module to validate specs and list strategies; the detector
-itself (:mod:`asa_plugin.detection.trie`, with numpy) is imported only when a run or ``asa detect``
-uses it. ``asa_plugin.detection.trie`` re-exports :class:`TrieDetectorParams` (importing this
-module on first access, so ``asa detect`` needs no pydantic).
-"""
+"""Parameters of the ``trie`` detector :mod:`asa_plugin.detection.trie` (with numpy); this
+module imports no numpy (:class:`~asa_plugin.spec.types.ParamsBase` says why). A run or
+``asa detect`` imports the detector; ``asa_plugin.detection.trie`` re-exports
+:class:`TrieDetectorParams`, importing this module on first access, so ``asa detect`` needs no
+pydantic."""
 
 from __future__ import annotations
 

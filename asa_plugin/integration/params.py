@@ -1,9 +1,6 @@
-"""Parameters of the integrators, in a module that imports only pydantic.
-
-The plugin registry imports this module to validate specs and list strategies; the integrators
-themselves (:mod:`asa_plugin.integration.integrators`, with torch) are imported only when a run builds one.
-``asa_plugin.integration.integrators`` re-exports every name defined here.
-"""
+"""Parameters of the integrators of :mod:`asa_plugin.integration.integrators` (with torch),
+which re-exports every name defined here; this module imports only pydantic
+(:class:`~asa_plugin.spec.types.ParamsBase` says why)."""
 
 from __future__ import annotations
 

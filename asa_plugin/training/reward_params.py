@@ -1,9 +1,6 @@
-"""Parameters of the skill-training rewards, in a module that imports no numpy.
-
-The plugin registry imports this module to validate specs and list strategies; the rewards
-themselves (:mod:`asa_plugin.training.rewards`, with numpy) are imported only when a run builds one.
-``asa_plugin.training.rewards`` re-exports every name defined here.
-"""
+"""Parameters of the skill-training rewards of :mod:`asa_plugin.training.rewards` (with numpy),
+which re-exports every name defined here; this module imports no numpy
+(:class:`~asa_plugin.spec.types.ParamsBase` says why)."""
 
 from __future__ import annotations
 

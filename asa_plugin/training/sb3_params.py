@@ -1,9 +1,6 @@
-"""Parameters of the ``sb3`` skill factory, in a module that imports only pydantic.
-
-The plugin registry imports this module to validate specs and list strategies; the factory
-itself (:mod:`asa_plugin.training.sb3`, with torch and SB3) is imported only when a run builds
-it. ``asa_plugin.training.sb3`` re-exports :class:`SB3SkillFactoryParams`.
-"""
+"""Parameters of the ``sb3`` skill factory :mod:`asa_plugin.training.sb3` (with torch and SB3),
+which re-exports :class:`SB3SkillFactoryParams`; this module imports only pydantic
+(:class:`~asa_plugin.spec.types.ParamsBase` says why)."""
 
 from __future__ import annotations
 

@@ -1,9 +1,6 @@
-"""Parameters of the built-in stop functions, in a module that imports no numpy.
-
-The plugin registry imports this module to validate specs and list strategies; the stop
-functions themselves (:mod:`asa_plugin.training.stop_functions`, with numpy) are imported only when a
-run builds one. ``asa_plugin.training.stop_functions`` re-exports every name defined here.
-"""
+"""Parameters of the built-in stop functions of :mod:`asa_plugin.training.stop_functions` (with
+numpy), which re-exports every name defined here; this module imports no numpy
+(:class:`~asa_plugin.spec.types.ParamsBase` says why)."""
 
 from __future__ import annotations
 
