@@ -40,6 +40,14 @@ def write_spec(tmp_path, text, name="spec.yaml"):
     return path
 
 
+def unit_normalizer(d: int):
+    """A ``RunningNormalizer`` of mean 1, std 1 in every one of ``d`` dimensions (fitted to a
+    row of 0s and a row of 2s)."""
+    from asa_plugin.training.normalization import RunningNormalizer
+
+    return RunningNormalizer.fit(np.array([[0.0] * d, [2.0] * d]))
+
+
 def untimed(metrics):
     """``metrics`` (a dict, or a list of them) without the wall-clock entries (``time_*``),
     which no seed can fix."""

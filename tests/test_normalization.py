@@ -5,6 +5,7 @@ import pickle
 
 import numpy as np
 import pytest
+from conftest import unit_normalizer
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -15,11 +16,6 @@ from asa_plugin.training.normalization import (
     matches_any,
     within_hypercube,
 )
-
-
-def unit_normalizer(d: int) -> RunningNormalizer:
-    """mean 1, std 1 in every dimension (rows all 0 and all 2)."""
-    return RunningNormalizer.fit(np.array([[0.0] * d, [2.0] * d]))
 
 
 def test_fit_matches_numpy_population_statistics():

@@ -4,6 +4,7 @@ import itertools
 
 import numpy as np
 import pytest
+from conftest import unit_normalizer
 from pydantic import ValidationError
 
 from asa_plugin.training.normalization import RunningNormalizer
@@ -14,10 +15,6 @@ from asa_plugin.training.rewards import (
     ShapedHypercubeReward,
     ShapedParams,
 )
-
-
-def unit_normalizer(d: int) -> RunningNormalizer:
-    return RunningNormalizer.fit(np.array([[0.0] * d, [2.0] * d]))
 
 
 def test_hypercube_reward_boundary_and_types():

@@ -4,6 +4,7 @@ import pickle
 
 import numpy as np
 import pytest
+from conftest import unit_normalizer
 from pydantic import ValidationError
 
 from asa_plugin.contracts.protocols import StopFunction
@@ -28,10 +29,6 @@ from asa_plugin.training.stop_functions import (
 
 def right_half(observations):
     return np.asarray(observations)[:, 0] > 0.0
-
-
-def unit_normalizer(d: int) -> RunningNormalizer:
-    return RunningNormalizer.fit(np.array([[0.0] * d, [2.0] * d]))
 
 
 def ask(stop, observations, steps):
