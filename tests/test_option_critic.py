@@ -7,7 +7,11 @@ import pytest
 import torch
 from conftest import assert_same_metrics
 from test_hierarchical_vec_env import Duration, Move, ToyBatch
-from test_options_adapter import ToySuite
+from test_options_adapter import (
+    ToySuite,
+    check_reference_skill_without_candidate_uses_random_init,
+    check_start_obs_avg_favours_the_new_skill,
+)
 
 from asa_plugin.adapters.option_critic import (
     CHECKPOINT_FILES,
@@ -234,18 +238,11 @@ def test_add_skill_grows_both_heads_keeping_old_options_and_optimizer(integrator
 def test_start_obs_avg_makes_the_new_option_likely_at_the_start_states():
     adapter = make_adapter()
     adapter.train_iteration()
-    cand = candidate()
-    adapter.add_skill(TrainedSkill(skill=Move(1, Duration(1))), StartObsAvgIntegrator(), cand)
-    probs = adapter.action_probabilities(cand.start_observations)
-    assert np.all(probs[:, 6] >= probs[:, :6].mean(1) - 1e-6)
+    check_start_obs_avg_favours_the_new_skill(adapter, candidate())
 
 
 def test_reference_skill_without_candidate_falls_back_to_random_init():
-    adapter = make_adapter()
-    with pytest.warns(UserWarning, match="random integrator"):
-        adapter.add_skill(TrainedSkill(skill=Move(0, Duration(2))), SubpathAvgIntegrator(), None)
-    assert adapter.n_skills == 7
-    adapter.train_iteration()
+    check_reference_skill_without_candidate_uses_random_init(make_adapter())
 
 
 def test_fixed_durations_are_honoured_and_added_skills_keep_their_stop_function():

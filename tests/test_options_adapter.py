@@ -152,21 +152,32 @@ def test_add_skill_with_the_default_update():
     assert not torch.equal(head, adapter.policy.action_net.weight[6])
 
 
-def test_start_obs_avg_favours_the_new_skill_at_the_start_observations():
-    adapter = make_adapter()
-    adapter.train_iteration()
-    cand = candidate_for(adapter)
+def check_start_obs_avg_favours_the_new_skill(adapter, cand):
+    """Adding ``Move(1, Duration(1))`` with the ``start_obs_avg`` integrator for ``cand``
+    makes the new (seventh) skill at least as likely as the mean of the six at the candidate's
+    start observations (the option-critic tests check their adapter with it too)."""
     adapter.add_skill(TrainedSkill(skill=Move(1, Duration(1))), StartObsAvgIntegrator(), cand)
     probs = adapter.action_probabilities(cand.start_observations)
     assert np.all(probs[:, 6] >= probs[:, :6].mean(1) - 1e-6)
 
 
-def test_reference_skill_without_candidate_uses_random_init():
-    adapter = make_adapter()
+def check_reference_skill_without_candidate_uses_random_init(adapter):
+    """A reference skill added without a candidate takes the ``random`` integrator, with a
+    warning, and training goes on (the option-critic tests check their adapter with it too)."""
     with pytest.warns(UserWarning, match="random integrator"):
         adapter.add_skill(TrainedSkill(skill=Move(0, Duration(2))), SubpathAvgIntegrator(), None)
     assert adapter.n_skills == 7
     adapter.train_iteration()
+
+
+def test_start_obs_avg_favours_the_new_skill_at_the_start_observations():
+    adapter = make_adapter()
+    adapter.train_iteration()
+    check_start_obs_avg_favours_the_new_skill(adapter, candidate_for(adapter))
+
+
+def test_reference_skill_without_candidate_uses_random_init():
+    check_reference_skill_without_candidate_uses_random_init(make_adapter())
 
 
 def test_save_load_continues_identically(tmp_path):
