@@ -23,12 +23,13 @@ class ToySuite:
 
     env_id = "toy/Grid-v0"
     skill_cap = 6
+    batch_class = ToyBatch
 
     def make_env(self):
         raise NotImplementedError("the adapter only needs batched envs")
 
     def make_vector_env(self, num_envs, seed=None):
-        batch = ToyBatch(num_envs, random_starts=True)
+        batch = self.batch_class(num_envs, random_starts=True)
         batch.seed(seed)
         batch.reset_at(np.arange(num_envs))
         return batch
@@ -267,11 +268,7 @@ class EqualDurationSuite(ToySuite):
     no-wait sampler draws the policy's samples in the same order as SB3's lockstep
     collect_rollouts (episodes still end by truncation, with the bootstrap)."""
 
-    def make_vector_env(self, num_envs, seed=None):
-        batch = NoGoalBatch(num_envs, random_starts=True)
-        batch.seed(seed)
-        batch.reset_at(np.arange(num_envs))
-        return batch
+    batch_class = NoGoalBatch
 
     def skills(self):
         return [Move(d, Duration(2), f"move{d}") for d in range(4)]
