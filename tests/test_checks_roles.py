@@ -47,6 +47,17 @@ def recorded(checker, *args, **kwargs) -> dict[str, str]:
     return rows
 
 
+def assert_fails(failed, message, checker, *args, **kwargs) -> dict[str, str]:
+    """``checker`` raises a ContractError matching ``message`` and records ``failed`` as
+    FAILED; returns what it recorded, check -> status."""
+    rows: dict[str, str] = {}
+    with pytest.raises(ContractError, match=message):
+        checker(*args, record=lambda check, status, detail: rows.__setitem__(check, status),
+                **kwargs)
+    assert rows[failed] == FAILED
+    return rows
+
+
 def build(role, kind, **params):
     return get_registry().build(role, {"kind": kind, **params})
 
@@ -155,11 +166,7 @@ def test_the_options_adapter_passes_every_check():
      r"checkpoint \(the iteration after loading: ")),
 ])
 def test_a_broken_adapter_is_caught_naming_the_member(breaks, failed, message):
-    rows: dict[str, str] = {}
-    with pytest.raises(ContractError, match=message):
-        check_adapter(broken(breaks), suite=ToySuite(),
-                      record=lambda check, status, detail: rows.__setitem__(check, status))
-    assert rows[failed] == FAILED
+    rows = assert_fails(failed, message, check_adapter, broken(breaks), suite=ToySuite())
     after = list(rows)[list(rows).index(failed) + 1:]
     assert all(rows[c] == NOT_RUN for c in after) and all(
         rows[c] in (PASSED, NOT_APPLICABLE) for c in list(rows)[:list(rows).index(failed)])
@@ -243,10 +250,7 @@ def test_the_trie_and_a_detector_with_its_own_ranking_pass():
     (Damaging("edits"), "deterministic, batch unchanged", r"changed the batch it was given"),
 ])
 def test_a_broken_detector_is_caught(detector, failed, message):
-    rows: dict[str, str] = {}
-    with pytest.raises(ContractError, match=message):
-        check_detector(detector, record=lambda c, s, d: rows.__setitem__(c, s))
-    assert rows[failed] == FAILED
+    assert_fails(failed, message, check_detector, detector)
 
 
 def test_a_detector_that_finds_nothing_is_not_passed_silently():
@@ -318,10 +322,7 @@ class NoState:
 ])
 def test_a_broken_rule_is_caught(make, failed, message):
     assert set(recorded(check_decision_rule, Once).values()) == {PASSED}
-    rows: dict[str, str] = {}
-    with pytest.raises(ContractError, match=message):
-        check_decision_rule(make, record=lambda c, s, d: rows.__setitem__(c, s))
-    assert rows[failed] == FAILED
+    assert_fails(failed, message, check_decision_rule, make)
 
 
 # ---- reward -----------------------------------------------------------------------------
@@ -457,10 +458,7 @@ def one_row_short(weight, bias, context):
      r"weight of shape \(4, 5\), expected \(5, 5\)")),
 ])
 def test_a_broken_integrator_is_caught(integrator, failed, message):
-    rows: dict[str, str] = {}
-    with pytest.raises(ContractError, match=message):
-        check_integrator(integrator, record=lambda c, s, d: rows.__setitem__(c, s))
-    assert rows[failed] == FAILED
+    assert_fails(failed, message, check_integrator, integrator)
 
 
 # ---- skill factory ----------------------------------------------------------------------
