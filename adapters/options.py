@@ -57,7 +57,7 @@ from asa_plugin.contracts.records import Batch, Candidate, Trajectory
 from asa_plugin.sampling.numpy_policy import NumpyCategoricalPolicy
 from asa_plugin.sampling.vec_env import HierarchicalVecEnv
 from asa_plugin.storage.plain_state import write_state, write_weights
-from asa_plugin.training.algorithms import algorithm_class
+from asa_plugin.training.algorithms import algorithm_class, trpo_update_options
 from asa_plugin.training.threads import torch_threads
 
 POLICY_FILE = "policy.pt"  # the policy's and its optimizer's state dicts (weights only)
@@ -162,11 +162,8 @@ class OptionsAdapter(VecEnvSkills):
         """The options of :class:`asa_plugin.training.trpo.TRPO`'s update, or ``{}`` when the params
         keep sb3-contrib's update (then sb3-contrib's class itself is used, bit for bit)."""
         p = self.params
-        if p.fisher == "autograd" and p.fvp_sub_sampling == 1 and p.critic_fit == "minibatch":
-            return {}
-        return {"fisher": p.fisher, "fvp_sub_sampling": p.fvp_sub_sampling,
-                "critic_fit": p.critic_fit, "critic_steps": p.critic_steps,
-                "critic_batch_size": p.critic_batch_size}
+        return trpo_update_options(p.fisher, p.fvp_sub_sampling, p.critic_fit, p.critic_steps,
+                                   p.critic_batch_size)
 
     def _algorithm_class(self) -> type[OnPolicyAlgorithm]:
         own = self.params.algorithm == "trpo" and bool(self._trpo_update_options())

@@ -34,7 +34,7 @@ from asa_plugin.contracts.protocols import (
 from asa_plugin.contracts.records import Candidate
 from asa_plugin.sampling.numpy_policy import PackedLayers, numpy_actor, numpy_forward, pack_layers
 from asa_plugin.storage.plain_data import checkpointable
-from asa_plugin.training.algorithms import algorithm_class
+from asa_plugin.training.algorithms import algorithm_class, trpo_update_options
 from asa_plugin.training.demonstrations import Demonstrations, fit_policy, replay_candidate
 from asa_plugin.training.normalization import RunningNormalizer
 from asa_plugin.training.sb3_params import SB3SkillFactoryParams
@@ -417,11 +417,8 @@ class SB3SkillFactory:
             "device": "cpu",
             "verbose": 0,
         }
-        fast = {}
-        if p.algorithm == "trpo" and (p.fisher, p.fvp_sub_sampling, p.critic_fit) != (
-                "autograd", 1, "minibatch"):
-            fast = {"fisher": p.fisher, "fvp_sub_sampling": p.fvp_sub_sampling,
-                    "critic_fit": p.critic_fit, "critic_steps": p.critic_steps}
+        fast = (trpo_update_options(p.fisher, p.fvp_sub_sampling, p.critic_fit, p.critic_steps)
+                if p.algorithm == "trpo" else {})
         return algorithm_class(p.algorithm, own_trpo=bool(fast))("MlpPolicy", venv, **common,
                                                                   **fast)
 
