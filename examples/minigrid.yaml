@@ -4,13 +4,14 @@
 # goal is missing, and the agent reaches the goal through the open door with forward,
 # turn_right, forward (envs/minigrid_suite.py says why this task and these options). Every
 # decision costs 0.05, on top of MiniGrid's reward 1 - 0.9 * steps / 640 at the goal. TRPO high
-# level 60 x 1,024 high-level steps (one to two minutes, 64 s of CPU); the ASA block is
+# level 60 x 1,024 high-level steps (48 s in a fresh venv at load about 1); the ASA block is
 # the one of coin_gatherer.yaml, with the new skill's budget for this env (its skill learns
 # within a few iterations from the replayed sequence).
 # On seed 0 ASA added asa_1 after iteration 24 for forward, forward, forward, turn_right,
 # forward (the agent still pads the walk with blocked forward steps at that point): its end is
-# the goal tile, and the skill reached it in 99.6% of its training episodes (its best iteration,
-# which keep_best restores; later RL iterations drifted to 22%).
+# the goal tile, and the skill reached it in 100% of its best training iteration's episodes
+# (which keep_best restores; 99.1% in its last one, with the skill factory's fast TRPO update;
+# with sb3-contrib's update its best was 99.6% and later iterations drifted to 22%).
 #   asa run examples/minigrid.yaml
 name: minigrid_asa
 seed: 0
