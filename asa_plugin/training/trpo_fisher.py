@@ -124,8 +124,11 @@ class FisherProducts:
             else:
                 # (diag p - p p^T) per categorical block
                 pjv = probs * jv
-                block_sums = torch.cat([b.sum(-1, keepdim=True).expand_as(b)
-                                        for b in torch.split(pjv, sizes, dim=1)], dim=1)
+                if len(sizes) == 1:  # one categorical: its sum broadcasts, nothing to split
+                    block_sums = pjv.sum(-1, keepdim=True)
+                else:
+                    block_sums = torch.cat([b.sum(-1, keepdim=True).expand_as(b)
+                                            for b in torch.split(pjv, sizes, dim=1)], dim=1)
                 weighted = (pjv - probs * block_sums) / n
             jt_weighted = iter(torch.autograd.grad(head, net_params, grad_outputs=weighted,
                                                    retain_graph=True))
