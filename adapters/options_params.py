@@ -8,7 +8,15 @@ from typing import Literal
 
 from pydantic import Field
 
-from asa_plugin.spec.types import AlgorithmName, LayerSizes, ParamsBase
+from asa_plugin.spec.types import (
+    AlgorithmName,
+    CriticFit,
+    CriticSteps,
+    FisherProduct,
+    FvpSubSampling,
+    LayerSizes,
+    ParamsBase,
+)
 
 
 class OptionsAdapterParams(ParamsBase):
@@ -40,37 +48,10 @@ class OptionsAdapterParams(ParamsBase):
     n_critic_updates: int = Field(10, ge=1, description="TRPO: value-function epochs per update.")
     target_kl: float = Field(0.01, gt=0.0, description="TRPO: KL trust-region size.")
     cg_max_steps: int = Field(15, ge=1, description="TRPO: conjugate-gradient iterations.")
-    fisher: Literal["autograd", "analytic"] = Field(
-        "analytic",
-        description="TRPO: Fisher-vector products of the conjugate gradient. analytic: the "
-        "exact product J^T (diag p - p p^T) J v, one Jacobian-vector and one vector-Jacobian "
-        "product of the logits (asa_plugin.training.trpo; the same step to float rounding, 2-4x faster "
-        "per product at the paper's batch); autograd: sb3-contrib's double backward through the "
-        "KL (the default before results/trpo_check/). With autograd, fvp_sub_sampling 1 and "
-        "critic_fit minibatch, sb3-contrib's own class runs, bit for bit as before.",
-    )
-    fvp_sub_sampling: int = Field(
-        5,
-        ge=1,
-        description="TRPO: the Fisher-vector products use every k-th sample of the batch (the "
-        "gradient and the line search keep all of it); 1: every sample, as sb3-contrib. With 5, "
-        "the policy step kept a cosine above 0.98 to sb3-contrib's on Coin-gatherer "
-        "(benchmarks/bench_trpo_update.py).",
-    )
-    critic_fit: Literal["minibatch", "adam", "lbfgs"] = Field(
-        "lbfgs",
-        description="TRPO: how the value function is fitted per update. lbfgs: one L-BFGS fit "
-        "of at most critic_steps iterations on the whole batch, as the original experiments "
-        "fitted their baseline; minibatch: sb3-contrib's n_critic_updates epochs of batch_size "
-        "minibatches, one Adam step each (the default before results/trpo_check/); adam: "
-        "critic_steps Adam steps on the whole batch (or on critic_batch_size minibatches). The "
-        "defaults (analytic, 5, lbfgs, 10) learn the Coin-gatherer base as well as sb3-contrib's "
-        "update on 8 seeds (results/trpo_check/: 6 of 8 deliver either way, mean +0.19, p 0.63) "
-        "in about a quarter of the time per run.",
-    )
-    critic_steps: int = Field(
-        10, ge=1, description="TRPO, critic_fit adam / lbfgs: Adam steps or L-BFGS iterations."
-    )
+    fisher: FisherProduct = "analytic"
+    fvp_sub_sampling: FvpSubSampling = 5
+    critic_fit: CriticFit = "lbfgs"
+    critic_steps: CriticSteps = 10
     critic_batch_size: int | None = Field(
         None,
         ge=1,

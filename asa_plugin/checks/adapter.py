@@ -29,10 +29,10 @@ from asa_plugin.contracts.checking import (
     CheckWarning,
     ContractError,
     Record,
-    _name,
     calling,
     check_adapter_members,
     check_contiguous,
+    type_name,
 )
 from asa_plugin.contracts.protocols import TrainedSkill
 from asa_plugin.contracts.records import Batch, Candidate
@@ -229,7 +229,7 @@ def check_adapter(make_adapter: Callable[[], Any], integrator: Any = None, suite
             with checks.check("members"):
                 _seed_globals(1, 0)
                 adapter = calling("the adapter's factory", make_adapter)
-                checks.who = f"HRLAdapter ({_name(adapter)})"
+                checks.who = f"HRLAdapter ({type_name(adapter)})"
                 check_adapter_members(adapter)
             n = int(adapter.n_skills)
             with checks.check("metrics and batch"):
@@ -281,7 +281,7 @@ def _check_add_skill(adapter: Any, suite: Any, batch: Batch, checks: Checks,
         if skills is not None and list(skills)[-1] is not added:
             raise ContractError("HRLAdapter.skills: after add_skill the last skill must be "
                                 "the added one (trained.skill), in high-level action "
-                                f"order; it is {_name(list(skills)[-1])}")
+                                f"order; it is {type_name(list(skills)[-1])}")
     stateful = [(path, opt, moments) for path, opt, moments in before if moments]
     if not stateful:
         checks.skip("optimizer state kept", "no torch optimizer holding state (Adam moments, "
@@ -336,7 +336,7 @@ def _check_save_load(adapter: Any, make_adapter: Callable[[], Any], checks: Chec
                         other.load(directory)
                     except Exception as exc:
                         raise ContractError(
-                            f"HRLAdapter.save/load: {_name(other)}.load() could not restore "
+                            f"HRLAdapter.save/load: {type_name(other)}.load() could not restore "
                             f"what save() wrote after add_skill ({type(exc).__name__}: {exc}); "
                             "save must write the whole hierarchy, the added skills with their "
                             "stop functions included, and load rebuild it (the suite's skills "

@@ -13,9 +13,9 @@ from asa_plugin.contracts.checking import (
     Checks,
     ContractError,
     Record,
-    _name,
-    _real,
     calling,
+    is_real_number,
+    type_name,
 )
 from asa_plugin.contracts.protocols import REQUIRED_METRICS
 from asa_plugin.contracts.records import Batch, Candidate, HighLevelStep, Trajectory
@@ -79,7 +79,7 @@ def check_candidates(candidates: Any, batch: Batch, who: str = "Detector.detect(
                                 "occurrences, an integer >= 1")
         for field in ("null_count", "f_score"):
             value = getattr(c, field)
-            if not _real(value) or not math.isfinite(value) or value < 0:
+            if not is_real_number(value) or not math.isfinite(value) or value < 0:
                 raise ContractError(f"{label}.{field} is {value!r}; it must be a finite number "
                                     ">= 0 (an f-score C / C_H is infinite or NaN when the null "
                                     "count C_H is 0)")
@@ -120,10 +120,10 @@ def check_detector(detector: Any, batch: Batch | None = None,
     candidates checked: that warns.
     """
     batch = planted_batch() if batch is None else batch
-    checks = Checks(record, DETECTOR_CHECKS, f"Detector ({_name(detector)})")
+    checks = Checks(record, DETECTOR_CHECKS, f"Detector ({type_name(detector)})")
     with checks.check("empty batch"):
         if not callable(getattr(detector, "detect", None)):
-            raise ContractError(f"Detector.detect: {_name(detector)} has no method detect(batch)")
+            raise ContractError(f"Detector.detect: {type_name(detector)} has no method detect(batch)")
         empty = calling("Detector.detect", detector.detect, Batch([], batch.n_skills))
         if empty != []:
             raise ContractError(f"Detector.detect(batch): a batch without steps must give [], "
@@ -233,11 +233,11 @@ def check_decision_rule(make_rule: Callable[[], Any], record: Record | None = No
 
     with checks.check("members"):
         rule = build()
-        checks.who = f"DecisionRule ({_name(rule)})"
+        checks.who = f"DecisionRule ({type_name(rule)})"
         for member in ("decide", "state_dict", "load_state_dict"):
             if not callable(getattr(rule, member, None)):
                 raise ContractError(
-                    f"DecisionRule.{member}: {_name(rule)} has no method {member}(); the host "
+                    f"DecisionRule.{member}: {type_name(rule)} has no method {member}(); the host "
                     "calls decide after every iteration, and state_dict / load_state_dict at "
                     "every checkpoint and resume (return {} from a rule that remembers "
                     "nothing; see asa_plugin.contracts.protocols.DecisionRule)")

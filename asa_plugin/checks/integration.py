@@ -6,13 +6,7 @@ from typing import Any
 
 import numpy as np
 
-from asa_plugin.contracts.checking import (
-    Checks,
-    ContractError,
-    Record,
-    _name,
-    calling,
-)
+from asa_plugin.contracts.checking import Checks, ContractError, Record, calling, type_name
 from asa_plugin.contracts.records import Candidate
 
 INTEGRATOR_CHECKS = ("grown head", "old rows unchanged", "inputs unchanged",
@@ -56,12 +50,12 @@ def check_integrator(integrator: Any, n: int = 4, h: int = 5,
                                   generator=torch.Generator().manual_seed(1),
                                   pseudo_features=others.clone())
 
-    checks = Checks(record, INTEGRATOR_CHECKS, f"Integrator ({_name(integrator)})")
+    checks = Checks(record, INTEGRATOR_CHECKS, f"Integrator ({type_name(integrator)})")
     weight = linear.weight.detach().clone()
     bias = linear.bias.detach().clone()
     with checks.check("grown head"):
         if not callable(integrator):
-            raise ContractError(f"Integrator: {_name(integrator)} is not callable; it is "
+            raise ContractError(f"Integrator: {type_name(integrator)} is not callable; it is "
                                 "called as integrator(weight, bias, context)")
         given = (weight.clone(), bias.clone())
         with torch.no_grad():

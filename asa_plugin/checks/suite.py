@@ -12,20 +12,20 @@ from asa_plugin.contracts.checking import (
     CheckWarning,
     ContractError,
     Record,
-    _name,
-    _require_callable,
     calling,
     check_suite_members,
+    require_callable,
+    type_name,
 )
 
 
 def check_vector_env(env: Any, num_envs: int) -> None:
     """A :class:`~asa_plugin.contracts.protocols.VectorEnv`: sizes, masked steps, state round trip."""
-    where = f"VectorEnv ({_name(env)})"
+    where = f"VectorEnv ({type_name(env)})"
     if getattr(env, "num_envs", None) != num_envs:
         raise ContractError(f"{where}.num_envs: make_vector_env({num_envs}, seed) must give "
                             f"num_envs == {num_envs}, not {getattr(env, 'num_envs', None)!r}")
-    _require_callable(env, "VectorEnv", ("seed", "reset_at", "step", "observations",
+    require_callable(env, "VectorEnv", ("seed", "reset_at", "step", "observations",
                                          "get_state", "set_state"))
     obs = np.asarray(env.reset_at(np.arange(num_envs)))
     if obs.ndim < 1 or obs.shape[0] != num_envs:
@@ -68,10 +68,10 @@ def check_skills(skills: Any, env: Any, where: str = "EnvSuite.skills()") -> Non
     slots = np.arange(n)
     obs = np.asarray(env.observations())
     for i, skill in enumerate(skills):
-        label = f"{where}[{i}] ({_name(skill)})"
+        label = f"{where}[{i}] ({type_name(skill)})"
         if not isinstance(getattr(skill, "name", None), str):
             raise ContractError(f"{label}.name: every skill needs a string name")
-        _require_callable(skill, "Skill", ("reset", "begin", "act"))
+        require_callable(skill, "Skill", ("reset", "begin", "act"))
         stop = getattr(skill, "stop_function", None)
         if stop is None or not all(callable(getattr(stop, m, None))
                                    for m in ("reset", "begin", "should_stop")):
@@ -95,7 +95,7 @@ def check_suite(suite: Any, num_envs: int = 2, seed: int = 0,
     An empty ``reference_skills()`` is allowed (only the skill-quality experiment,
     ``reference_skill:`` in a spec, needs them) but warns; one without ``ideal`` and ``bad``
     warns too."""
-    checks = Checks(record, SUITE_CHECKS, f"EnvSuite ({_name(suite)})")
+    checks = Checks(record, SUITE_CHECKS, f"EnvSuite ({type_name(suite)})")
     with checks.check("members"):
         check_suite_members(suite)
     env = None
@@ -114,12 +114,12 @@ def check_suite(suite: Any, num_envs: int = 2, seed: int = 0,
             if references:
                 check_skills(list(references.values()), env, "EnvSuite.reference_skills()")
         if not references:
-            warnings.warn(f"EnvSuite ({_name(suite)}).reference_skills() is empty: the "
+            warnings.warn(f"EnvSuite ({type_name(suite)}).reference_skills() is empty: the "
                           "skill-quality experiment (reference_skill: in a spec) cannot run "
                           "with this suite; give at least 'ideal' and 'bad'", CheckWarning,
                           stacklevel=2)
         elif not {"ideal", "bad"} <= set(references):
-            warnings.warn(f"EnvSuite ({_name(suite)}).reference_skills() has "
+            warnings.warn(f"EnvSuite ({type_name(suite)}).reference_skills() has "
                           f"{sorted(references)}, not 'ideal' and 'bad': the skill-quality "
                           "trios of an experiment name those two", CheckWarning, stacklevel=2)
     finally:

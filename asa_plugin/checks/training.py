@@ -23,10 +23,10 @@ from asa_plugin.contracts.checking import (
     Checks,
     ContractError,
     Record,
-    _name,
-    _real,
     calling,
+    is_real_number,
     same_value,
+    type_name,
 )
 from asa_plugin.contracts.protocols import StopFunctionContext, optional_member
 from asa_plugin.contracts.records import Batch, Candidate
@@ -74,7 +74,7 @@ def check_reward(reward: Any, observations: np.ndarray | None = None, normalizer
         raise ValueError(f"check_reward needs observations of shape (n >= 2, d), not {obs.shape}")
     normalizer = _normalizer_for(obs) if normalizer is None else normalizer
     rng = np.random.default_rng(0)
-    checks = Checks(record, REWARD_CHECKS, f"SkillReward ({_name(reward)})")
+    checks = Checks(record, REWARD_CHECKS, f"SkillReward ({type_name(reward)})")
 
     def call(prev: np.ndarray, now: np.ndarray, targets: np.ndarray) -> tuple:
         result = calling("SkillReward.__call__", reward, prev, now, targets, normalizer)
@@ -87,7 +87,7 @@ def check_reward(reward: Any, observations: np.ndarray | None = None, normalizer
     prev, now, targets = (obs[p].copy() for p in picks)
     with checks.check("shapes and types"):
         if not callable(reward):
-            raise ContractError(f"SkillReward: {_name(reward)} is not callable; a reward is "
+            raise ContractError(f"SkillReward: {type_name(reward)} is not callable; a reward is "
                                 "called as reward(prev_observations, observations, targets, "
                                 "normalizer)")
         call(prev, now, targets)
@@ -125,7 +125,7 @@ def check_reward(reward: Any, observations: np.ndarray | None = None, normalizer
                     "with eps 0.1)")
     else:
         with checks.check("eps"):
-            if not _real(eps) or not math.isfinite(eps) or eps <= 0:
+            if not is_real_number(eps) or not math.isfinite(eps) or eps <= 0:
                 raise ContractError(f"SkillReward.eps is {eps!r}; it must be a finite number > "
                                     "0 (the end-region size the replay warm start tests)")
 
@@ -165,11 +165,11 @@ def check_stop_function(stop: Any, observations: np.ndarray | None = None,
     obs = _sample_observations() if observations is None else np.asarray(observations)
     rng = np.random.default_rng(0)
     k = 4
-    checks = Checks(record, STOP_FUNCTION_CHECKS, f"StopFunction ({_name(stop)})")
+    checks = Checks(record, STOP_FUNCTION_CHECKS, f"StopFunction ({type_name(stop)})")
     with checks.check("members"):
         for member in ("reset", "begin", "should_stop"):
             if not callable(getattr(stop, member, None)):
-                raise ContractError(f"StopFunction.{member}: {_name(stop)} has no method "
+                raise ContractError(f"StopFunction.{member}: {type_name(stop)} has no method "
                                     f"{member}() (see asa_plugin.contracts.protocols.StopFunction)")
 
     def start(target: Any, seed: int) -> None:
@@ -208,7 +208,7 @@ def check_stop_function(stop: Any, observations: np.ndarray | None = None,
         start(stop, 1)
         ticks(stop, 2, n=2)
         try:
-            copy = loads(dumps(stop, f"the stop function {_name(stop)}"))
+            copy = loads(dumps(stop, f"the stop function {type_name(stop)}"))
         except (NotPlainData, StateError) as exc:
             raise ContractError(f"StopFunction: cannot be checkpointed without pickle: {exc}; "
                                 "mark its class @asa_plugin.storage.plain_data.checkpointable (the "
@@ -286,7 +286,7 @@ def check_skill_factory(factory: Any, suite: Any, candidate: Candidate | None = 
     from asa_plugin.sampling.sampler import HierarchySampler
 
     cap = skill_cap or optional_member(suite, "skill_cap", "EnvSuite") or 100
-    checks = Checks(record, SKILL_FACTORY_CHECKS, f"SkillFactory ({_name(factory)})")
+    checks = Checks(record, SKILL_FACTORY_CHECKS, f"SkillFactory ({type_name(factory)})")
     with checks.check("trains a skill"):
         batch = None
         if candidate is None or normalizer is None:
@@ -350,7 +350,7 @@ def check_skill_factory(factory: Any, suite: Any, candidate: Candidate | None = 
         from asa_plugin.storage.plain_state import dumps, loads
 
         try:
-            copy = loads(dumps(skill, f"the trained skill {_name(skill)}"))
+            copy = loads(dumps(skill, f"the trained skill {type_name(skill)}"))
         except (NotPlainData, StateError) as exc:
             raise ContractError(f"TrainedSkill.skill: cannot be checkpointed without pickle: "
                                 f"{exc}; the adapters save added skills with "

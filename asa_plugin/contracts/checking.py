@@ -74,15 +74,15 @@ class Checks:
         self._tell(name, NOT_APPLICABLE, why)
 
 
-def _name(obj: Any) -> str:
+def type_name(obj: Any) -> str:
     return type(obj).__name__
 
 
-def _require_callable(obj: Any, contract: str, members: tuple[str, ...]) -> None:
+def require_callable(obj: Any, contract: str, members: tuple[str, ...]) -> None:
     for member in members:
         if not callable(getattr(obj, member, None)):
             raise ContractError(
-                f"{contract}.{member}: {_name(obj)} has no method {member}(); you must "
+                f"{contract}.{member}: {type_name(obj)} has no method {member}(); you must "
                 f"implement it (see asa_plugin.contracts.protocols.{contract})"
             )
 
@@ -123,10 +123,10 @@ def check_suite_members(suite: Any) -> None:
     """``env_id`` (str) and the four methods of :class:`~asa_plugin.contracts.protocols.EnvSuite`."""
     if not isinstance(getattr(suite, "env_id", None), str):
         raise ContractError(
-            f"EnvSuite.env_id: {_name(suite)} must have a string env_id (its gymnasium id, "
+            f"EnvSuite.env_id: {type_name(suite)} must have a string env_id (its gymnasium id, "
             f"e.g. 'me/MyEnv-v0'), not {getattr(suite, 'env_id', None)!r}"
         )
-    _require_callable(suite, "EnvSuite", ("make_env", "make_vector_env", "skills",
+    require_callable(suite, "EnvSuite", ("make_env", "make_vector_env", "skills",
                                           "reference_skills"))
     cap = getattr(suite, "skill_cap", None)
     if cap is not None and (not isinstance(cap, (int, np.integer)) or cap < 1):
@@ -138,9 +138,9 @@ def check_adapter_members(adapter: Any) -> None:
     """``n_skills`` (int >= 1) and the methods of :class:`~asa_plugin.contracts.protocols.HRLAdapter`."""
     n = getattr(adapter, "n_skills", None)
     if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 1:
-        raise ContractError(f"HRLAdapter.n_skills: {_name(adapter)} must have n_skills, the "
+        raise ContractError(f"HRLAdapter.n_skills: {type_name(adapter)} must have n_skills, the "
                             f"number of skills it chooses from (an int >= 1), not {n!r}")
-    _require_callable(adapter, "HRLAdapter", ("train_iteration", "collect_batch", "add_skill",
+    require_callable(adapter, "HRLAdapter", ("train_iteration", "collect_batch", "add_skill",
                                               "save", "load"))
     skills = getattr(adapter, "skills", None)
     if skills is not None and len(list(skills)) != n:
@@ -150,7 +150,7 @@ def check_adapter_members(adapter: Any) -> None:
 
 def check_metrics(metrics: Any, adapter: Any = None) -> None:
     """What ``train_iteration()`` returned: a dict with :data:`REQUIRED_METRICS` as numbers."""
-    who = f"{_name(adapter)}." if adapter is not None else ""
+    who = f"{type_name(adapter)}." if adapter is not None else ""
     if not isinstance(metrics, dict):
         raise ContractError(f"HRLAdapter.train_iteration(): {who}train_iteration() must return "
                             f"a dict of metrics, not {type(metrics).__name__}")
@@ -228,5 +228,5 @@ def check_iteration(adapter: Any, metrics: Any, batch: Any, n_skills: int,
     check_batch(batch, n_skills, require_states)
 
 
-def _real(value: Any) -> bool:
+def is_real_number(value: Any) -> bool:
     return isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)

@@ -28,6 +28,42 @@ LayerSizes = Annotated[list[Annotated[int, Field(ge=1, le=4096)]], Field(min_len
 #: the SB3 on-policy algorithms a spec can name (classes in :mod:`asa_plugin.training.algorithms`)
 AlgorithmName = Literal["trpo", "ppo"]
 
+# The fast TRPO update of asa_plugin.training.trpo, offered to every TRPO learner (the high level
+# of the options adapter and the sb3 skill factory) as the same four fields; with autograd,
+# fvp_sub_sampling 1 and critic_fit minibatch, sb3-contrib's own class runs, bit for bit as before
+# (asa_plugin.training.algorithms.trpo_update_options).
+
+#: TRPO: how the conjugate gradient's Fisher-vector products are computed
+FisherProduct = Annotated[Literal["autograd", "analytic"], Field(
+    description="TRPO: Fisher-vector products of the conjugate gradient. analytic: the exact "
+    "product J^T F J v of asa_plugin.training.trpo (one Jacobian-vector and one vector-Jacobian "
+    "product of the policy's outputs; categorical, multi-categorical and diagonal-Gaussian "
+    "policies; the same step to float rounding, 2-4x faster per product at the paper's batch); "
+    "autograd: sb3-contrib's double backward through the KL. With autograd, fvp_sub_sampling 1 "
+    "and critic_fit minibatch, sb3-contrib's own class runs, bit for bit as before")]
+
+#: TRPO: the Fisher-vector products' subsample of the batch
+FvpSubSampling = Annotated[int, Field(
+    ge=1, description="TRPO: the Fisher-vector products use every k-th sample of the batch (the "
+    "gradient and the line search keep all of it); 1: every sample, as sb3-contrib. With 5, the "
+    "policy step kept a cosine above 0.98 to sb3-contrib's on Coin-gatherer "
+    "(benchmarks/bench_trpo_update.py)")]
+
+#: TRPO: how the value function is fitted per update
+CriticFit = Annotated[Literal["minibatch", "adam", "lbfgs"], Field(
+    description="TRPO: how the value function is fitted per update. lbfgs: one L-BFGS fit of at "
+    "most critic_steps iterations on the whole batch, as the original experiments fitted their "
+    "baseline; minibatch: sb3-contrib's epochs of minibatch Adam steps; adam: critic_steps Adam "
+    "steps on the whole batch. The defaults (analytic, 5, lbfgs, 10) were adopted by rules "
+    "committed before their checks ran: the high level in results/trpo_check/ (the Coin-gatherer "
+    "base, 8 seeds: 6 of 8 deliver either way, mean +0.19, p 0.63, about a quarter of the time "
+    "per run), the skill factory in results/learned_skill_check*/ (Coin-gatherer and Maze-bot, "
+    "warm-started skills, 3 seeds each)")]
+
+#: TRPO, critic_fit adam / lbfgs: the fit's length
+CriticSteps = Annotated[int, Field(
+    ge=1, description="TRPO, critic_fit adam / lbfgs: Adam steps or L-BFGS iterations")]
+
 
 class StepLimitMark:
     """Metadata of a step-limit field (:data:`StepLimit`): a number of primitive steps, or

@@ -8,7 +8,15 @@ from typing import Literal
 
 from pydantic import Field
 
-from asa_plugin.spec.types import AlgorithmName, LayerSizes, ParamsBase
+from asa_plugin.spec.types import (
+    AlgorithmName,
+    CriticFit,
+    CriticSteps,
+    FisherProduct,
+    FvpSubSampling,
+    LayerSizes,
+    ParamsBase,
+)
 
 
 class SB3SkillFactoryParams(ParamsBase):
@@ -31,31 +39,10 @@ class SB3SkillFactoryParams(ParamsBase):
     learning_rate: float = Field(
         3e-4, gt=0, description="Adam step size (TRPO: value function only; PPO: both)"
     )
-    fisher: Literal["autograd", "analytic"] = Field(
-        "analytic",
-        description="TRPO: Fisher-vector products of the conjugate gradient. analytic: the "
-        "exact product of asa_plugin.training.trpo (one Jacobian-vector and one "
-        "vector-Jacobian product; categorical and diagonal-Gaussian policies); autograd: "
-        "sb3-contrib's double backward through the KL (the default before "
-        "results/learned_skill_check/). With autograd, fvp_sub_sampling 1 and critic_fit "
-        "minibatch, sb3-contrib's own class runs, bit for bit as before",
-    )
-    fvp_sub_sampling: int = Field(
-        5, ge=1, description="TRPO: the Fisher-vector products use every k-th sample of the "
-        "batch (the gradient and the line search keep all of it); 1: every sample"
-    )
-    critic_fit: Literal["minibatch", "adam", "lbfgs"] = Field(
-        "lbfgs",
-        description="TRPO: how the value function is fitted per update. lbfgs: one L-BFGS fit "
-        "of at most critic_steps iterations on the whole batch; minibatch: sb3-contrib's 10 "
-        "epochs of n_minibatches Adam steps (the default before results/learned_skill_check/); "
-        "adam: critic_steps Adam steps on the whole batch. The defaults (analytic, 5, lbfgs, "
-        "10) passed the rules of benchmarks/learned_skill_check*_experiment.yaml on Coin-gatherer "
-        "and Maze-bot (warm-started skills, 3 seeds each; results/learned_skill_check*/)",
-    )
-    critic_steps: int = Field(
-        10, ge=1, description="TRPO, critic_fit adam / lbfgs: Adam steps or L-BFGS iterations"
-    )
+    fisher: FisherProduct = "analytic"
+    fvp_sub_sampling: FvpSubSampling = 5
+    critic_fit: CriticFit = "lbfgs"
+    critic_steps: CriticSteps = 10
     deterministic: bool = Field(
         True, description="the trained skill acts with the policy's mode instead of sampling"
     )
