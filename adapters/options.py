@@ -16,6 +16,11 @@ unit (:func:`asa_plugin.integration.integrators.grow_linear_head`, Adam state ke
 space, distribution, rollout buffer and the vector env grow with it. The algorithm object, its
 value function, optimizer, logger and step counters stay the same.
 
+A skill the run retires (``retire_unused``) keeps its unit: a forward hook on the head adds
+:data:`RETIRED_LOGIT` to its logit (its probability is then exactly 0 in float32, so it is never
+chosen and its row gets no gradient: the TRPO step moves it by float rounding only), the numpy sampling copy gets the same shift, and the
+checkpoint records which units are masked.
+
 The adapter keeps its own torch / numpy / ``random`` generator states and swaps them in around
 everything it samples, so its results depend only on its seed and the calls made on it, not on
 what other components do with the global generators meanwhile (skill training reseeds them).
@@ -70,6 +75,11 @@ MODEL_COUNTERS = ("num_timesteps", "_n_updates", "_current_progress_remaining",
                   "_total_timesteps", "_num_timesteps_at_start", "_episode_num")
 
 
+#: added to a retired skill's logit: exp(-1e4) is 0 in float32, so its probability is exactly 0
+#: while every logit, log-probability and entropy stays finite
+RETIRED_LOGIT = -1.0e4
+
+
 def _default_batch_size(buffer_size: int, limit: int = 256) -> int:
     for size in range(min(limit, buffer_size), 0, -1):
         if buffer_size % size == 0:
@@ -113,6 +123,8 @@ class OptionsAdapter(VecEnvSkills):
         self._trajectories: list[Trajectory] = []
         self._batch_n_skills = 0
         self._numpy_policy: NumpyCategoricalPolicy | None = None
+        self.retired: list[int] = []  # high-level actions masked by retire_skill
+        self._mask_handle: Any = None
         self._rng_states: tuple[Any, Any, Any] | None = None
 
         self.vec_env = self._make_vec_env(list(suite.skills()))
@@ -226,6 +238,8 @@ class OptionsAdapter(VecEnvSkills):
                 self.policy.set_training_mode(False)
                 self._numpy_policy = (NumpyCategoricalPolicy.of(self.policy)
                                       if self.params.numpy_decide else None)
+                if self._numpy_policy is not None and self.retired:
+                    self._numpy_policy.actor[-1][1][self.retired] += RETIRED_LOGIT
                 rollout = self.vec_env.collect(self.n_steps, self._decide)
                 self._numpy_policy = None  # its weights are about to change
                 sampling = rollout.seconds
@@ -344,6 +358,32 @@ class OptionsAdapter(VecEnvSkills):
         self.model.rollout_buffer.action_space = grown
         self.vec_env.add_skill(trained.skill)
         self.added_skills.append(trained.skill)
+        self._mask_head()  # the new head: the retired units' mask goes with it
+
+    def retire_skill(self, index: int) -> None:
+        """Mask high-level action ``index``: the policy no longer chooses it (its probability
+        is 0); the unit, its weights and the skill stay, so a checkpoint keeps its shape."""
+        if not 0 <= int(index) < self.n_skills:
+            raise ValueError(f"retire_skill: index {index} is not a skill of this adapter "
+                             f"(0..{self.n_skills - 1})")
+        if int(index) not in self.retired:
+            self.retired.append(int(index))
+        self._mask_head()
+
+    def _mask_head(self) -> None:
+        """(Re)attach the hook that adds RETIRED_LOGIT to the retired units' logits."""
+        if self._mask_handle is not None:
+            self._mask_handle.remove()
+            self._mask_handle = None
+        if not self.retired:
+            return
+        mask = torch.zeros(self.n_skills)
+        mask[self.retired] = RETIRED_LOGIT
+
+        def masked(module: Any, inputs: Any, output: torch.Tensor) -> torch.Tensor:
+            return output + mask.to(output.dtype)
+
+        self._mask_handle = self.policy.action_net.register_forward_hook(masked)
 
     # ------------------------------------------------------------------ checkpoints
     def save(self, directory: Path) -> None:
@@ -362,6 +402,7 @@ class OptionsAdapter(VecEnvSkills):
             "n_skills": self.n_skills,
             "iteration": self.iteration,
             "batch_n_skills": self._batch_n_skills,
+            "retired": list(self.retired),
             "vec_env": self.vec_env.state_dict(),
             "last_episode_starts": self.vec_env.sampler.episode_starts.copy(),
             "rng_states": self._rng_states,
@@ -428,6 +469,9 @@ class OptionsAdapter(VecEnvSkills):
         self._batch_n_skills = state["batch_n_skills"]
         self._rng_states = state["rng_states"]
         self._trajectories = []
+        self.retired = [int(i) for i in state.get("retired", [])]  # older checkpoints: none
+        self._mask_handle = None  # the model was built anew: no hook on its head yet
+        self._mask_head()
 
     def load_pickled(self, directory: Path) -> None:
         """Restore a checkpoint of an earlier version (``model.zip``, ``skills.pkl``,

@@ -300,3 +300,16 @@ def test_manual_rule_with_skills_adds_that_sequence_or_nothing():
     assert rule.decide(4, candidates, 0) is candidates[1]
     assert rule.decide(4, candidates[:1], 0) is None  # not listed: nothing
     assert ManualRule(iterations=[4]).decide(4, candidates, 0) is candidates[0]
+
+
+def test_the_deadline_adds_only_the_first_skill():
+    """With max_skills above 1, skills after the first need a jump: the deadline does not add
+    one per iteration once it has passed."""
+    rule = FScoreJumpRule(factor=1.5, max_skills=3, min_iteration=0, deadline=2)
+    flat = [cand(3.0)]
+    assert rule.decide(0, flat, 0) is None
+    assert rule.decide(1, flat, 0) is None
+    assert rule.decide(2, flat, 0) is flat[0]  # the deadline, no jump
+    assert rule.decide(3, flat, 1) is None and rule.decide(4, flat, 1) is None
+    jump = [cand(5.0)]
+    assert rule.decide(5, jump, 1) is jump[0]  # a jump still adds the second

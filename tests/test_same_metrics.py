@@ -5,7 +5,8 @@ sequence stored in ``tests/same_metrics.json``.
 The fixture was written by this module's ``main`` (``python tests/test_same_metrics.py``) on the
 commit before the core was laid out in subpackages, so a move of code that changes what a run
 computes fails here. Rewrite it only for a change that is meant to change the numbers, and say
-so in the commit.
+so in the commit. The ``added_skill_share`` column (issue 32's adoption metrics) was inserted
+later into the stored rows, after a run of this checkout gave every stored column unchanged.
 """
 
 from __future__ import annotations

@@ -76,6 +76,15 @@ class LoadsPickled(Protocol):
 
 
 @runtime_checkable
+class RetiresSkills(Protocol):
+    """``retire_skill(index)``: mask high-level action ``index`` so that the policy no longer
+    chooses it (probability 0), keeping its output unit so checkpoints keep their shape; a
+    checkpoint restores the mask (what ``retire_unused`` in the spec needs)."""
+
+    def retire_skill(self, index: int) -> None: ...
+
+
+@runtime_checkable
 class Closable(Protocol):
     """``close()``: release what the object holds (env processes, simulators); the host calls
     it when it is done with an adapter or a vector env it built only to check it."""
@@ -183,7 +192,8 @@ OPTIONAL_PROTOCOLS: dict[str, dict[str, tuple[type, Any]]] = {
                  "predicates": (HasPredicates, {}), "plot_batch": (PlotsBatches, None)},
     "HRLAdapter": {"skills": (HasSkills, None), "skill_cap": (HasSkillCap, None),
                    "action_probabilities": (ReportsProbabilities, None),
-                   "load_pickled": (LoadsPickled, None), "close": (Closable, None)},
+                   "load_pickled": (LoadsPickled, None), "close": (Closable, None),
+                   "retire_skill": (RetiresSkills, None)},
     "VectorEnv": {"get_states": (BatchedStates, None), "run_mlp_skill": (RunsMlpSkills, None),
                   "close": (Closable, None)},
     "Skill": {"run": (RunsToEnd, None)},

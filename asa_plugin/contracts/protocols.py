@@ -412,8 +412,9 @@ class HRLAdapter(Protocol):
     ``action_probabilities(observations)`` (the high-level policy's skill probabilities, shape
     ``(k, n_skills)``: the host logs their mean normalised entropy over the batch's decision
     points as ``policy_entropy``) and ``load_pickled(directory)`` (restore a checkpoint an
-    earlier version wrote with pickle: only ``asa convert-checkpoint --trust`` calls it) and
-    ``close()`` (release its envs; called when the host built it only to check it).
+    earlier version wrote with pickle: only ``asa convert-checkpoint --trust`` calls it),
+    ``close()`` (release its envs; called when the host built it only to check it) and
+    ``retire_skill(index)`` (mask a skill the high level stopped using: ``retire_unused``).
     """
 
     n_skills: int

@@ -19,6 +19,8 @@ Exact semantics (``top`` is ``candidates[0]``, the candidate with the highest f-
   the deadline if no jump has come by then: where a habit forms gradually from the first
   iterations (Maze-bot's two skills), its f-score never jumps. A deadline below 1 is a share
   of the run's iterations (the runner tells the rule its length), 1 or more an iteration.
+  The deadline is for the first skill only: with ``max_skills`` above 1, every later skill
+  waits for a jump (else each iteration after the deadline would add one).
   With ``max_policy_entropy`` (this project's extension, off by default) the rule adds
   nothing, neither on a jump nor at the deadline, while the high level is still undecided:
   while its ``policy_entropy`` (the mean entropy of its skill probabilities at the batch's
@@ -150,8 +152,8 @@ class FScoreJumpRule(DecisionRule):
             if not entropy <= p.max_policy_entropy:  # NaN (no decision points) holds too
                 return None
         deadline = self.deadline_iteration
-        if deadline is not None and iteration >= deadline:
-            return top  # no jump by the deadline: the best candidate now
+        if deadline is not None and iteration >= deadline and n_added == 0:
+            return top  # no jump by the deadline: the best candidate now (first skill only)
         if previous is None:
             return None
         return top if top.f_score > p.factor * previous else None

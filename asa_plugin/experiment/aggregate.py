@@ -40,7 +40,8 @@ from asa_plugin.experiment.statistics import (
     sign_flip_p,
     skill_quality,
 )
-from asa_plugin.run.plotting import plot_conditions, read_metrics, skill_added_events
+from asa_plugin.run.adoption import skills_adoption
+from asa_plugin.run.plotting import plot_conditions, read_events, read_metrics
 from asa_plugin.run.provenance import run_commits
 from asa_plugin.storage.files import atomic_write_text
 from asa_plugin.storage.names import name_in
@@ -76,7 +77,12 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             seeds_of.setdefault(c.name, []).append(seed)
             commits = commits_of.setdefault(c.name, [])
             commits += [x for x in (run_commits(run_dir) or ["unrecorded"]) if x not in commits]
-            events = skill_added_events(run_dir / "events.jsonl")
+            records = read_events(run_dir / "events.jsonl")
+            events = [r for r in records if r.get("event") == "skill_added"]
+            adopted = skills_adoption(records, [
+                {"iteration": float(metrics["iteration"][i]),
+                 "avg_discounted_return": float(metrics["avg_discounted_return"][i])}
+                for i in range(n)] if "avg_discounted_return" in metrics else [])
             decisions_of.setdefault(c.name, {})[seed] = [int(e["iteration"]) for e in events]
             base = (suite_names(run_dir) if any(e.get("skill_names") is None for e in events)
                     else None)
@@ -84,7 +90,8 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
             # (the first added skill takes the next index); not, e.g., HiPPO's latent skills
             if base is not None and min(int(e.get("skill_index", -1)) for e in events) != len(base):
                 base = None
-            added += [added_skill(c.name, seed, record, base) for record in events]
+            added += [added_skill(c.name, seed, record, base,
+                                  adopted.get(str(record.get("name")))) for record in events]
             for m in exp.metrics:
                 curves[m].setdefault(c.name, []).append(metrics[m])
                 finals[m].setdefault(c.name, []).append(final_score(metrics[m], exp.final_window))
@@ -117,6 +124,9 @@ def aggregate(exp: ExperimentSpec) -> dict[str, Any]:
         summary["conditions"].setdefault(name, {})["wall_time_s_median"] = float(np.median(w))
         summary["conditions"][name]["commits"] = commits_of[name]
     summary["skills_added"] = added
+    adoption_of = adoption_by_condition(added)
+    if adoption_of:
+        summary["adoption"] = adoption_of
     by_condition: dict[str, dict[str, Any]] = {}
     for q in quality_trios(exp):
         for name in [q.asa, *q.also]:
@@ -246,7 +256,8 @@ class SuiteSkillNames:
 
 
 def added_skill(condition: str, seed: int, record: dict[str, Any],
-                suite_skill_names: list[str] | None = None) -> dict[str, Any]:
+                suite_skill_names: list[str] | None = None,
+                adopted: dict[str, Any] | None = None) -> dict[str, Any]:
     """One row of the skills-added table from a ``skill_added`` event: when, what (the
     sequence, by name where the run logged names, else by ``suite_skill_names`` where every
     index is a suite skill), how clear (count, f-score) and how well the new skill learned
@@ -267,6 +278,38 @@ def added_skill(condition: str, seed: int, record: dict[str, Any],
         "training_success_rate": info.get("restored_success_rate",
                                           curve[-1].get("success_rate") if curve else None),
         "replay_success_rate": info.get("replay_success_rate"),
+        # how the high level took it up (asa_plugin.run.adoption; None where not logged)
+        **{k: (adopted or {}).get(k) for k in ADOPTION_KEYS},
     }
+
+
+#: the adoption numbers each skills-added row carries
+ADOPTION_KEYS = ("final_share", "adoption_lag", "dip", "retired_at")
+
+
+def adoption_by_condition(added: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
+    """Per condition, over its runs' first added skill (the one every condition with ASA has):
+    how many logged shares, the mean final share, the median adoption lag (of those adopted),
+    how many were never adopted, the mean dip and how many skills (any) were retired."""
+    out: dict[str, dict[str, Any]] = {}
+    firsts: dict[tuple[str, int], dict[str, Any]] = {}
+    for a in added:
+        firsts.setdefault((a["condition"], a["seed"]), a)
+    for name in dict.fromkeys(a["condition"] for a in added):
+        runs = [a for (c, _), a in firsts.items() if c == name and a.get("final_share") is not None]
+        if not runs:
+            continue
+        lags = [a["adoption_lag"] for a in runs if a["adoption_lag"] is not None]
+        dips = [a["dip"] for a in runs if a["dip"] is not None]
+        out[name] = {
+            "n_runs": len(runs),
+            "final_share_mean": float(np.mean([a["final_share"] for a in runs])),
+            "adoption_lag_median": float(np.median(lags)) if lags else None,
+            "never_adopted": len(runs) - len(lags),
+            "dip_mean": float(np.mean(dips)) if dips else None,
+            "retired": sum(1 for a in added if a["condition"] == name
+                           and a.get("retired_at") is not None),
+        }
+    return out
 
 

@@ -9,6 +9,7 @@ import numpy as np
 from asa_plugin.experiment.statistics import (
     gap_is_tiny,
 )
+from asa_plugin.run.adoption import DIP_HORIZON, FINAL_WINDOW
 
 
 def _gains_markdown(gains: list[dict[str, Any]], metric: str) -> list[str]:
@@ -97,10 +98,12 @@ def _skills_added_markdown(added: list[dict[str, Any]]) -> list[str]:
     intro = ("Skills added (sequence: skill names as the run logged them or as its env suite "
              "names them, else indices; "
              "success: the kept skill's training success rate, i.e. keep_best's restored "
-             "iteration or else the last one / its replay):")
+             "iteration or else the last one / its replay; adoption: share of decisions at the "
+             "end, lag and dip as in the adoption table below):")
     lines = ["", intro, "",
-             "| condition | seed | iteration | skill | sequence | count | f-score | success |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+             ("| condition | seed | iteration | skill | sequence | count | f-score | success | "
+              "adoption |"),
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for a in added:
         sequence = a["skill_names"] or a["skills"]
         success = " / ".join(f"{100 * x:.1f}%" for x in (a["training_success_rate"],
@@ -108,7 +111,8 @@ def _skills_added_markdown(added: list[dict[str, Any]]) -> list[str]:
         f_score = f"{a['f_score']:.2f}" if a["f_score"] is not None else ""
         lines.append(f"| {a['condition']} | {a['seed']} | {a['iteration']} | {a['name']} | "
                      f"{', '.join(map(str, sequence)) if sequence else a['source']} | "
-                     f"{a['count'] if a['count'] is not None else ''} | {f_score} | {success} |")
+                     f"{a['count'] if a['count'] is not None else ''} | {f_score} | {success} | "
+                     f"{_adoption_cell(a)} |")
     return lines
 
 
@@ -183,4 +187,36 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
     lines += _gains_table(summary.get("gains", []), summary["conditions"], metrics)
     lines += _gains_markdown(summary.get("gains", []), metrics[0])
     lines += _skills_added_markdown(summary.get("skills_added", []))
+    lines += _adoption_markdown(summary.get("adoption", {}))
     return "\n".join(lines) + "\n"
+
+
+def _adoption_cell(a: dict[str, Any]) -> str:
+    if a.get("final_share") is None:
+        return ""
+    parts = [f"{100 * a['final_share']:.1f}%",
+             "lag -" if a.get("adoption_lag") is None else f"lag {a['adoption_lag']}"]
+    if a.get("dip") is not None:
+        parts.append(f"dip {a['dip']:.3f}")
+    if a.get("retired_at") is not None:
+        parts.append(f"retired at {a['retired_at']}")
+    return ", ".join(parts)
+
+
+def _adoption_markdown(adoption: dict[str, dict[str, Any]]) -> list[str]:
+    if not adoption:
+        return []
+    intro = ("Adoption of the first added skill per run (share: of the high level's decisions "
+             f"over the last {FINAL_WINDOW} iterations; lag: iterations after the decision until "
+             "the share first reached half of that, median over the runs that adopted it; dip: "
+             "the largest drop of avg_discounted_return below its value at the decision within "
+             f"{DIP_HORIZON} iterations, mean; asa_plugin.run.adoption):")
+    header = ("| condition | runs | share (mean) | lag (median) | never adopted | dip (mean) | "
+              "retired |")
+    lines = ["", intro, "", header, "| --- | --- | --- | --- | --- | --- | --- |"]
+    for name, a in adoption.items():
+        lag = "" if a["adoption_lag_median"] is None else f"{a['adoption_lag_median']:g}"
+        dip = "" if a["dip_mean"] is None else f"{a['dip_mean']:.3f}"
+        lines.append(f"| {name} | {a['n_runs']} | {100 * a['final_share_mean']:.1f}% | {lag} | "
+                     f"{a['never_adopted']} | {dip} | {a['retired']} |")
+    return lines

@@ -76,7 +76,7 @@ class RunSkillAdding:
         self._hook("asa_skill_integrated", iteration=iteration, skill_index=skill_index, candidate=chosen)
         self.state.n_added += 1
         self.state.added_skills.append(
-            {"iteration": iteration, "name": name, **chosen.summary()}
+            {"iteration": iteration, "name": name, "skill_index": skill_index, **chosen.summary()}
         )
         info = dict(trained.info or {})
         final = (trained.curve or curve)[-1] if (trained.curve or curve) else {}
@@ -115,11 +115,58 @@ class RunSkillAdding:
         candidate = candidates[0] if candidates else None
         self.adapter.add_skill(TrainedSkill(skill=skills[ref.name]), self.integrator, candidate)
         self.state.n_added += 1
-        self.state.added_skills.append({"iteration": iteration, "name": ref.name})
+        self.state.added_skills.append({"iteration": iteration, "name": ref.name,
+                                        "skill_index": self.adapter.n_skills - 1})
         self._event(
             "skill_added", iteration, name=ref.name, skill_index=self.adapter.n_skills - 1,
             source="reference",
         )
+
+    # ------------------------------------------------------------------ adoption and retiring
+    def _added_indices(self) -> list[int]:
+        """The high-level action index of every skill added so far, in order (entries of a
+        checkpoint written before they were recorded: the last ``n_added`` indices)."""
+        added = self.state.added_skills or []
+        first = self.adapter.n_skills - len(added)
+        return [int(a.get("skill_index", first + k)) for k, a in enumerate(added)]
+
+    def _record_usage(self, iteration: int, batch: Any) -> float:
+        """Log each added skill's share of the batch's decisions (a ``skill_usage`` event) and
+        retire those unused for ``retire_unused.iterations`` iterations; returns the shares'
+        sum (the ``added_skill_share`` column; 0.0 before any addition)."""
+        from asa_plugin.run.adoption import decision_shares
+
+        added = self.state.added_skills or []
+        if not added:
+            return 0.0
+        indices = self._added_indices()
+        shares = decision_shares(batch, indices)
+        self._event("skill_usage", iteration,
+                    shares={a["name"]: round(shares[i], 6) for a, i in zip(added, indices)})
+        retire = self.spec.retire_unused
+        if retire is not None:
+            for entry, index in zip(added, indices):
+                if entry.get("retired_at") is not None:
+                    continue
+                unused = shares[index] < retire.below_share
+                entry["unused_streak"] = entry.get("unused_streak", 0) + 1 if unused else 0
+                if entry["unused_streak"] >= retire.iterations:
+                    self._retire(iteration, entry, index, retire)
+        return float(sum(shares.values()))
+
+    def _retire(self, iteration: int, entry: dict[str, Any], index: int, retire: Any) -> None:
+        retire_skill = optional_member(self.adapter, "retire_skill", "HRLAdapter")
+        if retire_skill is None:  # prepare refuses this; an adapter that lost the member
+            raise RunError(f"retire_unused is set, but the adapter {type(self.adapter).__name__} "
+                           "has no retire_skill(index); remove retire_unused from the spec")
+        retire_skill(index)
+        entry["retired_at"] = iteration
+        reason = (f"its share of the high level's decisions stayed below {retire.below_share:g} "
+                  f"for {retire.iterations} iterations")
+        self._event("skill_retired", iteration, name=entry["name"], skill_index=index,
+                    added_at=entry["iteration"], reason=reason)
+        self._log(f"iteration {iteration}: retired skill {entry['name']} (high-level action "
+                  f"{index}, added after iteration {entry['iteration']}): {reason}")
 
     def _check_candidates(self, candidates: list) -> None:
         """Each candidate's count an integer >= 0, null count and f-score finite numbers (a

@@ -164,7 +164,7 @@ def _damaged_lines(name: str, start: int, tail: bytes) -> list[int]:
             if name == METRICS:
                 fields = next(csv.reader([text]))
                 float(fields[0])
-                if len(fields) != len(METRIC_FIELDS):
+                if len(fields) not in {len(METRIC_FIELDS), *map(len, EARLIER_METRIC_FIELDS)}:
                     raise ValueError("not a whole row")
             elif not isinstance(json.loads(text).get("iteration"), int):
                 raise ValueError("no iteration")
@@ -272,8 +272,9 @@ def truncate_logs(out_dir: Path, next_iteration: int, log: Any = None,
             except (TypeError, ValueError, KeyError):
                 if log is not None:
                     log(f"{metrics}:{number}: damaged line dropped")
+        fieldnames = metric_fields(metrics)
         with atomic_path(metrics) as tmp, open(tmp, "w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS, extrasaction="ignore")
+            writer = csv.DictWriter(f, fieldnames=fieldnames, extrasaction="ignore")
             writer.writeheader()
             writer.writerows(keep)
     events = out_dir / EVENTS
@@ -294,6 +295,18 @@ def truncate_logs(out_dir: Path, next_iteration: int, log: Any = None,
         atomic_write_text(events, "".join(ln + "\n" for ln in keep_lines))
 
 
+def metric_fields(path: Path) -> list[str]:
+    """The columns a row appended to the ``metrics.csv`` at ``path`` takes: those of its
+    header when it is one an earlier version wrote (a resumed run keeps its layout), else
+    :data:`METRIC_FIELDS`."""
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            header = next(csv.reader(f), None)
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return list(METRIC_FIELDS)
+    return list(header) if header in EARLIER_METRIC_FIELDS else list(METRIC_FIELDS)
+
+
 METRIC_FIELDS = [
     "iteration",
     "avg_discounted_return",
@@ -303,6 +316,10 @@ METRIC_FIELDS = [
     "policy_entropy",
     "n_episodes",
     "n_skills",
+    "added_skill_share",
     "low_level_steps",
     "wall_time",
 ]
+
+#: the ``metrics.csv`` layouts of earlier versions a resumed run goes on writing
+EARLIER_METRIC_FIELDS = [[f for f in METRIC_FIELDS if f != "added_skill_share"]]

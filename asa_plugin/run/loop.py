@@ -100,6 +100,12 @@ class Run(RunCheckpoints, RunRecording, RunSkillAdding):
                 raise BuildError("reference_skill.name", (
                     f"the env suite {spec.env.kind!r} has no reference skill {ref.name!r}"
                     f"{did_you_mean(ref.name, names)} (known: {', '.join(names)})"))
+        if spec.retire_unused is not None and optional_member(
+                self.adapter, "retire_skill", "HRLAdapter") is None:
+            raise BuildError("retire_unused", (
+                f"the adapter {spec.adapter.kind!r} has no retire_skill(index), so it cannot "
+                "mask a skill the high level stopped using: remove retire_unused, or use an "
+                "adapter that offers it (the bundled options adapter does)"))
         try:
             check_members(self.suite, self.adapter)
         except ContractError as exc:
@@ -242,6 +248,7 @@ class Run(RunCheckpoints, RunRecording, RunSkillAdding):
                                         self.decision_rule, "needs_states", "DecisionRule")))
                 self._time_adapter(metrics, trained_at - started)
                 batch.iteration = iteration
+                added_share = self._record_usage(iteration, batch)
                 entropy = self._policy_entropy(batch)
                 if entropy is not None:  # rounded: the rule sees the value metrics.csv keeps
                     metrics = {**metrics, "policy_entropy": round(entropy, 6)}
@@ -283,6 +290,7 @@ class Run(RunCheckpoints, RunRecording, RunSkillAdding):
                     **metrics,
                     "iteration": iteration,
                     "n_skills": self.adapter.n_skills,
+                    "added_skill_share": round(added_share, 6),
                     "low_level_steps": self.state.low_level_steps,
                     "wall_time": round(self.state.wall_time, 3),
                 }

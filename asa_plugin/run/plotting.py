@@ -32,12 +32,16 @@ def read_metrics(path: Path) -> dict[str, np.ndarray]:
     return out
 
 
-def skill_added_events(events: Path | None) -> list[dict[str, Any]]:
-    """The ``skill_added`` records of a run's ``events.jsonl``, in order ([] without the file)."""
+def read_events(events: Path | None) -> list[dict[str, Any]]:
+    """Every record of a run's ``events.jsonl``, in order ([] without the file)."""
     if events is None or not Path(events).exists():
         return []
-    records = (json.loads(line) for line in Path(events).read_text().splitlines() if line.strip())
-    return [r for r in records if r.get("event") == "skill_added"]
+    return [json.loads(line) for line in Path(events).read_text().splitlines() if line.strip()]
+
+
+def skill_added_events(events: Path | None) -> list[dict[str, Any]]:
+    """The ``skill_added`` records of a run's ``events.jsonl``, in order ([] without the file)."""
+    return [r for r in read_events(events) if r.get("event") == "skill_added"]
 
 
 def skill_added_iterations(events: Path | None) -> list[tuple[int, str]]:

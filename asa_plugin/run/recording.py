@@ -8,10 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from asa_plugin.run.logs import (
-    METRIC_FIELDS,
-    event_line,
-)
+from asa_plugin.run.logs import METRIC_FIELDS, event_line, metric_fields
 from asa_plugin.storage.files import (
     name_path,
 )
@@ -32,9 +29,10 @@ class RunRecording:
     def _metrics_row(self, row: dict[str, Any]) -> None:
         path = self.out_dir / "metrics.csv"
         new = not path.exists()
+        fields = METRIC_FIELDS if new else metric_fields(path)
         try:
             with open(path, "a", newline="") as f:
-                writer = csv.DictWriter(f, fieldnames=METRIC_FIELDS, extrasaction="ignore")
+                writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
                 if new:
                     writer.writeheader()
                 writer.writerow(row)

@@ -17,6 +17,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from asa_plugin.run.adoption import DIP_HORIZON, FINAL_WINDOW, skills_adoption
+
 #: iterations averaged for "the return at the end" and "the return before the skill"
 WINDOW = 10
 
@@ -112,8 +114,30 @@ def _sequence(event: dict[str, Any]) -> str:
     return text
 
 
-def _skill_lines(event: dict[str, Any], rows: list[dict[str, float]]) -> list[str]:
-    """What one ``skill_added`` event says, and the return before and after it."""
+def adoption_line(numbers: dict[str, Any] | None) -> str | None:
+    """The adoption of one added skill (:func:`asa_plugin.run.adoption.skills_adoption`) in
+    words, or None where the run logged no shares."""
+    if not numbers or numbers.get("final_share") is None:
+        return None
+    final, lag, dip = numbers["final_share"], numbers["adoption_lag"], numbers["dip"]
+    text = (f"  Adoption: {_num(100 * final, 1)}% of the high level's decisions over the last "
+            f"{FINAL_WINDOW} iterations; ")
+    text += ("never reached half of that" if lag is None else
+             f"half of that first reached {lag} iteration(s) after the decision")
+    if dip is not None:
+        text += (f"; the return dipped {_num(dip)} below its value at the decision within "
+                 f"{DIP_HORIZON} iterations" if dip > 0 else
+                 f"; the return did not fall below its value at the decision within "
+                 f"{DIP_HORIZON} iterations")
+    if numbers.get("retired_at") is not None:
+        text += f"; retired after iteration {numbers['retired_at']} (unused)"
+    return text + "."
+
+
+def _skill_lines(event: dict[str, Any], rows: list[dict[str, float]],
+                 adopted: dict[str, Any] | None = None) -> list[str]:
+    """What one ``skill_added`` event says, the return before and after it, and how the high
+    level took it up (``adopted``: its :func:`~asa_plugin.run.adoption.skills_adoption`)."""
     it = event.get("iteration")
     name = event.get("name", "?")
     if event.get("source") == "reference":
@@ -151,6 +175,9 @@ def _skill_lines(event: dict[str, Any], rows: list[dict[str, float]]) -> list[st
                 f"{_num(_mean(tail, 'avg_discounted_return'))} over the last {len(tail)} of the "
                 f"{len(after)} with it (the run against itself; ASA's gain is measured against a "
                 "run without it: the same spec and seed with --set decision_rule.kind=never).")
+            line = adoption_line(adopted)
+            if line is not None:
+                lines.append(line)
     return lines
 
 
@@ -215,8 +242,9 @@ def summarize_run(run_dir: str | Path) -> str:
                      f" in the first iteration, {_num(_mean(tail, 'avg_discounted_return'))} "
                      f"over the last {len(tail)}.")
     added = [e for e in events if e.get("event") == "skill_added"]
+    adopted = skills_adoption(events, rows)
     for event in added:
-        lines += _skill_lines(event, rows)
+        lines += _skill_lines(event, rows, adopted.get(str(event.get("name"))))
     if not added:
         lines.append(f"No skill added: {_why_nothing(spec, events, rows)}.")
     returns = [r.get("avg_return", math.nan) for r in rows]

@@ -45,7 +45,6 @@ import yaml
 from pydantic import (
     AfterValidator,
     BaseModel,
-    ConfigDict,
     Field,
     PrivateAttr,
     ValidationError,
@@ -63,6 +62,14 @@ from asa_plugin.spec.diagnostics import (
     spec_problems,
     too_large,
 )
+from asa_plugin.spec.sections import (  # noqa: F401  (re-exported: the spec's sections)
+    MAX_INT,
+    Budget,
+    ReferenceSkill,
+    RetireUnused,
+    SkillGoal,
+    _Strict,
+)
 from asa_plugin.spec.types import STEP_LIMIT, T_MAX_REFERENCE, marked_fields
 from asa_plugin.storage.names import check_name, check_template, inside, name_in
 
@@ -73,56 +80,6 @@ class SpecError(AsaError, ValueError):
     def __init__(self, problems: list[str]) -> None:
         self.problems = list(problems)
         super().__init__("\n".join(self.problems))
-
-
-#: the largest int any field of a spec may hold: larger ones are typos (1e30 iterations) that
-#: would run forever or allocate beyond any machine
-MAX_INT = 10**9
-
-
-class _Strict(BaseModel):
-    """Every spec model: unknown fields refused, no coercion (``true`` is not 1, ``"5"`` is not
-    5, ``5.0`` is not an int), no inf/nan, no int beyond :data:`MAX_INT`."""
-
-    model_config = ConfigDict(extra="forbid", strict=True, allow_inf_nan=False)
-
-    @model_validator(mode="after")
-    def _plausible_ints(self) -> _Strict:
-        for name in type(self).model_fields:
-            for value in _ints(getattr(self, name, None)):
-                if abs(value) > MAX_INT:
-                    raise ValueError(
-                        f"{name} = {value} is implausibly large (at most {MAX_INT:.0e}); check "
-                        "the value (a typo such as 1e30?)"
-                    )
-        return self
-
-
-def _ints(value: Any) -> list[int]:
-    if isinstance(value, bool):
-        return []
-    if isinstance(value, int):
-        return [value]
-    if isinstance(value, (list, tuple)):
-        return [i for item in value for i in _ints(item)]
-    return []
-
-
-class Budget(_Strict):
-    """How long the high level trains."""
-
-    iterations: int = Field(ge=1, le=10**6, description="high-level training iterations")
-    steps_per_iteration: int = Field(
-        5000, ge=1, le=10**7,
-        description="high-level steps sampled per iteration (the paper: 5000)",
-    )
-
-
-class ReferenceSkill(_Strict):
-    """Add one of the env suite's hand-made skills instead of ASA's (skill-quality experiment)."""
-
-    name: str = Field(description="reference skill of the env suite, e.g. 'ideal' or 'bad'")
-    at_iteration: int = Field(ge=0, description="iteration after which the skill is added")
 
 
 def resolve_output_dir(spec: Any, out: str | None = None) -> Path:
@@ -138,25 +95,6 @@ def resolve_output_dir(spec: Any, out: str | None = None) -> Path:
         name_in(root, spec.name, f"name {spec.name!r}")
     return inside(root, Path(template.format(name=spec.name, seed=spec.seed)),
                   f"output_dir {template!r} with name {spec.name!r}")
-
-
-class SkillGoal(_Strict):
-    """Which state dimensions define a new skill's end region and its policy input."""
-
-    dims: Literal["all", "changed"] = Field(
-        "all",
-        description="all: every dimension of the batch-normalised state (the paper); changed: "
-        "only dimensions the candidate sequence changed in at least one occurrence, the others "
-        "(e.g. coin flags during a walk) are left out of phi, so they neither have to match the "
-        "end state nor reach the skill's policy (a sequence that changed nothing keeps all)",
-    )
-    max_change_rate: float = Field(
-        0.25,
-        ge=0.0,
-        le=1.0,
-        description="dims=changed leaves a dimension out only if it changes in at most this "
-        "fraction of the batch's high-level steps: event flags yes, positions no",
-    )
 
 
 class SpecBase(_Strict):
@@ -318,6 +256,12 @@ def build_spec_model(registry: Registry) -> type[BaseModel]:
             for model in variants.values():
                 model.model_rebuild(_types_namespace={_nested_ref(role): union})
         fields[role.spec_field] = _strategy_field(role, union, variants)
+    fields["retire_unused"] = (
+        RetireUnused | None,
+        Field(None, description="retire added skills the high level stopped using, e.g. "
+              "{iterations: 30, below_share: 0.01} or just 30; the adapter must offer "
+              "retire_skill (null: never retire, the paper)"),
+    )
     fields["reference_skill"] = (
         ReferenceSkill | None,
         Field(None, description="add a hand-made reference skill of the env suite instead"),
