@@ -1,8 +1,8 @@
 # Issue 32, item 4, Maze-bot (well-posed: -0.05 per decision), pre-registered with
-# examples/beyond_coin_gatherer.yaml (results/beyond/PREREGISTRATION.md). Of this file and
-# examples/beyond_maze_bot_pseudo_rehearsal.yaml only the one the rule picks runs: the condition with the
+# examples/beyond_coin_gatherer_experiment.yaml (results/beyond/PREREGISTRATION.md). Of this file and
+# examples/beyond_maze_bot_pseudo_rehearsal_experiment.yaml only the one the rule picks runs: the condition with the
 # larger mean paired gain over asa on Coin-gatherer (avg_discounted_return, seeds 200-207).
-#   bash examples/run_at_commit.sh COMMIT examples/beyond_maze_bot_max_skills_3.yaml results/beyond/maze_bot
+#   bash examples/run_at_commit.sh COMMIT examples/beyond_maze_bot_max_skills_3_experiment.yaml results/beyond/maze_bot
 name: beyond_maze_bot
 seeds: [200, 201, 202, 203, 204, 205, 206, 207]
 workers: 2

@@ -1,7 +1,7 @@
 # Issue 32, item 4, pre-registered (results/beyond/PREREGISTRATION.md states the hypotheses,
 # conditions, seeds, metric and test; this file is that grid, committed with it before any of
 # its runs). Every condition on one commit, from a snapshot checkout of it:
-#   bash examples/run_at_commit.sh COMMIT examples/beyond_coin_gatherer.yaml results/beyond/coin_gatherer
+#   bash examples/run_at_commit.sh COMMIT examples/beyond_coin_gatherer_experiment.yaml results/beyond/coin_gatherer
 #
 #   asa               the shared ASA block of examples/coin_gatherer.yaml, unchanged;
 #   pseudo_rehearsal  the same with integrator {kind: pseudo_rehearsal} (its defaults) in place
