@@ -38,7 +38,9 @@ conditions:
       skill_goal: {dims: all}
       integrator: {kind: subpath_avg}
       skill_training: {warm_start: none, time_feature: false, keep_best: false,
-                       early_stop_plateau: null}
+                       early_stop_plateau: null,
+                       # sb3-contrib's update, as at 82d6a22 (PREREGISTRATION.md, addendum)
+                       fisher: autograd, fvp_sub_sampling: 1, critic_fit: minibatch}
   - name: asa_paper_method
     spec: coin_gatherer.yaml
     overrides:
@@ -48,7 +50,9 @@ conditions:
       skill_goal: {dims: all}
       integrator: {kind: subpath_avg}
       skill_training: {warm_start: none, time_feature: false, keep_best: false,
-                       early_stop_plateau: null}
+                       early_stop_plateau: null,
+                       # sb3-contrib's update, as at 82d6a22 (PREREGISTRATION.md, addendum)
+                       fisher: autograd, fvp_sub_sampling: 1, critic_fit: minibatch}
   - name: ideal               # the suite's ideal skill (crude walker to the drop-off area)
     spec: coin_gatherer_base.yaml
     reference_skill: {name: ideal, at_iteration: asa}

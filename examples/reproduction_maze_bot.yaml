@@ -34,7 +34,9 @@ conditions:
       skill_goal: {dims: all}
       integrator: {kind: subpath_avg}
       skill_training: {warm_start: none, time_feature: false, keep_best: false,
-                       early_stop_plateau: null}
+                       early_stop_plateau: null,
+                       # sb3-contrib's update, as at 82d6a22 (PREREGISTRATION.md, addendum)
+                       fisher: autograd, fvp_sub_sampling: 1, critic_fit: minibatch}
   - name: asa_paper_method
     spec: maze_bot.yaml
     overrides:
@@ -44,7 +46,9 @@ conditions:
       skill_goal: {dims: all}
       integrator: {kind: subpath_avg}
       skill_training: {warm_start: none, time_feature: false, keep_best: false,
-                       early_stop_plateau: null}
+                       early_stop_plateau: null,
+                       # sb3-contrib's update, as at 82d6a22 (PREREGISTRATION.md, addendum)
+                       fisher: autograd, fvp_sub_sampling: 1, critic_fit: minibatch}
   - name: ideal               # the suite's ideal: a hand-made right turn (3 steps)
     spec: maze_bot_base.yaml
     reference_skill: {name: ideal, at_iteration: asa}
