@@ -99,6 +99,10 @@ class Broken(OptionsAdapter):
         if self.breaks == "new optimizer":  # the Adam moments of the old skills lost
             self.policy.optimizer = torch.optim.Adam(self.policy.parameters(), lr=3e-4)
 
+    def retire_skill(self, index):
+        if self.breaks != "retire ignored":
+            super().retire_skill(index)
+
     def save(self, directory):
         if self.breaks == "save drops added skills":
             added, self.added_skills = self.added_skills, []
@@ -140,7 +144,7 @@ def broken(breaks):
 
 def test_the_options_adapter_passes_every_check():
     rows = recorded(check_adapter, broken(""), suite=ToySuite())
-    assert rows == dict.fromkeys(rows, PASSED) and len(rows) == 10, rows
+    assert rows == dict.fromkeys(rows, PASSED) and len(rows) == 11, rows
 
 
 @pytest.mark.parametrize("breaks, failed, message", [
@@ -164,6 +168,9 @@ def test_the_options_adapter_passes_every_check():
     ("save forgets its generators", "resume equals an uninterrupted run",
      (r"HRLAdapter.save/load: training on after load\(\) differs from training on without the "
      r"checkpoint \(the iteration after loading: ")),
+    ("retire ignored", "retired skill never chosen",
+     r"HRLAdapter.retire_skill: the retired skill \(high-level action 6\) was chosen after "
+     r"retire_skill"),
 ])
 def test_a_broken_adapter_is_caught_naming_the_member(breaks, failed, message):
     rows = assert_fails(failed, message, check_adapter, broken(breaks), suite=ToySuite())

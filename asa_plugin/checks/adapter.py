@@ -34,6 +34,7 @@ from asa_plugin.contracts.checking import (
     check_contiguous,
     type_name,
 )
+from asa_plugin.contracts.optional import optional_member
 from asa_plugin.contracts.protocols import TrainedSkill
 from asa_plugin.contracts.records import Batch, Candidate
 from asa_plugin.storage.plain_data import checkpointable
@@ -202,7 +203,8 @@ def check_optimizer_kept(path: str, optimizer: Any, before: dict) -> None:
 ADAPTER_CHECKS = ("members", "metrics and batch", "trajectories contiguous",
                   "batches split at iteration boundaries", "no global random generators",
                   "add_skill", "optimizer state kept", "added skill sampled",
-                  "save and load keep added skills", "resume equals an uninterrupted run")
+                  "save and load keep added skills", "resume equals an uninterrupted run",
+                  "retired skill never chosen")
 
 
 def check_adapter(make_adapter: Callable[[], Any], integrator: Any = None, suite: Any = None,
@@ -240,6 +242,7 @@ def check_adapter(make_adapter: Callable[[], Any], integrator: Any = None, suite
         _check_batches(make_adapter, first, second, n, checks)
         _check_add_skill(adapter, suite, second[1], checks, sample_iterations)
         _check_save_load(adapter, make_adapter, checks)
+        _check_retire(adapter, make_adapter, checks, sample_iterations)
     finally:
         if adapter is not None:
             _close(adapter)
@@ -310,6 +313,44 @@ def _check_add_skill(adapter: Any, suite: Any, batch: Batch, checks: Checks,
             "together (its bias the logsumexp of theirs); the agent must sample from the "
             "grown head and run trained.skill for the new action (e.g. "
             "HierarchySampler.add_skill(trained.skill))")
+
+
+def _check_retire(adapter: Any, make_adapter: Callable[[], Any], checks: Checks,
+                  sample_iterations: int) -> None:
+    """With the optional ``retire_skill``: the added skill, made the likeliest by the check's
+    integrator, retired, is chosen in none of ``sample_iterations`` iterations, before and after
+    a save and load, and the adapter keeps its number of skills."""
+    retire = optional_member(adapter, "retire_skill", "HRLAdapter")
+    if retire is None:
+        checks.skip("retired skill never chosen", "the adapter offers no retire_skill(index) "
+                    "(optional: only retire_unused in a spec needs it)")
+        return
+    n = int(adapter.n_skills)
+    index = n - 1  # the skill _check_add_skill added
+    other = None
+    with checks.check("retired skill never chosen"), tempfile.TemporaryDirectory() as tmp:
+        try:
+            calling("HRLAdapter.retire_skill", retire, index)
+            if adapter.n_skills != n:
+                raise ContractError(f"HRLAdapter.retire_skill: n_skills must stay {n} (the "
+                                    f"unit is masked, not removed), it is {adapter.n_skills}")
+            calling("HRLAdapter.save", adapter.save, Path(tmp) / "retired")
+            with _kept_globals():
+                _seed_globals(5, 0)
+                other = calling("the adapter's factory", make_adapter)
+                calling("HRLAdapter.load", other.load, Path(tmp) / "retired")
+            for who, agent in (("after retire_skill", adapter), ("after save and load", other)):
+                for _ in range(sample_iterations):
+                    _, sampled = _iterate(agent, n)
+                    if any(s.skill == index for t in sampled.trajectories for s in t.steps):
+                        raise ContractError(
+                            f"HRLAdapter.retire_skill: the retired skill (high-level action "
+                            f"{index}) was chosen {who}; retiring must give it probability 0 in "
+                            "every path that samples (e.g. a mask added to its logit), and save "
+                            "must keep the mask")
+        finally:
+            if other is not None:
+                _close(other)
 
 
 def _check_save_load(adapter: Any, make_adapter: Callable[[], Any], checks: Checks) -> None:
