@@ -169,8 +169,8 @@ def test_the_options_adapter_passes_every_check():
      (r"HRLAdapter.save/load: training on after load\(\) differs from training on without the "
      r"checkpoint \(the iteration after loading: ")),
     ("retire ignored", "retired skill never chosen",
-     r"HRLAdapter.retire_skill: the retired skill \(high-level action 6\) was chosen after "
-     r"retire_skill"),
+     (r"HRLAdapter.retire_skill: the retired skill \(high-level action 6\) was chosen after "
+      r"retire_skill")),
 ])
 def test_a_broken_adapter_is_caught_naming_the_member(breaks, failed, message):
     rows = assert_fails(failed, message, check_adapter, broken(breaks), suite=ToySuite())
