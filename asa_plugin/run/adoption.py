@@ -94,7 +94,7 @@ def skills_adoption(events: Sequence[dict[str, Any]],
             continue
         name, decision = str(e.get("name")), int(e["iteration"])
         shares = usage.get(name, {})
-        iterations = sorted(t for t in returns if t > decision or t == decision)
+        iterations = sorted(t for t in returns if t >= decision)
         numbers = adoption(decision, iterations, [shares.get(t, math.nan) for t in iterations],
                            [returns[t] for t in iterations])
         if not shares:  # a run written before skill_usage was logged: no shares to speak of

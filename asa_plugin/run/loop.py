@@ -75,6 +75,8 @@ class Run(RunCheckpoints, RunRecording, RunSkillAdding):
         #: the adapter's networks the check after each update looks at, found again whenever
         #: its number of skills changes (an added skill grows or replaces heads)
         self._updated_networks: tuple[int, list] | None = None
+        #: the columns of this run's metrics.csv (an earlier version's layout when resumed)
+        self._metric_columns: list[str] | None = None
         seed_everything(spec.seed)
 
         build = self._build

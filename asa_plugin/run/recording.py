@@ -29,7 +29,9 @@ class RunRecording:
     def _metrics_row(self, row: dict[str, Any]) -> None:
         path = self.out_dir / "metrics.csv"
         new = not path.exists()
-        fields = METRIC_FIELDS if new else metric_fields(path)
+        if new or self._metric_columns is None:  # a resumed run: its file's layout, read once
+            self._metric_columns = METRIC_FIELDS if new else metric_fields(path)
+        fields = self._metric_columns
         try:
             with open(path, "a", newline="") as f:
                 writer = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
