@@ -646,3 +646,20 @@ def test_hypotheses_are_answered_on_all_their_seeds_and_not_before(tmp_path):
     assert "hypotheses.0.over: 'bas' is not a condition; did you mean 'base'" in text
     assert "hypotheses.0.metric: 'coins' is not one of the experiment's metrics" in text
     assert "hypotheses.0.seeds: 'asa' does not run seeds [9]" in text
+
+
+def test_the_progress_line_gives_the_runs_own_time_and_the_time_elapsed(tmp_path, capsys):
+    import re
+
+    from asa_plugin.experiment.plan import RunPlan
+
+    plan = RunPlan(load_experiment(_experiment(tmp_path)), tmp_path)
+    name, seed = next(plan.startable())[3:]  # counted as running from here
+    plan.report((name, seed, "done"))
+    plan.report(("asa", 0, "not run: base seed 0 did not finish"))  # never started here
+    lines = capsys.readouterr().out.splitlines()
+    assert re.fullmatch(rf"\[experiment\] 1/\d+ {name} seed 0: done \(\d+\.\d min, \d+\.\d min "
+                        r"elapsed\)", lines[0]), lines[0]
+    assert re.fullmatch(r"\[experiment\] 2/\d+ asa seed 0: not run: base seed 0 did not finish "
+                        r"\(\d+\.\d min elapsed\)", lines[1]), lines[1]
+    assert not plan.running

@@ -53,7 +53,7 @@ class RunPlan:
         self.exp, self.base_dir = exp, base_dir
         self.statuses: list[tuple[str, int, str]] = []  # every run decided, in that order
         self.pending: list[tuple[Condition, int]] = []  # not started yet, in start order
-        self.running: set[tuple[str, int]] = set()  # started, not reported yet
+        self.running: dict[tuple[str, int], float] = {}  # started, not reported: start time
         for c in exp.conditions:
             for seed in condition_seeds(exp, c):
                 if is_finished(run_dir_of(exp, c.name, seed)):
@@ -101,13 +101,15 @@ class RunPlan:
             if isinstance(args, str):
                 self.report((c.name, seed, args))
             else:
-                self.running.add((c.name, seed))
+                self.running[(c.name, seed)] = time.perf_counter()
                 yield args
 
     def report(self, status: tuple[str, int, str]) -> None:
-        """Record a run's status and print the numbered progress line."""
-        self.running.discard((status[0], status[1]))
+        """Record a run's status and print the numbered progress line: the run's own wall
+        time (when it was started here) and the time since the plan started."""
+        now = time.perf_counter()
+        started = self.running.pop((status[0], status[1]), None)
         self.statuses.append(status)
-        minutes = (time.perf_counter() - self.started_at) / 60
+        took = "" if started is None else f"{(now - started) / 60:.1f} min, "
         print(f"[experiment] {len(self.statuses)}/{self.total} {status[0]} seed {status[1]}: "
-              f"{status[2]} ({minutes:.1f} min)", flush=True)
+              f"{status[2]} ({took}{(now - self.started_at) / 60:.1f} min elapsed)", flush=True)
