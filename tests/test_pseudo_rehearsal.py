@@ -187,3 +187,61 @@ def test_adapter_kit_pseudo_features_leave_out_the_start_states():
     np.testing.assert_array_equal(few, pseudo_features_of(batch, candidate, lambda o: o,
                                                           seed=1, limit=10))
     assert pseudo_features_of(Batch([], n_skills=2), candidate, lambda o: o, seed=0) is None
+
+
+def saturated_scene(seed: int = 0):
+    """(head, batch features, start features): the start states differ from the batch's only
+    along a saturated unit, by 5e-4 (the pathology Coin-gatherer's trained heads showed)."""
+    gen = torch.Generator().manual_seed(seed)
+    head = torch.nn.Linear(H, N)
+    with torch.no_grad():
+        head.weight.normal_(0, 1, generator=gen)
+        head.bias.normal_(0, 1, generator=gen)
+    batch = torch.tanh(torch.randn(1000, H, generator=gen))
+    starts = torch.tanh(torch.randn(STARTS, H, generator=gen))
+    batch[:, 0] = 0.999 + 1e-5 * torch.randn(1000, generator=gen)
+    starts[:, 0] = 0.9995 + 1e-5 * torch.randn(STARTS, generator=gen)
+    return head, batch, starts
+
+
+def test_the_new_row_is_no_steeper_than_the_steepest_old_one():
+    head, batch, starts = saturated_scene()
+    steepest = float(head.weight.norm(dim=1).max())
+    # unbounded, the fit meets both targets through the saturated unit with a huge weight
+    free = PseudoRehearsalIntegrator(max_row_norm=None)
+    weight, _ = free(head.weight, head.bias, context(starts, batch))
+    assert float(weight[N].detach().norm()) > 100 * steepest
+    assert free.last_fit["start_share_after"] == pytest.approx(0.5, abs=0.01)
+    # the default bound: at most the steepest old row's norm (to 1%), the old rows untouched,
+    # and the warning says the targets are not met at that scale
+    bounded = PseudoRehearsalIntegrator()
+    with pytest.warns(UserWarning, match="do not tell the candidate's start states"):
+        weight, bias = bounded(head.weight, head.bias, context(starts, batch))
+    assert 0.99 * steepest <= float(weight[N].detach().norm()) <= steepest
+    assert torch.equal(weight[:N], head.weight) and torch.equal(bias[:N], head.bias)
+    fit = bounded.last_fit
+    assert fit["row_bound"] == pytest.approx(steepest) and fit["alpha"] > 0
+    assert fit["row_norm"] == pytest.approx(float(weight[N].detach().norm()))
+    # ... still more of the new skill at the start states than elsewhere
+    assert fit["start_share_after"] > fit["far_share_after"]
+    # a number as the bound
+    with pytest.warns(UserWarning):
+        weight, _ = PseudoRehearsalIntegrator(max_row_norm=20.0)(
+            head.weight, head.bias, context(starts, batch))
+    assert 19.8 <= float(weight[N].detach().norm()) <= 20.0
+
+
+def test_a_bound_the_fit_already_meets_changes_nothing():
+    head, batch, starts, _ = scene(seed=5)
+    a = PseudoRehearsalIntegrator()
+    b = PseudoRehearsalIntegrator(max_row_norm=None)
+    wa, ba = a(head.weight, head.bias, context(starts, batch))
+    wb, bb = b(head.weight, head.bias, context(starts, batch))
+    assert a.last_fit["alpha"] == 0.0 and a.last_fit["row_norm"] <= a.last_fit["row_bound"]
+    assert torch.equal(wa, wb) and torch.equal(ba, bb)
+
+
+@pytest.mark.parametrize("value", [0, -1.0, "new"])
+def test_a_bad_max_row_norm_is_refused(value):
+    with pytest.raises(ValueError, match="max_row_norm"):
+        PseudoRehearsalParams(max_row_norm=value)

@@ -4,7 +4,7 @@ which re-exports every name defined here; this module imports only pydantic
 
 from __future__ import annotations
 
-from typing import Literal
+from typing import Annotated, Literal
 
 from pydantic import BaseModel, Field
 
@@ -116,6 +116,13 @@ class PseudoRehearsalParams(ParamsBase):
         0.05,
         gt=0,
         description="Adam's step size (L-BFGS takes steps of 1 scaled by its line search)",
+    )
+    max_row_norm: Literal["old"] | Annotated[float, Field(gt=0)] | None = Field(
+        "old",
+        description="bound on the norm of the new unit's row: 'old', the largest norm of the "
+        "old rows (no steeper than the steepest old unit), a number, or null for none (rows of "
+        "norm 600-14,000 on Coin-gatherer's heads, and a high level that stopped learning: "
+        "results/beyond/README.md)",
     )
 
 

@@ -54,11 +54,23 @@ softmax(l(f), z(f))`` over ``n + 1`` skills.
 5. **Fit** ``theta`` from ``theta_0`` for ``epochs`` full-batch iterations: L-BFGS with a
    strong-Wolfe line search (the default; a convex problem in ``h + 1`` numbers), or Adam at
    ``learning_rate``, both in whitened features (centred, and scaled along the eigenvectors of
-   the items' weighted covariance: the same minimiser, far better conditioned). The row is not
-   regularised otherwise: directions of feature space no item spans keep the warm start.
+   the items' weighted covariance: the same minimiser, far better conditioned). Directions of
+   feature space no item spans keep the warm start.
    When the features cannot tell the start states from the others (an early, barely trained
    high level), no row meets both targets; the minimum is a compromise that ``lambda`` tilts,
    and a warning gives the shares reached.
+
+6. **The row's norm is bounded**: ``||w|| <= R`` (``max_row_norm``; ``"old"``, the default:
+   ``R = max_i ||W_i||``, no steeper than the steepest old unit). Without it the targets are
+   met exactly whenever any direction of feature space tells the start states apart, however
+   little the features differ along it: a saturated unit that differs by ``delta`` at the start
+   states takes a weight of about ``|logit(far_share)| / delta``. Coin-gatherer's trained heads
+   gave rows of norm 600-14,000 against old rows of 1-3 (``results/beyond/README.md``); the
+   new unit's logit is then a step function of the hidden features, every later trust-region
+   step of the high level is spent on it and the learning stalls. The bounded problem is still
+   convex; its minimum is that of ``J(theta) + alpha / 2 ||w||^2`` for the smallest ``alpha``
+   whose minimiser has ``||w|| <= R``, found by bisection on ``log alpha`` (the norm falls as
+   ``alpha`` grows). The bound can leave the targets unmet: the warning above then says so.
 
 Why ``prior_share`` 0.5 by default: the new skill is the most likely choice at a start state
 iff ``q_new >= (1 - q_new) max_i p_i``, i.e. ``q_new >= max_i p_i / (1 + max_i p_i)``, which
@@ -110,12 +122,13 @@ class PseudoRehearsalIntegrator(HeadIntegrator):
     def __init__(self, init: str = "start_obs_avg", prior_share: float = 0.5,
                  far_share: float = 0.001, rehearsal_weight: float = 1.0,
                  pseudo_items: int = 1024, pseudo_inputs: str = "batch",
-                 optimizer: str = "lbfgs", epochs: int = 100, learning_rate: float = 0.05):
+                 optimizer: str = "lbfgs", epochs: int = 100, learning_rate: float = 0.05,
+                 max_row_norm: float | str | None = "old"):
         params = PseudoRehearsalParams(
             init=init, prior_share=prior_share, far_share=far_share,
             rehearsal_weight=rehearsal_weight, pseudo_items=pseudo_items,
             pseudo_inputs=pseudo_inputs, optimizer=optimizer, epochs=epochs,
-            learning_rate=learning_rate)
+            learning_rate=learning_rate, max_row_norm=max_row_norm)
         self.params = params
         self.warm_start = INTEGRATORS[params.init]()
         self.last_fit: dict[str, float] = {}
@@ -165,8 +178,10 @@ class PseudoRehearsalIntegrator(HeadIntegrator):
         spanned = values > values.max().clamp(min=0.0) * 1e-10
         return mu, (vectors[:, spanned] / values[spanned].sqrt()).T
 
-    def fit(self, theta0: torch.Tensor, items, offsets, targets, weights) -> torch.Tensor:
-        """``theta`` after ``epochs`` full-batch iterations of the optimizer from ``theta0``.
+    def fit(self, theta0: torch.Tensor, items, offsets, targets, weights,
+            alpha: float = 0.0) -> torch.Tensor:
+        """``theta`` after ``epochs`` full-batch iterations of the optimizer from ``theta0`` on
+        ``J(theta) + alpha / 2 ||w||^2``.
 
         The optimizer moves ``theta = theta0 + (A^T d, e - d . A mu)``, i.e. ``u = u_0 + d . A (f -
         mu) + e``: the same problem in whitened features, which L-BFGS and Adam solve in far fewer
@@ -180,6 +195,8 @@ class PseudoRehearsalIntegrator(HeadIntegrator):
         def closure() -> torch.Tensor:
             optimizer.zero_grad()
             value = self.loss(u0 + x @ step[:-1] + step[-1], targets, weights)
+            if alpha > 0.0:
+                value = value + 0.5 * alpha * (theta0[:-1] + a.T @ step[:-1]).square().sum()
             value.backward()
             return value
 
@@ -198,6 +215,44 @@ class PseudoRehearsalIntegrator(HeadIntegrator):
         row = a.T @ step[:-1]
         return theta0 + torch.cat([row, (step[-1] - row @ mu).reshape(1)])
 
+    # 6. the bound on the row's norm ---------------------------------------------------------
+
+    def row_bound(self, weight: torch.Tensor) -> float | None:
+        """``R``: ``max_row_norm``, or with ``"old"`` the largest norm of the old rows (None:
+        no bound)."""
+        bound = self.params.max_row_norm
+        if bound == "old":
+            return float(weight.detach().to(torch.float64).norm(dim=1).max())
+        return None if bound is None else float(bound)
+
+    def bounded_fit(self, theta0, items, offsets, targets, weights,
+                    bound: float | None) -> tuple[torch.Tensor, float]:
+        """``(theta, alpha)``: the minimum of ``J`` with ``||w|| <= bound``, the penalised
+        minimiser for the smallest ``alpha`` (within 1% of the bound) that meets it; ``alpha`` 0
+        when the unbounded minimiser does."""
+        theta = self.fit(theta0, items, offsets, targets, weights)
+        if bound is None or float(theta[:-1].norm()) <= bound:
+            return theta, 0.0
+        low, high = 0.0, 1e-4  # alpha: the bound fails at low, is to hold at high
+        while True:
+            theta = self.fit(theta0, items, offsets, targets, weights, alpha=high)
+            if float(theta[:-1].norm()) <= bound:
+                break
+            if high > 1e8:
+                raise RuntimeError(f"pseudo_rehearsal: no alpha up to {high:.3g} brought the "
+                                   f"new row's norm to max_row_norm {bound:.3g}")
+            low, high = high, 4.0 * high
+        for _ in range(30):  # bisect on log alpha while the feasible row is not at the bound
+            if float(theta[:-1].norm()) >= 0.99 * bound:
+                break
+            middle = (low * high) ** 0.5 if low > 0.0 else high / 4.0
+            candidate = self.fit(theta0, items, offsets, targets, weights, alpha=middle)
+            if float(candidate[:-1].norm()) <= bound:
+                theta, high = candidate, middle
+            else:
+                low = middle
+        return theta, high
+
     def new_unit(self, weight, bias, context):
         h = weight.shape[1]
         pseudo = _features(context, "pseudo_features", h)
@@ -214,11 +269,14 @@ class PseudoRehearsalIntegrator(HeadIntegrator):
         weights = torch.cat([
             torch.full((len(far),), p.rehearsal_weight / len(far), dtype=torch.float64),
             torch.full((len(starts),), 1.0 / len(starts), dtype=torch.float64)])
-        offsets = self.share_offset(weight, bias, items)
+        offsets = self.share_offset(weight.detach(), bias.detach(), items)
         # 5. fit
         theta0 = torch.cat([row0.reshape(-1).to(torch.float64), bias0.reshape(1)])
-        theta = self.fit(theta0, items, offsets, targets, weights)
+        bound = self.row_bound(weight)
+        theta, alpha = self.bounded_fit(theta0, items, offsets, targets, weights, bound)
         self.last_fit = fit = self._report(theta0, theta, far, starts, offsets, len(far))
+        fit.update(row_norm=float(theta[:-1].norm()), alpha=alpha,
+                   row_bound=float("inf") if bound is None else bound)
         if (fit["far_share_after"] > p.far_share + 0.05
                 or abs(fit["start_share_after"] - p.prior_share) > 0.1):
             warnings.warn(
