@@ -121,7 +121,7 @@ class PseudoRehearsalParams(ParamsBase):
         "old",
         description="bound on the norm of the new unit's row: 'old', the largest norm of the "
         "old rows (no steeper than the steepest old unit), a number, or null for none (rows of "
-        "norm 600-14,000 on Coin-gatherer's heads, and a high level that stopped learning: "
+        "norm 260-14,000 on Coin-gatherer's heads, and a high level that stopped learning: "
         "results/beyond/README.md)",
     )
 

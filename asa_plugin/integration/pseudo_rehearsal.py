@@ -64,13 +64,15 @@ softmax(l(f), z(f))`` over ``n + 1`` skills.
    ``R = max_i ||W_i||``, no steeper than the steepest old unit). Without it the targets are
    met exactly whenever any direction of feature space tells the start states apart, however
    little the features differ along it: a saturated unit that differs by ``delta`` at the start
-   states takes a weight of about ``|logit(far_share)| / delta``. Coin-gatherer's trained heads
-   gave rows of norm 600-14,000 against old rows of 1-3 (``results/beyond/README.md``); the
-   new unit's logit is then a step function of the hidden features, every later trust-region
-   step of the high level is spent on it and the learning stalls. The bounded problem is still
-   convex; its minimum is that of ``J(theta) + alpha / 2 ||w||^2`` for the smallest ``alpha``
-   whose minimiser has ``||w|| <= R``, found by bisection on ``log alpha`` (the norm falls as
-   ``alpha`` grows). The bound can leave the targets unmet: the warning above then says so.
+   states takes a weight of about ``|logit(far_share)| / delta``. In the pre-registered
+   Coin-gatherer comparison (``results/beyond/README.md``) the unbounded rows ended with norm
+   260-14,000 against at most 1.7-2.8 for the old rows, and the high level's entropy stopped
+   falling after the decision: a unit that steep makes the policy's output a step function of
+   the hidden features, so small changes of them move the KL that bounds each update (the
+   likely reason; not shown). The bounded problem is still convex; its minimum is that of
+   ``J(theta) + alpha / 2 ||w||^2`` for the smallest ``alpha`` whose minimiser has ``||w|| <=
+   R``, found by bisection on ``log alpha`` (the norm falls as ``alpha`` grows). The bound can
+   leave the targets unmet: the warning above then says so.
 
 Why ``prior_share`` 0.5 by default: the new skill is the most likely choice at a start state
 iff ``q_new >= (1 - q_new) max_i p_i``, i.e. ``q_new >= max_i p_i / (1 + max_i p_i)``, which
