@@ -245,3 +245,22 @@ def test_a_bound_the_fit_already_meets_changes_nothing():
 def test_a_bad_max_row_norm_is_refused(value):
     with pytest.raises(ValueError, match="max_row_norm"):
         PseudoRehearsalParams(max_row_norm=value)
+
+
+@pytest.mark.slow  # one tiny Coin-gatherer run, ~5 s
+def test_a_run_logs_the_fit_with_the_skill_added_event(tmp_path):
+    from test_adoption import events_of, run_tiny
+
+    status, _ = run_tiny(tmp_path, "integrator={kind: pseudo_rehearsal}")
+    assert status == 0
+    added = [e for e in events_of(tmp_path) if e["event"] == "skill_added"]
+    assert len(added) == 1
+    fit = added[0]["integration"]
+    assert set(fit) >= {"start_share_before", "start_share_after", "far_share_after",
+                        "row_norm", "row_bound", "alpha"}
+    assert 0 < fit["row_norm"] <= fit["row_bound"] * (1 + 1e-9)
+    # an integrator that reports nothing adds no field
+    status, _ = run_tiny(tmp_path / "plain")
+    assert status == 0
+    assert not any("integration" in e for e in events_of(tmp_path / "plain")
+                   if e["event"] == "skill_added")

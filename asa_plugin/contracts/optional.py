@@ -186,6 +186,14 @@ class HasTrainingBudget(Protocol):
     iterations: int
 
 
+@runtime_checkable
+class ReportsFit(Protocol):
+    """``last_fit``: numbers describing the new unit the integrator made last (the host logs
+    them with the ``skill_added`` event as ``integration``)."""
+
+    last_fit: dict[str, float]
+
+
 #: contract -> optional member -> (its protocol, what the host uses when an object has none)
 OPTIONAL_PROTOCOLS: dict[str, dict[str, tuple[type, Any]]] = {
     "EnvSuite": {"skill_cap": (HasSkillCap, None), "decision_reward": (HasDecisionReward, 0.0),
@@ -203,6 +211,7 @@ OPTIONAL_PROTOCOLS: dict[str, dict[str, tuple[type, Any]]] = {
                      "required_metrics": (NeedsMetrics, ()), "needs_states": (NeedsStates, True)},
     "SkillReward": {"eps": (HasEndRegion, 0.1)},
     "SkillFactory": {"iterations": (HasTrainingBudget, None)},
+    "Integrator": {"last_fit": (ReportsFit, {})},
 }
 
 #: The optional members of each contract and what the host uses when an object has none.

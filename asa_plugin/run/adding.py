@@ -72,6 +72,7 @@ class RunSkillAdding:
             bar.close()
         self._hook("asa_skill_trained", iteration=iteration, trained=trained)
         self.adapter.add_skill(trained, self.integrator, chosen)
+        integration = dict(optional_member(self.integrator, "last_fit", "Integrator"))
         skill_index = self.adapter.n_skills - 1
         self._hook("asa_skill_integrated", iteration=iteration, skill_index=skill_index, candidate=chosen)
         self.state.n_added += 1
@@ -97,6 +98,7 @@ class RunSkillAdding:
             ignored_dims=ignored_dims,
             curve=trained.curve or curve,
             training_info=info,
+            **({"integration": integration} if integration else {}),
             **chosen.summary(),
             **({"skill_names": sequence_names} if sequence_names else {}),
         )
