@@ -441,7 +441,30 @@ def test_a_broken_stop_function_is_caught(stop, message):
 @pytest.mark.parametrize("kind", ["random", "random_biased", "start_obs_avg", "subpath_avg",
                                   "subpath_smooth_avg", "subpath_first"])
 def test_the_builtin_integrators_pass(kind):
-    assert set(recorded(check_integrator, build("integrator", kind)).values()) == {PASSED}
+    rows = recorded(check_integrator, build("integrator", kind))
+    assert rows.pop("fit report") == NOT_APPLICABLE  # they report no fit
+    assert set(rows.values()) == {PASSED}
+
+
+@pytest.mark.parametrize("max_row_norm", ["old", None])
+@pytest.mark.filterwarnings("ignore:pseudo_rehearsal:UserWarning")  # the tiny scene: said
+def test_pseudo_rehearsal_passes_with_its_fit_report(max_row_norm):
+    integrator = build("integrator", "pseudo_rehearsal", max_row_norm=max_row_norm)
+    assert set(recorded(check_integrator, integrator).values()) == {PASSED}
+    assert (integrator.last_fit["row_bound"] is None) == (max_row_norm is None)
+
+
+class ReportsInfinity:
+    """``start_obs_avg`` whose fit report holds an infinity, which JSON cannot carry."""
+
+    def __init__(self, value=float("inf")):
+        self.inner = build("integrator", "start_obs_avg")
+        self.value = value
+        self.last_fit = {}
+
+    def __call__(self, weight, bias, context):
+        self.last_fit = {"row_norm": 1.0, "row_bound": self.value}
+        return self.inner(weight, bias, context)
 
 
 def shifts_old_rows(weight, bias, context):
@@ -463,6 +486,9 @@ def one_row_short(weight, bias, context):
     (edits_in_place, "inputs unchanged", r"changed the weight or bias tensors it was given"),
     (one_row_short, "grown head", (r"Integrator.__call__: the integrator function .* returned a "
      r"weight of shape \(4, 5\), expected \(5, 5\)")),
+    (ReportsInfinity(), "fit report", (r"Integrator \(ReportsInfinity\).last_fit\['row_bound'\] = "
+     r"inf: JSON has no NaN or infinity, .* report None")),
+    (ReportsInfinity("far"), "fit report", r"\['row_bound'\]: is a str; it must be a number or None"),
 ])
 def test_a_broken_integrator_is_caught(integrator, failed, message):
     assert_fails(failed, message, check_integrator, integrator)

@@ -259,6 +259,14 @@ def test_a_run_logs_the_fit_with_the_skill_added_event(tmp_path):
     assert set(fit) >= {"start_share_before", "start_share_after", "far_share_after",
                         "row_norm", "row_bound", "alpha"}
     assert 0 < fit["row_norm"] <= fit["row_bound"] * (1 + 1e-9)
+    # unbounded: no bound to log (None, not an infinity JSON cannot hold), and the run goes on
+    status, _ = run_tiny(tmp_path / "unbounded",
+                         "integrator={kind: pseudo_rehearsal, max_row_norm: null}")
+    assert status == 0
+    added = [e for e in events_of(tmp_path / "unbounded") if e["event"] == "skill_added"]
+    assert len(added) == 1
+    assert added[0]["integration"]["row_bound"] is None
+    assert added[0]["integration"]["alpha"] == 0.0
     # an integrator that reports nothing adds no field
     status, _ = run_tiny(tmp_path / "plain")
     assert status == 0

@@ -1,4 +1,4 @@
-"""Checking an integrator against its contract (``check_integrator``): the head grown by one row, the old rows and the inputs unchanged, finite weights."""
+"""Checking an integrator against its contract (``check_integrator``): the head grown by one row, the old rows and the inputs unchanged, finite weights, a fit report the host can log."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from asa_plugin.contracts.checking import Checks, ContractError, Record, calling
 from asa_plugin.contracts.records import Candidate
 
 INTEGRATOR_CHECKS = ("grown head", "old rows unchanged", "inputs unchanged",
-                     "optimizer state kept")
+                     "optimizer state kept", "fit report")
 
 
 def check_integrator(integrator: Any, n: int = 4, h: int = 5,
@@ -23,11 +23,14 @@ def check_integrator(integrator: Any, n: int = 4, h: int = 5,
     (:func:`asa_plugin.integration.integrators.check_grown_head`, what the host checks), rows ``0..n-1``
     bit for bit the old ones, without changing the tensors it was given; grown through
     :func:`~asa_plugin.integration.integrators.grow_linear_head` with the optimizer, the head's old rows
-    keep their Adam moments and the new one starts at zero.
+    keep their Adam moments and the new one starts at zero. An integrator with ``last_fit``
+    (:class:`~asa_plugin.contracts.optional.ReportsFit`) must leave it a dict of names to finite
+    numbers or None after the call, which the host writes to ``events.jsonl``.
     """
     import torch
 
     from asa_plugin.contracts.boundary import PluginOutputError
+    from asa_plugin.contracts.optional import optional_member
     from asa_plugin.contracts.protocols import IntegrationContext
     from asa_plugin.integration.integrators import check_grown_head, grow_linear_head
 
@@ -95,3 +98,30 @@ def check_integrator(integrator: Any, n: int = 4, h: int = 5,
                         f"Integrator: growing the head with grow_linear_head(..., optimizer=) "
                         f"did not keep the Adam {key!r} of the {name} (old rows kept, the new "
                         "one zero)")
+    fit = optional_member(integrator, "last_fit", "Integrator")
+    if isinstance(fit, dict) and not fit:  # none, or an empty report: nothing to log
+        checks.skip("fit report", "no last_fit (optional)", warn=False)
+        return
+    with checks.check("fit report"):
+        check_fit_report(integrator, fit)
+
+
+def check_fit_report(integrator: Any, fit: Any) -> None:
+    """``last_fit`` as the host logs it: a dict of names to finite numbers or None."""
+    where = f"Integrator ({type_name(integrator)}).last_fit"
+    if not isinstance(fit, dict):
+        raise ContractError(f"{where}: is a {type(fit).__name__}; it must be a dict of names to "
+                            "numbers")
+    for key, value in fit.items():
+        if not isinstance(key, str):
+            raise ContractError(f"{where}: key {key!r} is not a string")
+        if value is None:
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
+            raise ContractError(f"{where}[{key!r}]: is a {type(value).__name__}; it must be a "
+                                "number or None")
+        if not np.isfinite(value):
+            raise ContractError(f"{where}[{key!r}] = {value}: JSON has no NaN or infinity, so "
+                                "the host cannot log it; report None for a value that does not "
+                                "apply")
+

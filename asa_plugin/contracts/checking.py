@@ -35,8 +35,8 @@ class Checks:
 
     ``with checks.check(name): ...`` passes unless the block raises: a :class:`ContractError`
     fails the check and every later one is ``not run``; any other exception of the component
-    fails it too, as a :class:`ContractError` naming the check. :meth:`skip` warns
-    (:class:`CheckWarning`) and records ``not applicable`` with the reason.
+    fails it too, as a :class:`ContractError` naming the check. :meth:`skip` records
+    ``not applicable`` with the reason and warns (:class:`CheckWarning`) unless told not to.
     """
 
     def __init__(self, record: Record | None, names: Sequence[str], who: str):
@@ -69,8 +69,11 @@ class Checks:
         for later in list(self.pending):
             self._tell(later, NOT_RUN, f"not run: the check {name!r} failed")
 
-    def skip(self, name: str, why: str) -> None:
-        warnings.warn(f"{self.who}: {name!r} not checked: {why}", CheckWarning, stacklevel=3)
+    def skip(self, name: str, why: str, warn: bool = True) -> None:
+        """Record ``name`` as not applicable; ``warn=False`` for a check of an optional member
+        the component does not have (nothing the author should hear about)."""
+        if warn:
+            warnings.warn(f"{self.who}: {name!r} not checked: {why}", CheckWarning, stacklevel=3)
         self._tell(name, NOT_APPLICABLE, why)
 
 

@@ -189,9 +189,10 @@ class HasTrainingBudget(Protocol):
 @runtime_checkable
 class ReportsFit(Protocol):
     """``last_fit``: numbers describing the new unit the integrator made last (the host logs
-    them with the ``skill_added`` event as ``integration``)."""
+    them with the ``skill_added`` event as ``integration``): finite floats, or None for a value
+    that does not apply (JSON has no infinity)."""
 
-    last_fit: dict[str, float]
+    last_fit: dict[str, float | None]
 
 
 #: contract -> optional member -> (its protocol, what the host uses when an object has none)

@@ -277,8 +277,7 @@ class PseudoRehearsalIntegrator(HeadIntegrator):
         bound = self.row_bound(weight)
         theta, alpha = self.bounded_fit(theta0, items, offsets, targets, weights, bound)
         self.last_fit = fit = self._report(theta0, theta, far, starts, offsets, len(far))
-        fit.update(row_norm=float(theta[:-1].norm()), alpha=alpha,
-                   row_bound=float("inf") if bound is None else bound)
+        fit.update(row_norm=float(theta[:-1].norm()), alpha=alpha, row_bound=bound)
         if (fit["far_share_after"] > p.far_share + 0.05
                 or abs(fit["start_share_after"] - p.prior_share) > 0.1):
             warnings.warn(
