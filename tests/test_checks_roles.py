@@ -486,8 +486,8 @@ def one_row_short(weight, bias, context):
     (edits_in_place, "inputs unchanged", r"changed the weight or bias tensors it was given"),
     (one_row_short, "grown head", (r"Integrator.__call__: the integrator function .* returned a "
      r"weight of shape \(4, 5\), expected \(5, 5\)")),
-    (ReportsInfinity(), "fit report", (r"Integrator \(ReportsInfinity\).last_fit\['row_bound'\] = "
-     r"inf: JSON has no NaN or infinity, .* report None")),
+    (ReportsInfinity(), "fit report", (r"Integrator \(ReportsInfinity\).last_fit: row_bound = inf: "
+     r"JSON has no NaN or infinity, .* report None")),
     (ReportsInfinity("far"), "fit report", r"\['row_bound'\]: is a str; it must be a number or None"),
 ])
 def test_a_broken_integrator_is_caught(integrator, failed, message):

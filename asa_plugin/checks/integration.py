@@ -8,6 +8,7 @@ import numpy as np
 
 from asa_plugin.contracts.checking import Checks, ContractError, Record, calling, type_name
 from asa_plugin.contracts.records import Candidate
+from asa_plugin.run.logs import non_finite_entry
 
 INTEGRATOR_CHECKS = ("grown head", "old rows unchanged", "inputs unchanged",
                      "optimizer state kept", "fit report")
@@ -120,8 +121,7 @@ def check_fit_report(integrator: Any, fit: Any) -> None:
         if isinstance(value, bool) or not isinstance(value, (int, float, np.number)):
             raise ContractError(f"{where}[{key!r}]: is a {type(value).__name__}; it must be a "
                                 "number or None")
-        if not np.isfinite(value):
-            raise ContractError(f"{where}[{key!r}] = {value}: JSON has no NaN or infinity, so "
-                                "the host cannot log it; report None for a value that does not "
-                                "apply")
-
+    found = non_finite_entry(fit)  # what the host's event writer would refuse
+    if found:
+        raise ContractError(f"{where}: {found}: JSON has no NaN or infinity, so the host cannot "
+                            "log it; report None for a value that does not apply")
