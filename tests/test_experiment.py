@@ -637,6 +637,9 @@ def test_hypotheses_are_answered_on_all_their_seeds_and_not_before(tmp_path):
     assert "| H1 | asa over base | avg_return | 1, 2, 3, 4 | +10.000 | 4 / 0 | 0.1250 | **not held**" in text
     assert "| H2 | ideal over base | avg_return | 0, 1, 2, 3, 4 |" in text and "not yet: seeds 4" in text
     assert "| asa over base | avg_return | 5 | 12.000 | 2.000 | +10.000 | 5 / 0 | 0.062 |" in text
+    # the comparisons come first, one row each, every metric side by side
+    assert text.startswith("Each comparison in one row")
+    assert "| asa over base | 0-4 | 12.000 vs 2.000: +10.000, 5 / 0, p 0.062 |" in text
     spec["hypotheses"] = [{"name": "H1", "condition": "asa", "over": "bas", "seeds": [9],
                            "metric": "coins"}]
     path.write_text(yaml.safe_dump(spec, sort_keys=False))
@@ -663,3 +666,13 @@ def test_the_progress_line_gives_the_runs_own_time_and_the_time_elapsed(tmp_path
     assert re.fullmatch(r"\[experiment\] 2/\d+ asa seed 0: not run: base seed 0 did not finish "
                         r"\(\d+\.\d min elapsed\)", lines[1]), lines[1]
     assert not plan.running
+
+
+def test_seed_ranges_are_compact():
+    from asa_plugin.experiment.report import seed_ranges
+
+    assert seed_ranges([0, 1, 2, 5, 7, 8]) == "0-2, 5, 7-8"
+    assert seed_ranges([8, 9, 10, 11, 12, 13, 14, 15]) == "8-15"
+    assert seed_ranges([3]) == "3" and seed_ranges([]) == ""
+    assert seed_ranges([2, 0, 1]) == "0-2"
+

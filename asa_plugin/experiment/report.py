@@ -1,4 +1,4 @@
-"""An experiment's summary written for people (``summary.md``): the gains table, the hypotheses' answers, the skills added, a warning when the references' gap is too small to measure skill quality."""
+"""An experiment's summary written for people (``summary.md``): the comparisons first, one row each, the gains table, the hypotheses' answers, the skills added, a warning when the references' gap is too small to measure skill quality."""
 
 from __future__ import annotations
 
@@ -66,6 +66,60 @@ def _hypotheses_markdown(hypotheses: list[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def seed_ranges(seeds: list[int]) -> str:
+    """``[0, 1, 2, 5, 7, 8]`` as ``"0-2, 5, 7-8"``."""
+    parts: list[str] = []
+    start = previous = None
+    for s in sorted(seeds):
+        if previous is not None and s == previous + 1:
+            previous = s
+            continue
+        if start is not None:
+            parts.append(f"{start}" if start == previous else f"{start}-{previous}")
+        start = previous = s
+    if start is not None:
+        parts.append(f"{start}" if start == previous else f"{start}-{previous}")
+    return ", ".join(parts)
+
+
+def _common_means(g: dict[str, Any], conditions: dict[str, Any], metric: str) -> list[float]:
+    """Both sides' means of ``metric`` on the seeds the gain ``g`` was taken on."""
+    means = []
+    for k in (g["condition"], g["over"]):
+        entry = conditions.get(k, {}).get(metric, {})
+        values = dict(zip(entry.get("seeds", []), entry.get("per_seed", [])))
+        means.append(float(np.mean([values[s] for s in g["seeds"]])))
+    return means
+
+
+def _comparisons_table(gains: list[dict[str, Any]], conditions: dict[str, Any],
+                       metrics: list[str]) -> list[str]:
+    """The file's comparisons, one row each, every metric side by side: condition vs over on
+    the seeds both finished, the gain, seeds higher / lower, the sign-flip p."""
+    rows = []
+    for g in gains:
+        if not g["seeds"]:
+            continue
+        cells = []
+        for m in metrics:
+            x = g.get(m)
+            if x is None:
+                cells.append("")
+                continue
+            a, b = _common_means(g, conditions, m)
+            cells.append(f"{a:.3f} vs {b:.3f}: {x['gain']:+.3f}, {x['higher']} / {x['lower']}, "
+                         f"p {x['sign_flip_p']:.3f}")
+        rows.append(f"| {g['condition']} over {g['over']} | {seed_ranges(g['seeds'])} | "
+                    + " | ".join(cells) + " |")
+    if not rows:
+        return []
+    intro = ("Each comparison in one row (mean of the condition vs the other on the seeds both "
+             "finished: gain, seeds higher / lower, paired sign-flip p):")
+    return [intro, "",
+            "| comparison | seeds | " + " | ".join(metrics) + " |",
+            "| --- | --- | " + " | ".join("---" for _ in metrics) + " |", *rows, ""]
+
+
 def _gains_table(gains: list[dict[str, Any]], conditions: dict[str, Any],
                  metrics: list[str]) -> list[str]:
     """Every gain on every metric: both sides' means on the common seeds, the gain, seeds
@@ -77,11 +131,7 @@ def _gains_table(gains: list[dict[str, Any]], conditions: dict[str, Any],
             if not g["seeds"] or x is None:
                 continue
             n = len(g["seeds"])
-            means = []
-            for k in (g["condition"], g["over"]):
-                entry = conditions.get(k, {}).get(m, {})
-                values = dict(zip(entry.get("seeds", []), entry.get("per_seed", [])))
-                means.append(float(np.mean([values[s] for s in g["seeds"]])))
+            means = _common_means(g, conditions, m)
             rows.append(f"| {g['condition']} over {g['over']} | {m} | {n} | {means[0]:.3f} | "
                         f"{means[1]:.3f} | {x['gain']:+.3f} | {x['higher']} / {x['lower']} | "
                         f"{x['sign_flip_p']:.3f} |")
@@ -133,7 +183,8 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
     window = summary["final_window"]
     lo, hi = summary.get("band", [25.0, 75.0])
     band_name = f"{lo:g}-{hi:g} percentile over seeds"
-    lines = [
+    lines = _comparisons_table(summary.get("gains", []), summary["conditions"], metrics)
+    lines += [
         (f"Final scores of `{summary['experiment']}`: mean over the last {window} iterations "
          "of each run, then over seeds."),
         "",
