@@ -224,8 +224,8 @@ def test_the_new_row_is_no_steeper_than_the_steepest_old_one():
     assert fit["row_norm"] == pytest.approx(float(weight[N].detach().norm()))
     # ... still more of the new skill at the start states than elsewhere
     assert fit["start_share_after"] > fit["far_share_after"]
-    # a number as the bound
-    with pytest.warns(UserWarning):
+    # a number as the bound; the warning names it, since it is what holds the fit back
+    with pytest.warns(UserWarning, match=r"held at its bound 20, max_row_norm 20\.0"):
         weight, _ = PseudoRehearsalIntegrator(max_row_norm=20.0)(
             head.weight, head.bias, context(starts, batch))
     assert 19.8 <= float(weight[N].detach().norm()) <= 20.0

@@ -280,9 +280,12 @@ class PseudoRehearsalIntegrator(HeadIntegrator):
         fit.update(row_norm=float(theta[:-1].norm()), alpha=alpha, row_bound=bound)
         if (fit["far_share_after"] > p.far_share + 0.05
                 or abs(fit["start_share_after"] - p.prior_share) > 0.1):
+            scale = (f" at the scale of the old rows (the new row's norm is held at its bound "
+                     f"{bound:.3g}, max_row_norm {p.max_row_norm!r}; a larger bound meets the "
+                     "targets more closely with a steeper unit)") if alpha > 0 else ""
             warnings.warn(
                 "pseudo_rehearsal: the head's features do not tell the candidate's start states "
-                f"from the batch's other states: the new skill's mean share is "
+                f"from the batch's other states{scale}: the new skill's mean share is "
                 f"{fit['far_share_after']:.3f} at those (far_share {p.far_share}) and "
                 f"{fit['start_share_after']:.3f} at the start states (prior_share "
                 f"{p.prior_share}); raise rehearsal_weight to keep more of the old behaviour",
