@@ -133,7 +133,7 @@ class PseudoRehearsalIntegrator(HeadIntegrator):
             learning_rate=learning_rate, max_row_norm=max_row_norm)
         self.params = params
         self.warm_start = INTEGRATORS[params.init]()
-        self.last_fit: dict[str, float] = {}
+        self.last_fit: dict[str, float | None] = {}
 
     # 1. items ------------------------------------------------------------------------------
 
