@@ -57,7 +57,7 @@ class OptionCriticParams(ParamsBase):
         False,
         description="Standardise the advantages of each update (zero mean, unit std) before the "
         "option-policy loss, so the policy step no longer scales with the rewards (on Maze-bot "
-        "it made the policy collapse: results/maze_bot_backward/README.md).",
+        "it made the policy collapse: results/maze_bot_backward/README.md in commit f5dd1da).",
     )
     entropy_coef: float = Field(0.01, ge=0.0, description="Weight of the entropy bonus of pi.")
     value_coef: float = Field(0.5, ge=0.0, description="Weight of the critic loss on Q(s, w).")

@@ -13,6 +13,9 @@ iterations of the run's budget. The env copies are re-seeded the same way for th
 policies, so they face the same start states.
 
     python benchmarks/hippo_random_manager.py results/maze_bot_block1/runs/hippo/seed0 [...] [--iterations 3]
+
+(``results/maze_bot_block1`` is superseded: ``git checkout f5dd1da -- results/maze_bot_block1``
+brings it back.)
 """
 
 from __future__ import annotations

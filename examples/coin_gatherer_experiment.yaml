@@ -17,7 +17,7 @@ final_window: 10
 conditions:
   - name: asa                 # first: ideal and bad wait for its decision iteration
     spec: coin_gatherer.yaml
-  - name: asa_without_guard   # the shared block before the entropy guard (results/coin_gatherer_block1/)
+  - name: asa_without_guard   # the shared block before the entropy guard (results/coin_gatherer_block1/, commit f5dd1da)
     spec: coin_gatherer.yaml
     overrides: {decision_rule: {max_policy_entropy: null}}
   - name: asa_paper_method    # the paper's method alone: the shared block without its extensions

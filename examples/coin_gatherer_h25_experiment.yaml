@@ -4,6 +4,7 @@
 #   asa experiment examples/coin_gatherer_h25_experiment.yaml
 name: coin_gatherer_h25
 # results: asa experiment examples/coin_gatherer_h25_experiment.yaml --out results/coin_gatherer_h25
+#   (superseded: its runs are kept in commit f5dd1da, see results/README.md)
 seeds: [0, 1, 2]
 workers: 2
 metrics: [avg_return, avg_discounted_return]
@@ -24,7 +25,7 @@ conditions:
     overrides: {skill_goal: {dims: changed}}
   - name: hippo               # HiPPO from scratch (the paper's state-of-the-art comparison),
     spec: coin_gatherer_hippo.yaml  # with the same 25 high-level steps (manager decisions)
-    overrides: {adapter: {horizon: 25}}  # gets no reward here: results/coin_gatherer_h25/hippo_pilots/
+    overrides: {adapter: {horizon: 25}}  # gets no reward here (f5dd1da: results/coin_gatherer_h25/hippo_pilots/)
 quality: {asa: asa, ideal: ideal, bad: bad, also: [asa_changed]}
 figures:                      # extra plots <name>_<metric>.png next to the all-conditions one
   - {name: overall, conditions: [base, asa, asa_changed, hippo]}  # the paper's Fig. 2a set

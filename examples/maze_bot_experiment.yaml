@@ -43,7 +43,7 @@ conditions:
   - name: oc_base
     spec: maze_bot_option_critic.yaml
     overrides: {decision_rule: {kind: never}}
-  # -- 2. (cont.) the shared block before the entropy guard (results/maze_bot_block1/)
+  # -- 2. (cont.) the shared block before the entropy guard (results/maze_bot_block1/, commit f5dd1da)
   - name: asa_without_guard
     spec: maze_bot.yaml
     overrides: {decision_rule: {max_policy_entropy: null}}

@@ -21,8 +21,8 @@ adapter:
   n_steps: 10                 # high-level steps per env copy between two updates
   net_arch: [32, 32]          # shared torso under the Q and pi heads
   # lr / advantage / entropy_coef: with the adapter's defaults (1e-3, q_minus_v, 0.01) the
-  # policy over options stayed near uniform for most of 80 iterations (results/maze_bot_backward/
-  # README.md, conditions *_a2c_default); these learned fastest in a 30-iteration sweep on seed 0
+  # policy over options stayed near uniform for most of 80 iterations (commit f5dd1da:
+  # results/maze_bot_backward/README.md, conditions *_a2c_default); these learned fastest in a 30-iteration sweep on seed 0
   lr: 0.003
   option_policy: softmax      # or epsilon_greedy (over Q) with epsilon / epsilon_final
   temperature: 1.0

@@ -4,6 +4,7 @@
 #   asa experiment examples/maze_bot_option_critic_sweep.yaml
 name: maze_bot_option_critic_sweep
 # results: asa experiment examples/maze_bot_option_critic_sweep.yaml --out results/maze_bot_option_critic_sweep
+#   (superseded: its runs are kept in commit f5dd1da, see results/README.md)
 seeds: [0]
 workers: 2
 metrics: [avg_discounted_return, avg_return]

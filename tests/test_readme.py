@@ -71,3 +71,35 @@ def test_ci_runs_the_readme_test_command_and_fails_on_no_tests():
     assert "-c constraints.txt" in main_job and "-c constraints.txt" in tests
     assert "-c constraints.txt" in ci and (ROOT / "constraints.txt").exists()
     assert '"$rc" -eq 5' in ci  # pytest's "no tests collected" does not pass silently
+
+
+#: where the code, the examples and the docs name result folders
+_NAMING_RESULTS = ("asa_plugin", "adapters", "envs", "examples", "benchmarks", "docs",
+                   "README.md", "results/README.md")
+#: a folder or file under results/ (placeholders such as ``results/NAME`` are in capitals)
+_RESULTS_PATH = re.compile(r"results/([a-z0-9_]+|[A-Z]+\.md)\b")
+
+
+def _superseded_sets() -> set[str]:
+    """The folders results/README.md lists as superseded (they left the tree)."""
+    text = (ROOT / "results" / "README.md").read_text()
+    section = text.split("## Superseded result sets", 1)[1]
+    return set(re.findall(r"^\| `([A-Za-z0-9_]+)` \|", section, flags=re.MULTILINE))
+
+
+def test_every_named_result_folder_exists_or_is_listed_as_superseded():
+    """A result folder named in the code or the docs is in the tree, or results/README.md says
+    which commit holds it (its superseded table), so no reference leads nowhere."""
+    superseded = _superseded_sets()
+    assert "maze_bot_backward" in superseded  # the table is read
+    missing = []
+    for top in _NAMING_RESULTS:
+        path = ROOT / top
+        files = [path] if path.is_file() else [
+            p for p in path.rglob("*") if p.suffix in {".py", ".md", ".yaml", ".sh"}]
+        for f in files:
+            for name in _RESULTS_PATH.findall(f.read_text(errors="replace")):
+                if not (ROOT / "results" / name).exists() and name not in superseded:
+                    missing.append(f"{f.relative_to(ROOT)}: results/{name}")
+    assert not missing, "result folders named but neither in the tree nor superseded: " + \
+        ", ".join(sorted(set(missing)))
