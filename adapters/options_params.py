@@ -8,18 +8,10 @@ from typing import Literal
 
 from pydantic import Field
 
-from asa_plugin.spec.types import (
-    AlgorithmName,
-    CriticFit,
-    CriticSteps,
-    FisherProduct,
-    FvpSubSampling,
-    LayerSizes,
-    ParamsBase,
-)
+from asa_plugin.spec.types import AlgorithmName, LayerSizes, TrpoUpdateParams
 
 
-class OptionsAdapterParams(ParamsBase):
+class OptionsAdapterParams(TrpoUpdateParams):
     """Parameters of the ``options`` adapter (the high level; skills come from the suite)."""
 
     algorithm: AlgorithmName = Field(
@@ -48,10 +40,6 @@ class OptionsAdapterParams(ParamsBase):
     n_critic_updates: int = Field(10, ge=1, description="TRPO: value-function epochs per update.")
     target_kl: float = Field(0.01, gt=0.0, description="TRPO: KL trust-region size.")
     cg_max_steps: int = Field(15, ge=1, description="TRPO: conjugate-gradient iterations.")
-    fisher: FisherProduct = "analytic"
-    fvp_sub_sampling: FvpSubSampling = 5
-    critic_fit: CriticFit = "lbfgs"
-    critic_steps: CriticSteps = 10
     critic_batch_size: int | None = Field(
         None,
         ge=1,

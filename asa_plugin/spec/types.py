@@ -65,6 +65,18 @@ CriticSteps = Annotated[int, Field(
     ge=1, description="TRPO, critic_fit adam / lbfgs: Adam steps or L-BFGS iterations")]
 
 
+class TrpoUpdateParams(ParamsBase):
+    """The four fields of the fast TRPO update, with their defaults, for a parameter model
+    whose learner is TRPO (the options adapter's high level, the sb3 skill factory): subclass
+    it, and hand the four to :func:`asa_plugin.training.algorithms.trpo_update_options`. They
+    come first in the subclass's fields (pydantic lists a base's fields first)."""
+
+    fisher: FisherProduct = "analytic"
+    fvp_sub_sampling: FvpSubSampling = 5
+    critic_fit: CriticFit = "lbfgs"
+    critic_steps: CriticSteps = 10
+
+
 class StepLimitMark:
     """Metadata of a step-limit field (:data:`StepLimit`): a number of primitive steps, or
     ``skill_cap``, which the host fills in with the run's skill cap when it builds the

@@ -8,18 +8,10 @@ from typing import Literal
 
 from pydantic import Field
 
-from asa_plugin.spec.types import (
-    AlgorithmName,
-    CriticFit,
-    CriticSteps,
-    FisherProduct,
-    FvpSubSampling,
-    LayerSizes,
-    ParamsBase,
-)
+from asa_plugin.spec.types import AlgorithmName, LayerSizes, TrpoUpdateParams
 
 
-class SB3SkillFactoryParams(ParamsBase):
+class SB3SkillFactoryParams(TrpoUpdateParams):
     """Parameters of the ``sb3`` skill factory (defaults: the paper's budget)."""
 
     algorithm: AlgorithmName = Field(
@@ -39,10 +31,6 @@ class SB3SkillFactoryParams(ParamsBase):
     learning_rate: float = Field(
         3e-4, gt=0, description="Adam step size (TRPO: value function only; PPO: both)"
     )
-    fisher: FisherProduct = "analytic"
-    fvp_sub_sampling: FvpSubSampling = 5
-    critic_fit: CriticFit = "lbfgs"
-    critic_steps: CriticSteps = 10
     deterministic: bool = Field(
         True, description="the trained skill acts with the policy's mode instead of sampling"
     )
