@@ -676,3 +676,22 @@ def test_seed_ranges_are_compact():
     assert seed_ranges([3]) == "3" and seed_ranges([]) == ""
     assert seed_ranges([2, 0, 1]) == "0-2"
 
+
+
+def test_skill_quality_line_says_when_ideal_and_bad_scored_the_same():
+    """A metric whose ideal and bad runs scored the same has no skill quality (the ratio's
+    denominator is 0): the summary says so instead of leaving the metric out."""
+    from asa_plugin.experiment.report import summary_markdown
+
+    quality = {"seeds": [0, 1], "ideal": "ideal", "bad": "bad",
+               "avg_discounted_return": None, "avg_discounted_return_per_seed": [None, None],
+               "avg_return": 0.5,
+               "avg_return_gap": {"ideal_minus_bad": 2.0, "seed_spread": 0.1}}
+    conditions = {c: {} for c in ("asa", "ideal", "bad")}
+    summary = {"experiment": "e", "final_window": 5, "conditions": conditions,
+               "skill_quality_by_condition": {"asa": quality}}
+    text = summary_markdown(summary, ["avg_discounted_return", "avg_return"])
+    (line,) = [x for x in text.splitlines() if x.startswith("Skill quality")]
+    assert "avg_discounted_return n/m (ideal and bad scored the same)" in line
+    assert "avg_return 50.0% (ideal - bad = 2.000" in line
+    assert line.index("avg_discounted_return") < line.index("avg_return 50.0%")  # the metrics' order

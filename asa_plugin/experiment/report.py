@@ -211,11 +211,16 @@ def summary_markdown(summary: dict[str, Any], metrics: list[str]) -> str:
     )
     for name, quality in by_condition.items():
         if quality:
-            scores = {m: q for m, q in quality.items() if m in metrics and q is not None}
+            # every metric the trio has scores in, in the experiment's order; None where ideal
+            # and bad scored the same, so the ratio is undefined: said, not left out
+            scores = {m: quality[m] for m in metrics if m in quality}
             seeds = ", ".join(str(s) for s in quality.get("seeds", []))
             ideal, bad = quality.get("ideal", "ideal"), quality.get("bad", "bad")
             parts = []
             for m, q in scores.items():
+                if q is None:
+                    parts.append(f"{m} n/m ({ideal} and {bad} scored the same)")
+                    continue
                 gap = quality.get(f"{m}_gap", {})
                 note = ""
                 if gap:
