@@ -677,7 +677,6 @@ def test_seed_ranges_are_compact():
     assert seed_ranges([2, 0, 1]) == "0-2"
 
 
-
 def test_skill_quality_line_says_when_ideal_and_bad_scored_the_same():
     """A metric whose ideal and bad runs scored the same has no skill quality (the ratio's
     denominator is 0): the summary says so instead of leaving the metric out."""
