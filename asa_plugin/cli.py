@@ -213,6 +213,30 @@ def cmd_experiment(args: argparse.Namespace) -> int:
     return 1 if failed else 0
 
 
+def cmd_compare(args: argparse.Namespace) -> int:
+    from asa_plugin.experiment.compare import compare, format_comparison
+
+    gain = compare(args.dir, args.condition, args.over, metrics=args.metric, seeds=args.seeds)
+    metrics = args.metric or [k for k in gain if isinstance(gain[k], dict) and "gain" in gain[k]]
+    print(json.dumps(gain, indent=2) if args.json else format_comparison(gain, metrics))
+    return 0
+
+
+def _seed_list(text: str) -> list[int]:
+    """``0-7`` or ``0,2,5`` or ``0-3,8``: the seeds, in that order."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            lo, sep, hi = part.strip().partition("-")
+            seeds += list(range(int(lo), int(hi) + 1)) if sep else [int(lo)]
+    except ValueError:
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: you must write seeds as 0-7, 0,2,5 or 0-3,8") from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"{text!r}: give each seed once, e.g. 0-7")
+    return seeds
+
+
 def cmd_convert_checkpoint(args: argparse.Namespace) -> int:
     from asa_plugin.run.convert import convert_checkpoints
 
@@ -325,6 +349,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--aggregate-only", action="store_true",
                    help="start no run; aggregate the finished runs (plots, summary) only")
     p.set_defaults(func=cmd_experiment)
+
+    p = sub.add_parser(
+        "compare", help="the paired gain of one condition over another in an aggregated "
+        "experiment folder (exploratory: one its file does not declare)")
+    p.add_argument("dir", metavar="DIR", help="the folder `asa experiment --out DIR` wrote "
+                   "(its summary.json)")
+    p.add_argument("condition", metavar="CONDITION")
+    p.add_argument("over", metavar="OVER")
+    p.add_argument("--metric", action="append", metavar="METRIC",
+                   help="a metric to compare (repeatable; default: every metric both have)")
+    p.add_argument("--seeds", type=_seed_list, metavar="SEEDS",
+                   help="e.g. 0-7: these seeds, each finished by both (default: every seed both "
+                   "finished)")
+    p.add_argument("--json", action="store_true", help="print the gain as JSON")
+    p.set_defaults(func=cmd_compare)
 
     p = sub.add_parser(
         "convert-checkpoint",

@@ -612,6 +612,29 @@ def test_paired_gains_seed_by_seed_against_the_spread(tmp_path):
         load_experiment(path)
 
 
+def test_compare_gives_the_declared_gain_for_an_undeclared_pair(tmp_path):
+    """`asa compare` on the written summary.json: for a pair the file declares, the same
+    numbers as its `gains:` entry; for one it does not (ideal over asa), an answer as well."""
+    from asa_plugin.experiment.compare import compare
+
+    path = _experiment(tmp_path)
+    spec = yaml.safe_load(path.read_text())
+    spec["gains"] = [{"condition": "asa", "over": "base"}]
+    path.write_text(yaml.safe_dump(spec, sort_keys=False))
+    exp = load_experiment(path)
+    exp.seeds, exp.metrics = [0, 1, 2], ["avg_return"]
+    _finished_runs(tmp_path, {("asa", 0): 3.0, ("asa", 1): 5.0, ("asa", 2): 9.0,
+                              ("base", 0): 1.0, ("base", 1): 2.0, ("ideal", 0): 0.0,
+                              ("ideal", 1): 4.0, ("ideal", 2): 8.0})
+    declared = aggregate(exp)["gains"][0]
+    asked = compare(tmp_path / "out", "asa", "base")
+    assert asked["seeds"] == declared["seeds"] == [0, 1]
+    for key in ("gain", "per_seed", "higher", "lower", "seed_spread", "sign_flip_p"):
+        assert asked["avg_return"][key] == declared["avg_return"][key]
+    undeclared = compare(tmp_path / "out", "ideal", "asa")["avg_return"]
+    assert undeclared["per_seed"] == [-3.0, -1.0, -1.0] and undeclared["lower"] == 3
+
+
 def test_hypotheses_are_answered_on_all_their_seeds_and_not_before(tmp_path):
     path = _experiment(tmp_path)
     spec = yaml.safe_load(path.read_text())
