@@ -9,6 +9,7 @@
     asa detect TRAJECTORIES.jsonl    ASA's missing-skill detection on an offline log
     asa run SPEC.yaml                train with ASA (see asa_plugin.run.loop)
     asa experiment EXPERIMENT.yaml   conditions x seeds (see asa_plugin.experiment.grid)
+    asa compare DIR COND OVER        a paired gain read from an experiment's summary.json
     asa convert-checkpoint --trust DIR   rewrite a run's pickled checkpoints (earlier versions)
 
 Exit status: 0 on success, 2 on any user error, 1 when the machine refused (disk full, read-only
