@@ -218,8 +218,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
     from asa_plugin.experiment.compare import compare, format_comparison
 
     gain = compare(args.dir, args.condition, args.over, metrics=args.metric, seeds=args.seeds)
-    metrics = args.metric or [k for k in gain if isinstance(gain[k], dict) and "gain" in gain[k]]
-    print(json.dumps(gain, indent=2) if args.json else format_comparison(gain, metrics))
+    print(json.dumps(gain, indent=2) if args.json else format_comparison(gain))
     return 0
 
 

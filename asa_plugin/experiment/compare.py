@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any
 
 from asa_plugin.errors import AsaError
-from asa_plugin.experiment.statistics import paired_gain, same_code
+from asa_plugin.experiment.statistics import finals_on, paired_gain, same_code
 from asa_plugin.plugins.registration import did_you_mean
 
 SUMMARY = "summary.json"
@@ -60,7 +60,7 @@ def _metrics_of(summary: dict[str, Any], name: str) -> list[str]:
 
 def _finals(summary: dict[str, Any], path: Path, name: str, metric: str
             ) -> tuple[list[float], list[int]]:
-    _check_condition(summary, path, name)
+    """``name``'s final scores on ``metric`` and their seeds (``name`` is a condition)."""
     entry = summary["conditions"][name].get(metric)
     if not isinstance(entry, dict) or "per_seed" not in entry or "seeds" not in entry:
         logged = _metrics_of(summary, name)
@@ -100,9 +100,9 @@ def compare(directory: Path, condition: str, over: str, metrics: list[str] | Non
     gain = paired_gain(condition, over, metrics, finals, seeds_of)
     for m in metrics:  # the two means beside the gain, on the same seeds
         if m in gain:
-            on = [[finals[m][k][seeds_of[k].index(s)] for s in gain["seeds"]]
-                  for k in (condition, over)]
-            gain[m]["condition_mean"], gain[m]["over_mean"] = (sum(v) / len(v) for v in on)
+            gain[m]["condition_mean"], gain[m]["over_mean"] = (
+                float(finals_on(finals[m], seeds_of, k, gain["seeds"]).mean())
+                for k in (condition, over))
     commits = [summary["conditions"].get(k, {}).get("commits", []) for k in (condition, over)]
     gain["same_code"] = same_code(*commits)
     gain["commits"] = {"condition": commits[0], "over": commits[1]}
@@ -110,8 +110,8 @@ def compare(directory: Path, condition: str, over: str, metrics: list[str] | Non
     return gain
 
 
-def format_comparison(gain: dict[str, Any], metrics: list[str]) -> str:
-    """A markdown table of :func:`compare`'s result, one row per metric."""
+def format_comparison(gain: dict[str, Any]) -> str:
+    """A markdown table of :func:`compare`'s result, one row per metric it compared."""
     c, o = gain["condition"], gain["over"]
     seeds = gain["seeds"]
     title = (f"{c} over {o}, seeds {', '.join(map(str, seeds)) or 'none in common'} "
@@ -119,9 +119,8 @@ def format_comparison(gain: dict[str, Any], metrics: list[str]) -> str:
     lines = [title, "",
              f"| metric | {c} | {o} | gain | higher / lower | paired sign-flip p |",
              "| --- | --- | --- | --- | --- | --- |"]
-    for m in metrics:
-        g = gain.get(m)
-        if g is None:
+    for m, g in gain.items():
+        if not (isinstance(g, dict) and "gain" in g):  # seeds, commits, ...: not a metric
             continue
         lines.append(f"| {m} | {g['condition_mean']:.3f} | {g['over_mean']:.3f} | "
                      f"{g['gain']:+.3f} | {g['higher']} / {g['lower']} | "
